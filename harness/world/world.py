@@ -47,9 +47,10 @@ from typing import Callable
 import numpy as np
 
 from railcert.harness.frames import mount_pose_rad
-from railcert.harness.scenario.model import WorldSpec
+from railcert.harness.scenario.model import WeatherSpec, WorldSpec
 from railcert.harness.world.alignment import Alignment
-from railcert.harness.world.materials import Material, linear_to_srgb8
+from railcert.harness.world.materials import (AMBIENT_TEMPERATURE_K, Material, linear_to_srgb8, load_texture_energy,
+                                              material)
 from railcert.harness.world.objects import build_object
 from railcert.harness.world.primitives import Part
 from railcert.harness.world.surface import TrackSurface
@@ -251,6 +252,26 @@ class World:
             raise ValueError(f"at={at!r}: allowed 'crown', 'gauge_face'")
         return np.stack([self.track.track_point(s_m, lateral, height), self.track.track_point(s_m, -lateral, height)])
 
+    # --- what sensors read (railcert.harness.scene.Scene) ----------------------------
+
+    @property
+    def weather(self) -> WeatherSpec | None:
+        """The case's weather (``world.weather``), None when the scenario gives none."""
+        return self.spec.weather
+
+    @property
+    def ambient_temperature_k(self) -> float:
+        """Temperature of unheated materials, K (:data:`~railcert.harness.world.materials.AMBIENT_TEMPERATURE_K`)."""
+        return AMBIENT_TEMPERATURE_K
+
+    def material(self, name: str) -> Material:
+        """The catalogue material called ``name`` (:func:`railcert.harness.world.materials.material`)."""
+        return material(name)
+
+    def texture_energy(self, path: str, colorspace: str) -> np.ndarray:
+        """Linear energy (H, W) of an image texture (:func:`railcert.harness.world.materials.load_texture_energy`)."""
+        return load_texture_energy(path, colorspace)
+
     # --- poses -------------------------------------------------------------------
 
     def train_pose_at(self, times) -> np.ndarray:
@@ -431,8 +452,6 @@ def _track_material(kind: str, default, track, weather=None):
     default) covers the bed as ``track.bed: snow`` does: the LiDAR's ground
     reflectivity and the camera's view change with it (issue 7).
     """
-    from railcert.harness.world.materials import material
-
     if kind == "rail_head":
         return material(_RAIL_HEAD_MATERIALS[track.rail_heads])
     bed = "snow" if weather is not None and weather.kind == "snow" and weather.ground_cover else track.bed
