@@ -17,6 +17,7 @@ from typing import Sequence
 
 from railcert.harness.cli import (bundle, depthmap, expand, history, motion, openlabel, render, replay, report,
                                   run, scan, validate, validate_tool, world)
+from railcert.harness import __version__
 from railcert.harness.cli.case import UsageError, print_error  # noqa: F401  (UsageError: public here)
 from railcert.harness.errors import RailcertError
 from railcert.harness.outcomes import EXIT_CRASHED, EXIT_FAILED, EXIT_INVALID, EXIT_OK  # noqa: F401  (defined once)
@@ -43,8 +44,6 @@ _COMMANDS = (validate, expand, world, scan, depthmap, motion, render, openlabel,
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from railcert.harness import __version__
-
     parser = argparse.ArgumentParser(
         prog="railcert", formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Scenario tests and certification evidence for obstacle detection on autonomous trains.",
@@ -98,7 +97,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command not in _NO_KERNELS:
             # the determinism contract: one portable instruction set before the first kernel (it imports
             # Dr.Jit, ~0.7 s, so the commands that compile none skip it)
-            from railcert.harness.determinism import pin_portable_target
+            from railcert.harness.determinism import pin_portable_target  # heavy: Dr.Jit
 
             pin_portable_target()
         return args.handler(args)

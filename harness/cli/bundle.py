@@ -6,7 +6,7 @@ import argparse
 
 
 def register(commands) -> None:
-    from railcert.harness import bundle  # light: archives and signatures are imported when used
+    from railcert.harness import bundle  # light: archives and signatures are imported when used; lazy
 
     for name, helptext in (("bundle", "pack a finished run into an audit bundle"),
                            ("verify", "verify an audit bundle offline (hashes, signature, expansion, replay)"),

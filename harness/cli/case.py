@@ -26,14 +26,14 @@ def scenario_options(command) -> None:
 
 
 def scenario(file, args):
-    from railcert.harness.scenario import load_scenario
+    from railcert.harness.scenario import load_scenario  # lazy: only this command loads it
 
     return load_scenario(file, max_cases=args.max_cases, scenario_root=args.scenario_root,
                          max_texture_mpixel=args.max_texture_mpixel)
 
 
 def case_arguments(command) -> None:
-    from railcert.harness.scenario import DEFAULT_MAX_CASES
+    from railcert.harness.scenario import DEFAULT_MAX_CASES  # lazy: only this command loads it
 
     command.add_argument("file", metavar="FILE", help="scenario file (YAML)")
     command.add_argument("--case", required=True, metavar="ID",
@@ -43,7 +43,7 @@ def case_arguments(command) -> None:
 
 
 def load_case(args):
-    from railcert.harness.expand import expand, find_case
+    from railcert.harness.expand import expand, find_case  # lazy: only this command loads it
 
     spec = scenario(args.file, args)
     return spec, find_case(expand(spec), args.case)

@@ -41,9 +41,9 @@ def register(commands) -> None:
 def _depthmap(args) -> int:
     import os
 
-    from railcert.harness.scan import build_case_world
-    from railcert.sensors.depth import depthmap as dm
-    from railcert.sensors.engines import make_engine
+    from railcert.harness.scan import build_case_world  # lazy: only this command loads it
+    from railcert.sensors.depth import depthmap as dm  # lazy: only this command loads it
+    from railcert.sensors.engines import make_engine  # lazy: only this command loads it
 
     try:
         width, height = (int(v) for v in args.size.lower().split("x"))

@@ -23,7 +23,7 @@ examples:
 
 
 def register(commands) -> None:
-    from railcert.harness.scenario import DEFAULT_MAX_CASES
+    from railcert.harness.scenario import DEFAULT_MAX_CASES  # lazy: only this command loads it
 
     expand = commands.add_parser("expand", help="list the cases of a campaign", epilog=_EXPAND_EPILOG,
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -37,7 +37,7 @@ def register(commands) -> None:
 
 
 def _expand(args) -> int:
-    from railcert.harness.expand import expand
+    from railcert.harness.expand import expand  # lazy: only this command loads it
 
     spec = scenario(args.file, args)
     cases = expand(spec)
@@ -59,7 +59,7 @@ def _expand(args) -> int:
 
 
 def _cell(value) -> str:
-    from railcert.harness.scenario.params import format_scalar
+    from railcert.harness.scenario.params import format_scalar  # lazy: only this command loads it
 
     if isinstance(value, (list, dict)):
         return json.dumps(value, separators=(",", ":"))

@@ -6,7 +6,7 @@ import argparse
 
 
 def register(commands) -> None:
-    from railcert.harness.history import cli as history_cli  # light: SQLAlchemy/SciPy load when a command runs
+    from railcert.harness.history import cli as history_cli  # light: SQLAlchemy/SciPy load when a command runs; lazy
 
     for name, helptext in (("history", "keep the history of finished runs (SQLite or PostgreSQL)"),
                            ("diff", "compare two runs of a campaign: pass-rate changes, flipped cases, shifts"),

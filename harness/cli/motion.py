@@ -31,8 +31,8 @@ def register(commands) -> None:
 
 
 def _motion(args) -> int:
-    from railcert.harness.motion import object_motion_table, write_motion_parquet
-    from railcert.harness.scan import build_case_world
+    from railcert.harness.motion import object_motion_table, write_motion_parquet  # lazy: only this command loads it
+    from railcert.harness.scan import build_case_world  # lazy: only this command loads it
 
     times = parse_times(args.times)
     spec, case = load_case(args)

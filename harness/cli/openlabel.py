@@ -39,8 +39,8 @@ def register(commands) -> None:
 
 
 def _export_openlabel(args) -> int:
-    from railcert.harness.openlabel import write_case_openlabel
-    from railcert.harness.scan import build_case_world
+    from railcert.harness.openlabel import write_case_openlabel  # lazy: only this command loads it
+    from railcert.harness.scan import build_case_world  # lazy: only this command loads it
 
     times = parse_times(args.times)
     spec, case = load_case(args)
@@ -51,7 +51,7 @@ def _export_openlabel(args) -> int:
         raise UsageError(f"--sensors: {error.args[0]}") from None
     data = ""
     if args.with_data:
-        from railcert.harness.openlabel import write_case_data
+        from railcert.harness.openlabel import write_case_data  # lazy: only this command loads it
 
         written = write_case_data(spec, case, world, path.parent, times_s=times, sensors=args.sensors)
         data = f"; {len(written)} sensor data files under {path.parent}"

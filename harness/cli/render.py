@@ -65,9 +65,9 @@ def _camera_arguments(command) -> None:
 
 def _render_case_frame(args, *, ground_truth: bool):
     """World, camera spec and rendered frame of ``--case`` / ``--camera`` / ``--time-s``."""
-    from railcert.harness.scan import build_case_world
-    from railcert.harness.track_eval import render_case_camera
-    from railcert.sensors.rig import camera_spec_for, is_camera
+    from railcert.harness.scan import build_case_world  # lazy: only this command loads it
+    from railcert.harness.track_eval import render_case_camera  # lazy: only this command loads it
+    from railcert.sensors.rig import camera_spec_for, is_camera  # lazy: only this command loads it
 
     if args.samples is not None and not 1 <= args.samples <= 4096:
         raise UsageError(f"--samples={args.samples}: must be between 1 and 4096")
@@ -86,7 +86,7 @@ def _render_case_frame(args, *, ground_truth: bool):
 def _render(args) -> int:
     from pathlib import Path
 
-    from railcert.sensors.camera.render import write_frame
+    from railcert.sensors.camera.render import write_frame  # lazy: only this command loads it
 
     out = Path(args.out)
     if out.suffix.lower() != ".png":
@@ -104,9 +104,10 @@ def _detect_track(args) -> int:
 
     import numpy as np
 
-    from railcert.detectors.track import centreline_error_m, track_detector_names
-    from railcert.harness.fileio import atomic_write_bytes
-    from railcert.harness.track_eval import ERROR_DISTANCES_M, make_track_detector, true_centreline_train
+    from railcert.detectors.track import centreline_error_m, track_detector_names  # lazy: only this command loads it
+    from railcert.harness.fileio import atomic_write_bytes  # lazy: only this command loads it
+    from railcert.harness.track_eval import (  # lazy: only this command loads it
+        ERROR_DISTANCES_M, make_track_detector, true_centreline_train)
 
     world, case, _, frame = _render_case_frame(args, ground_truth=False)
     configured = world.spec.track_detection

@@ -41,8 +41,8 @@ def register(commands) -> None:
 
 
 def _replay(args) -> int:
-    from railcert.harness.fileio import atomic_write_bytes
-    from railcert.harness.loop.replay import replay
+    from railcert.harness.fileio import atomic_write_bytes  # lazy: only this command loads it
+    from railcert.harness.loop.replay import replay  # lazy: only this command loads it
 
     report = replay(args.recording, args.detector, scenario=args.scenario, policy=args.policy)
     if args.out is not None:

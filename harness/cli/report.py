@@ -30,7 +30,7 @@ def register(commands) -> None:
 def _report(args) -> int:
     from pathlib import Path
 
-    from railcert.harness.campaign import rewrite_report
+    from railcert.harness.campaign import rewrite_report  # lazy: only this command loads it
 
     out = Path(args.dir)
     report = rewrite_report(out, pdf=args.pdf, allow_modified=args.allow_modified)

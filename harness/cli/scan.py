@@ -60,8 +60,9 @@ def register(commands) -> None:
 def _scan(args) -> int:
     import os
 
-    from railcert.harness.scan import annotate_scan_outputs, build_case_world, scan_case_delivered
-    from railcert.sensors.rig import is_lidar, lidar_spec_for
+    from railcert.harness.scan import (  # lazy: only this command loads it
+        annotate_scan_outputs, build_case_world, scan_case_delivered)
+    from railcert.sensors.rig import is_lidar, lidar_spec_for  # lazy: only this command loads it
 
     root, suffix = os.path.splitext(args.out)
     suffix = suffix.lower()
@@ -69,7 +70,7 @@ def _scan(args) -> int:
     world = build_case_world(spec, case)
     names = [sensor.name for sensor in world.spec.sensors]
     if args.sensor not in names:
-        from railcert.harness.scenario.schema import suggest
+        from railcert.harness.scenario.schema import suggest  # lazy: only this command loads it
         raise UsageError(f"--sensor={args.sensor}: no such sensor in {args.file}{suggest(args.sensor, names)} "
                          f"Sensors: {', '.join(names) or 'none'}")
     lidar = is_lidar(world.spec.sensor(args.sensor))
@@ -122,7 +123,7 @@ def _slice_argument(text: str) -> tuple[int, int]:
 
 
 def _write_lidar(frame, args, root, suffix):
-    from railcert.sensors.lidar import io as lidar_io
+    from railcert.sensors.lidar import io as lidar_io  # lazy: only this command loads it
 
     if suffix == ".parquet":
         return [lidar_io.write_parquet(args.out, frame)]
@@ -138,8 +139,8 @@ def _write_depth(frame, args, root, suffix):
 
     import numpy as np
 
-    from railcert.harness.fileio import atomic_write_bytes
-    from railcert.sensors.lidar import io as lidar_io
+    from railcert.harness.fileio import atomic_write_bytes  # lazy: only this command loads it
+    from railcert.sensors.lidar import io as lidar_io  # lazy: only this command loads it
 
     if suffix == ".pcd":
         return list(lidar_io.write_pcd_pair(args.out, f"{root}_noisy{suffix}", frame.points(), data=args.pcd_data))

@@ -23,7 +23,7 @@ examples:
 
 
 def register(commands) -> None:
-    from railcert.harness.scenario import DEFAULT_MAX_CASES
+    from railcert.harness.scenario import DEFAULT_MAX_CASES  # lazy: only this command loads it
 
     validate = commands.add_parser("validate", help="check scenario files", epilog=_VALIDATE_EPILOG,
                                    formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -36,7 +36,7 @@ def register(commands) -> None:
 
 
 def _validate(args) -> int:
-    from railcert.harness.expand import count_cases
+    from railcert.harness.expand import count_cases  # lazy: only this command loads it
 
     status = EXIT_OK
     for file in args.files:

@@ -34,8 +34,8 @@ def register(commands) -> None:
 
 
 def _world(args) -> int:
-    from railcert.harness.scan import build_case_world
-    from railcert.harness.world.export import write_world
+    from railcert.harness.scan import build_case_world  # lazy: only this command loads it
+    from railcert.harness.world.export import write_world  # lazy: only this command loads it
 
     spec, case = load_case(args)
     world = build_case_world(spec, case, section_m=args.section_m)
