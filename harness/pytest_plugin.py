@@ -77,8 +77,8 @@ class ScenarioCollectionError(Exception):
 
 class ScenarioFile(pytest.File):
     def collect(self):
-        from railcert.harness.expand import expand
-        from railcert.harness.scenario import load_scenario
+        from railcert.harness.expand import expand  # lazy: the plugin loads in every pytest session
+        from railcert.harness.scenario import load_scenario  # lazy: the plugin loads in every pytest session
 
         try:
             spec = load_scenario(self.path)
@@ -173,8 +173,8 @@ class CaseItem(pytest.Item):
 
 
 def _settings(config):
-    from railcert.detectors.api import DEFAULT_DETECTOR
-    from railcert.sensors.engines import default_engine_name
+    from railcert.detectors.api import DEFAULT_DETECTOR  # lazy: the plugin loads in every pytest session
+    from railcert.sensors.engines import default_engine_name  # lazy: the plugin loads in every pytest session
 
     engine = config.getoption("railcert_engine") or default_engine_name()
     detector = config.getoption("railcert_detector") or DEFAULT_DETECTOR
@@ -190,10 +190,10 @@ def _report_dir(config, spec) -> Path | None:
 
 
 def _run_case_record(config, spec, case, *, engine=None, detector=None) -> dict:
-    from railcert.harness.campaign import prepare_run, run_one
+    from railcert.harness.campaign import prepare_run, run_one  # lazy: the plugin loads in every pytest session
     # the determinism contract: cases run in this process compile for one portable instruction set (pinned
     # here, when a case runs, not in pytest_configure: the plugin loads into every test session of a user)
-    from railcert.harness.determinism import pin_portable_target
+    from railcert.harness.determinism import pin_portable_target  # lazy: the plugin loads in every pytest session
 
     pin_portable_target()
 
@@ -203,7 +203,7 @@ def _run_case_record(config, spec, case, *, engine=None, detector=None) -> dict:
     if out is None:
         out = Path(tempfile.mkdtemp(prefix="railcert-case-"))
     elif not (out / "run.json").exists() or not (out / "cases.parquet").exists():
-        from railcert.harness.expand import expand
+        from railcert.harness.expand import expand  # lazy: the plugin loads in every pytest session
         prepare_run(spec, out, engine=engine, detector=detector, all_cases=expand(spec))
     return run_one(spec.path, spec.max_cases, case.case_id, engine, detector, str(out),
                    scenario_root=spec.scenario_root)
@@ -213,9 +213,9 @@ def pytest_sessionfinish(session, exitstatus):
     config = session.config
     if config.getoption("railcert_report") is None or hasattr(config, "workerinput"):
         return  # xdist workers leave the gathering to the controller
-    from railcert.harness.campaign import finish_run
-    from railcert.harness.expand import expand
-    from railcert.harness.scenario import load_scenario
+    from railcert.harness.campaign import finish_run  # lazy: the plugin loads in every pytest session
+    from railcert.harness.expand import expand  # lazy: the plugin loads in every pytest session
+    from railcert.harness.scenario import load_scenario  # lazy: the plugin loads in every pytest session
 
     specs = getattr(config, "_railcert_specs", {})
     if not specs:  # the controller under xdist collects nothing itself: find the campaigns from the case files
@@ -244,9 +244,9 @@ def campaign_cases(path, *, case_ids=None, repeats=None, limit=None):
     items of a scenario file, and the cases they run appear in
     ``--railcert-report``.
     """
-    from railcert.harness.campaign import select_cases
-    from railcert.harness.expand import expand
-    from railcert.harness.scenario import load_scenario
+    from railcert.harness.campaign import select_cases  # lazy: the plugin loads in every pytest session
+    from railcert.harness.expand import expand  # lazy: the plugin loads in every pytest session
+    from railcert.harness.scenario import load_scenario  # lazy: the plugin loads in every pytest session
 
     spec = load_scenario(path)
     cases = select_cases(expand(spec), case_ids=case_ids, repeats=repeats, limit=limit)
