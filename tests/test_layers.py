@@ -51,7 +51,7 @@ LAYERS = {
     "railcert.harness.junit": APPLICATION, "railcert.harness.labels": APPLICATION,
     "railcert.harness.bundle": APPLICATION, "railcert.harness.toolcheck": APPLICATION,
     "railcert.harness.history": APPLICATION, "railcert.harness.openlabel": APPLICATION,
-    "railcert.reports": APPLICATION, "railcert.results": APPLICATION,
+    "railcert.harness.calibration": APPLICATION, "railcert.reports": APPLICATION, "railcert.results": APPLICATION,
     "railcert.harness.cli": TOP, "railcert.harness.pytest_plugin": TOP, "railcert.__main__": TOP,
 }
 
