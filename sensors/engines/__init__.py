@@ -33,6 +33,8 @@ Notes
   Open3D (Embree 4) did not leak in the same tests.
 * Engines hold native acceleration structures and are not picklable: build
   one per worker process (docs/ARCHITECTURE.md, "Performance notes") and reuse it.
+* Engines are plug-ins: :data:`ENGINES` (entry-point group ``railcert.engines``) holds an
+  :class:`EngineBackend` per engine; railcert's own two are declared in its ``pyproject.toml``.
 * Importing this package imports neither Mitsuba nor Open3D; Open3D is
   imported only when an Open3D engine is made (its TBB breaks a later
   ``import bpy``).
@@ -44,10 +46,13 @@ import functools
 import logging
 from collections.abc import Sequence
 
+from railcert.harness.registry import Registry
+
 from .base import (
     ENGINE_NAMES,
     UNIT_TOLERANCE,
     Engine,
+    EngineBackend,
     EngineError,
     Hits,
     MeshInstance,
@@ -56,8 +61,10 @@ from .base import (
 
 __all__ = [
     "ENGINE_NAMES",
+    "ENGINES",
     "UNIT_TOLERANCE",
     "Engine",
+    "EngineBackend",
     "EngineError",
     "RayInputError",
     "Hits",
@@ -70,12 +77,24 @@ __all__ = [
 
 _log = logging.getLogger(__name__)
 
-#: Keyword options each engine takes (see :func:`make_engine`).
-_OPTIONS: dict[str, tuple[str, ...]] = {"mitsuba": ("coherent", "variant"), "open3d": ("coherent", "nthreads")}
+#: Every ray engine, by name (entry-point group ``railcert.engines``); loading one imports its module,
+#: never its library (Mitsuba, Open3D: imported when an engine is made or its status is asked).
+ENGINES: Registry[EngineBackend] = Registry("engine", "railcert.engines", error=EngineError)
 
 
-def _unknown_engine(name) -> str:
-    return f"unknown engine {name!r}; allowed: {', '.join(map(repr, ENGINE_NAMES))} (or None for the default)"
+def _unknown_engine(name: object) -> str:
+    return f"unknown engine {name!r}; allowed: {', '.join(map(repr, ENGINES.names()))} (or None for the default)"
+
+
+def _backend(name: object) -> EngineBackend:
+    """The engine called ``name`` (cached by the registry after its first use)."""
+    if isinstance(name, str):
+        try:
+            return ENGINES.get(name)
+        except EngineError:
+            if name in ENGINES:  # its entry point failed to load: that message names it
+                raise
+    raise EngineError(_unknown_engine(name))
 
 
 def engine_status(name: str) -> tuple[bool, str]:
@@ -84,18 +103,9 @@ def engine_status(name: str) -> tuple[bool, str]:
     Raises
     ------
     EngineError
-        ``name`` is not one of :data:`ENGINE_NAMES`.
+        ``name`` is not on :data:`ENGINES`.
     """
-    if name == "mitsuba":
-        from .mitsuba_engine import mitsuba_status
-
-        variant, reason = mitsuba_status()
-        return variant is not None, reason
-    if name == "open3d":
-        from .open3d_engine import open3d_status
-
-        return open3d_status()
-    raise EngineError(_unknown_engine(name))
+    return _backend(name).status()
 
 
 def available_engines() -> tuple[str, ...]:
@@ -104,7 +114,8 @@ def available_engines() -> tuple[str, ...]:
     Checking Mitsuba imports it (and Dr.Jit); open3d is only looked up, not
     imported (its TBB breaks a later ``import bpy``).
     """
-    return tuple(name for name in ENGINE_NAMES if engine_status(name)[0])
+    ordered = [*ENGINE_NAMES, *(name for name in ENGINES.names() if name not in ENGINE_NAMES)]
+    return tuple(name for name in ordered if engine_status(name)[0])
 
 
 @functools.cache
@@ -126,12 +137,12 @@ def default_engine_name() -> str:
     return "open3d"
 
 
-def make_engine(name: str | None, meshes: Sequence[MeshInstance], **options) -> Engine:
+def make_engine(name: str | None, meshes: Sequence[MeshInstance], **options: object) -> Engine:
     """Build a ray engine over ``meshes``.
 
     Parameters
     ----------
-    name : {"mitsuba", "open3d"} or None
+    name : {"mitsuba", "open3d"}, another name on :data:`ENGINES`, or None
         Engine to build; None picks :func:`default_engine_name`.
     meshes : sequence of MeshInstance
         The scene.  Static instances go into one acceleration structure built
@@ -151,18 +162,11 @@ def make_engine(name: str | None, meshes: Sequence[MeshInstance], **options) -> 
     """
     if name is None:
         name = default_engine_name()
-    if name not in ENGINE_NAMES:
-        raise EngineError(_unknown_engine(name))
-    unknown = sorted(set(options) - set(_OPTIONS[name]))
+    backend = _backend(name)
+    unknown = sorted(set(options) - set(backend.options))
     if unknown:
         raise EngineError(
             f"unknown option(s) {', '.join(map(repr, unknown))} for engine {name!r}; "
-            f"allowed: {', '.join(map(repr, _OPTIONS[name]))}"
+            f"allowed: {', '.join(map(repr, backend.options))}"
         )
-    if name == "mitsuba":
-        from .mitsuba_engine import MitsubaEngine
-
-        return MitsubaEngine(meshes, **options)
-    from .open3d_engine import Open3DEngine
-
-    return Open3DEngine(meshes, **options)
+    return backend.factory(meshes, **options)

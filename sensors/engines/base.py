@@ -39,6 +39,7 @@ from railcert.harness.frames import invert_pose, transform_directions, transform
 
 __all__ = [
     "ENGINE_NAMES",
+    "EngineBackend",
     "UNIT_TOLERANCE",
     "EngineError",
     "RayInputError",
@@ -52,7 +53,7 @@ __all__ = [
     "rays_look_coherent",
 ]
 
-#: Every engine railcert knows, in order of preference for the default.
+#: railcert's own engines (on :data:`railcert.sensors.engines.ENGINES`), in order of preference for the default.
 ENGINE_NAMES: tuple[str, ...] = ("mitsuba", "open3d")
 
 #: Largest accepted ``| |d|^2 - 1 |`` for a ray direction ``d``.  Float32 unit
@@ -85,6 +86,28 @@ class EngineError(RailcertError):
 
 class RayInputError(EngineError, ValueError):
     """Rays, times or meshes passed to an engine are malformed."""
+
+
+@dataclass(frozen=True)
+class EngineBackend:
+    """One ray engine as :func:`railcert.sensors.engines.make_engine` finds it on ``ENGINES``.
+
+    Attributes
+    ----------
+    name : str
+        The engine's name (``--engine NAME``).
+    options : tuple of str
+        The keyword options its factory takes.
+    status : callable
+        ``status() -> (usable, reason)``: whether it is usable on this machine, in one line.
+    factory : callable
+        ``factory(meshes, **options) -> Engine``; imports the engine's heavy library only when called.
+    """
+
+    name: str
+    options: tuple[str, ...]
+    status: Callable[[], tuple[bool, str]]
+    factory: Callable[..., Engine]
 
 
 @dataclass(frozen=True)

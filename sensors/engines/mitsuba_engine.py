@@ -40,9 +40,9 @@ import numpy as np
 
 from railcert.harness.frames import invert_pose
 
-from .base import EngineError, MeshInstance, RayEngineBase, _StaticResult, face_normals
+from .base import EngineBackend, EngineError, MeshInstance, RayEngineBase, _StaticResult, face_normals
 
-__all__ = ["MitsubaEngine", "find_libllvm", "configure_libllvm", "mitsuba_status", "MITSUBA_VARIANTS"]
+__all__ = ["MitsubaEngine", "find_libllvm", "configure_libllvm", "mitsuba_status", "MITSUBA_VARIANTS", "MITSUBA"]
 
 #: Variants this engine runs on, in order of preference (GPU first).
 MITSUBA_VARIANTS: tuple[str, ...] = ("cuda_ad_rgb", "llvm_ad_rgb")
@@ -420,3 +420,12 @@ class MitsubaEngine(RayEngineBase):
 
     def _cast_static_t(self, o, d, coherent) -> np.ndarray:
         return self._scene.ray_intersect_preliminary(self._ray(o, d), coherent=coherent).t.numpy()
+
+
+def _mitsuba_usable() -> tuple[bool, str]:
+    variant, reason = mitsuba_status()
+    return variant is not None, reason
+
+
+#: Mitsuba on the engine registry (``railcert.engines``): the default where it is usable.
+MITSUBA = EngineBackend("mitsuba", ("coherent", "variant"), _mitsuba_usable, MitsubaEngine)

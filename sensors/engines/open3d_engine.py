@@ -19,9 +19,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .base import EngineError, MeshInstance, RayEngineBase, _StaticResult
+from .base import EngineBackend, EngineError, MeshInstance, RayEngineBase, _StaticResult
 
-__all__ = ["Open3DEngine", "open3d_status"]
+__all__ = ["Open3DEngine", "open3d_status", "OPEN3D"]
 
 
 def open3d_status() -> tuple[bool, str]:
@@ -113,3 +113,7 @@ class Open3DEngine(RayEngineBase):
 
     def _cast_static_t(self, o, d, coherent) -> np.ndarray:
         return self._scene.cast_rays(self._rays(o, d), nthreads=self._nthreads)["t_hit"].numpy()
+
+
+#: Open3D on the engine registry (``railcert.engines``): the fallback where Mitsuba is not usable.
+OPEN3D = EngineBackend("open3d", ("coherent", "nthreads"), open3d_status, Open3DEngine)

@@ -97,10 +97,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .kinds import FieldGetter, WeatherCandidates, WeatherKind, WeatherRays
 from .power import LidarOptics
 
 __all__ = ["FOG_EXTINCTION_PER_MOR", "FOG_BACKSCATTER_PER_MOR", "FogModel", "FogPeakTable", "fog_peak_table",
-           "soft_target_power"]
+           "soft_target_power", "fog_candidates", "FOG"]
 
 #: alpha * MOR, dimensionless: ``ln 20`` (= ``-ln 0.05``), Koschmieder's law with the 5 % contrast
 #: threshold that defines the MOR (WMO-No. 8).  The LiDARs' extinction and the camera's fog both use it.
@@ -246,3 +247,28 @@ def fog_peak_table(fog: FogModel, optics: LidarOptics) -> FogPeakTable:
     for a in (r0, rep, power):
         a.setflags(write=False)
     return FogPeakTable(hard_range_m=r0, reported_range_m=rep, power=power)
+
+
+def fog_candidates(fog: FogModel, rays: WeatherRays) -> WeatherCandidates:
+    """The fog's soft-target return of each ray where it beats the threshold with the weather noise floor.
+
+    None with ``backscatter=False`` (attenuation only).
+    """
+    if not fog.backscatter:
+        return WeatherCandidates.none()
+    rep, power = fog_peak_table(fog, rays.optics).lookup(rays.end_m)
+    rho_fog = power * rep * rep
+    ok = (power > 0) & (rep > 0) & rays.rule.detected(rep, rho_fog, floor=True)
+    ray = np.flatnonzero(ok)
+    return WeatherCandidates(ray, rep[ray], rho_fog[ray])
+
+
+def _build_fog(get: FieldGetter) -> FogModel:
+    visibility = get("visibility_m")
+    if visibility is None:
+        raise ValueError("weather kind 'fog' needs visibility_m (the meteorological optical range, m)")
+    return FogModel(visibility)
+
+
+#: Fog as a weather kind (``{kind: fog, visibility_m}``); its returns are ``ReturnKind.FOG``.
+FOG = WeatherKind("fog", FogModel, _build_fog, fog_candidates, return_code=1)

@@ -36,53 +36,49 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Union
+from typing import Any, Union
 
 import numpy as np
 
-from railcert.harness import catalog
-
-from .fog import FogModel, fog_peak_table
+from .fog import FogModel
+from .kinds import WEATHER_KINDS, ClearWeather, WeatherCandidates, WeatherKind, WeatherRays, weather_kind
 from .power import DetectionRule, LidarOptics, transmission_sq
 from .rain import RainModel
-from .scatterers import detectable_table, particle_reflectivity, sample_particles
 from .snow import SnowModel
 
 __all__ = ["ClearWeather", "WeatherModel", "WEATHER_KINDS", "KIND_CODES", "ECHOES", "weather_model",
            "WeatherReturns", "apply_weather"]
 
-#: Kinds of ``world.weather`` (the scenario language's vocabulary, defined in the catalog).
-WEATHER_KINDS = catalog.WEATHER_KINDS
 #: ``return_kind`` codes (:class:`railcert.sensors.lidar.frame.ReturnKind` values: HARD 0, FOG 1, RAIN 2, SNOW 3).
 KIND_CODES = {"hard": 0, "fog": 1, "rain": 2, "snow": 3}
 ECHOES = ("strongest", "first", "last")
 
-
-@dataclass(frozen=True)
-class ClearWeather:
-    """Clear air: no extinction, no scatterers (the simulations' eq. 6.1 exactly)."""
-
-    kind = "clear"
-    alpha_per_m = 0.0
-
-
+#: The built-in kinds' models (a registered kind brings its own model type).
 WeatherModel = Union[ClearWeather, FogModel, RainModel, SnowModel]
 
 
-def weather_model(weather) -> WeatherModel:
+def _field_getter(weather: Any) -> Any:
+    """``get(name, default=None)`` over a mapping's keys or an object's attributes."""
+    if isinstance(weather, Mapping):
+        return weather.get
+    return lambda name, default=None: getattr(weather, name, default)
+
+
+def weather_model(weather: Any) -> Any:
     """The weather model of a scenario's ``world.weather``.
 
     Parameters
     ----------
-    weather : None, WeatherModel, railcert.harness.scenario.model.WeatherSpec or mapping
+    weather : None, a weather model, railcert.harness.scenario.model.WeatherSpec or mapping
         ``None`` or kind ``"clear"``: :class:`ClearWeather`; ``{kind: fog,
         visibility_m}``, ``{kind: rain, rate_mm_h}``, ``{kind: snow, rate_mm_h}``
-        (the ``world_schema`` syntax; a WeatherSpec has the same attributes).
-        A rain or snow rate of 0 is clear weather.
+        (the ``world_schema`` syntax; a WeatherSpec has the same attributes),
+        or the fields of any kind on :data:`WEATHER_KINDS`.
+        A rain or snow rate of 0 is clear weather.  A model is returned as it is.
 
     Returns
     -------
-    ClearWeather, FogModel, RainModel or SnowModel
+    ClearWeather, FogModel, RainModel, SnowModel or a registered kind's model
 
     Raises
     ------
@@ -91,30 +87,16 @@ def weather_model(weather) -> WeatherModel:
     """
     if weather is None:
         return ClearWeather()
-    if isinstance(weather, (ClearWeather, FogModel, RainModel, SnowModel)):
+    get = _field_getter(weather)
+    kind = weather_kind(get("kind", "clear"))
+    if isinstance(weather, kind.model_type):
         return weather
-    get = weather.get if isinstance(weather, Mapping) else (lambda name, default=None: getattr(weather, name, default))
-    kind = get("kind", "clear")
-    if kind == "clear":
-        return ClearWeather()
-    if kind == "fog":
-        visibility = get("visibility_m")
-        if visibility is None:
-            raise ValueError("weather kind 'fog' needs visibility_m (the meteorological optical range, m)")
-        return FogModel(visibility)
-    if kind in ("rain", "snow"):
-        rate = get("rate_mm_h")
-        if rate is None:
-            raise ValueError(f"weather kind {kind!r} needs rate_mm_h")
-        if float(rate) == 0.0:
-            return ClearWeather()
-        return RainModel(rate) if kind == "rain" else SnowModel(rate)
-    raise ValueError(f"unknown weather kind {kind!r}; allowed: {list(WEATHER_KINDS)}")
+    return kind.build(get)
 
 
-def is_stochastic(model: WeatherModel) -> bool:
+def is_stochastic(model: Any) -> bool:
     """Whether the model draws random numbers (rain and snow: one key per frame)."""
-    return isinstance(model, (RainModel, SnowModel))
+    return weather_kind(model.kind).stochastic
 
 
 @dataclass(frozen=True, eq=False)
@@ -149,30 +131,90 @@ class WeatherReturns:
         return self.kind == 0
 
 
-def _best_per_ray(ray, score):
-    """Index (into the particle arrays) of the highest ``score`` per ray, and those rays.
+def _checked_rays(ranges_m: Any, reflectivity: Any, cos_incidence: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The rays' ranges and (incidence-weighted) reflectivity as arrays of one shape (N,)."""
+    ranges = np.asarray(ranges_m)
+    refl = np.asarray(reflectivity)
+    if ranges.ndim != 1 or refl.shape != ranges.shape:
+        raise ValueError(f"ranges_m and reflectivity must have the same shape (N,), got {ranges.shape}, {refl.shape}")
+    if cos_incidence is not None:
+        refl = refl * np.asarray(cos_incidence, dtype=refl.dtype)
+    return ranges, refl
 
-    ``ray`` is non-decreasing (particles come grouped by ray); ties go to the first particle.
+
+def _hard_returns(ranges: np.ndarray, refl: np.ndarray, rule: DetectionRule, alpha: float, clear: bool,
+                  hard_detected: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Step 1: which rays' hard target is detected, and its apparent reflectivity (0 beyond the range).
+
+    The attenuated apparent reflectivity ``rho e^{-2 alpha R}`` is tested against eq. 6.1, with the weather
+    noise floor except in clear air; ``hard_detected`` (a sensor that selects its hard echo itself) skips it.
     """
-    if not len(ray):
-        return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
-    starts = np.flatnonzero(np.diff(ray, prepend=-1) != 0)
-    counts = np.diff(np.append(starts, len(ray)))
-    best = np.maximum.reduceat(score, starts)
-    is_best = np.flatnonzero(score == np.repeat(best, counts))
-    group = np.repeat(np.arange(len(starts)), counts)[is_best]
-    pick = is_best[np.diff(group, prepend=-1) != 0]
-    return pick, ray[pick]
+    if hard_detected is not None:
+        hard = np.asarray(hard_detected, dtype=bool)
+        if hard.shape != ranges.shape:
+            raise ValueError(f"hard_detected must have shape {ranges.shape}, got {hard.shape}")
+        return hard, refl.astype(np.float32, copy=False)
+    n = len(ranges)
+    candidates = np.flatnonzero(ranges <= ranges.dtype.type(rule.max_range_m))
+    r_c = np.take(ranges, candidates)
+    rho_c = np.take(refl, candidates)
+    if not clear:
+        rho_c = rho_c * transmission_sq(alpha, r_c).astype(rho_c.dtype, copy=False)
+    hard_ok_c = rule.detected(r_c, rho_c, floor=not clear)
+    hard = np.zeros(n, dtype=bool)
+    hard[candidates[hard_ok_c]] = True
+    hard_rho = np.zeros(n, dtype=np.float32)
+    hard_rho[candidates] = rho_c
+    return hard, hard_rho
 
 
-def apply_weather(weather, *, ranges_m, reflectivity, rule: DetectionRule, optics: LidarOptics, ray_ids=None,
-                  key=None, echo: str = "strongest", cos_incidence=None, hard_detected=None,
-                  beam_end_m=None) -> WeatherReturns:
+def _weather_wins(w: WeatherCandidates, hard: np.ndarray, hard_range: np.ndarray, hard_rho: np.ndarray,
+                  echo: str) -> np.ndarray:
+    """Step 3: on each ray with a weather candidate, whether the sensor reports it rather than the hard echo."""
+    h_at_w = hard[w.ray]
+    if not len(w.ray):
+        return np.ones(0, dtype=bool)
+    if echo == "strongest":
+        r_h = hard_range[w.ray].astype(np.float64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            p_h = np.where(h_at_w, hard_rho[w.ray] / (r_h * r_h), 0.0)
+        return ~h_at_w | (w.reflectivity / (w.range_m * w.range_m) > p_h)
+    if echo == "first":
+        return ~h_at_w | (w.range_m < hard_range[w.ray])
+    return ~h_at_w
+
+
+def _merge_returns(kind: WeatherKind, w: WeatherCandidates, hard: np.ndarray, ranges: np.ndarray,
+                   hard_rho: np.ndarray, alpha: float, clear: bool) -> WeatherReturns:
+    """Steps 3 and 4: the reported echoes (hard and weather, in ray order) and their range-noise scale."""
+    reported = hard.copy()
+    reported[w.ray] = True
+    index = np.flatnonzero(reported)
+    codes = np.zeros(len(index), dtype=np.uint8)
+    out_range = np.take(ranges, index).astype(np.float32, copy=True)
+    intensity = np.take(hard_rho, index)
+    at = np.searchsorted(index, w.ray)
+    codes[at] = kind.return_code if len(w.ray) else 0
+    out_range[at] = w.range_m.astype(np.float32)
+    intensity[at] = w.reflectivity.astype(np.float32)
+    if clear:
+        sigma_scale = np.ones(len(index), dtype=np.float32)
+    else:
+        sigma_scale = np.exp(np.float32(alpha) * out_range)
+    return WeatherReturns(index=index, kind=codes, range_m=out_range, intensity=intensity,
+                          sigma_scale=sigma_scale.astype(np.float32, copy=False),
+                          n_hard_detected=int(np.count_nonzero(hard)))
+
+
+def apply_weather(weather: Any, *, ranges_m: np.ndarray, reflectivity: np.ndarray, rule: DetectionRule,
+                  optics: LidarOptics, ray_ids: np.ndarray | None = None, key: Any = None, echo: str = "strongest",
+                  cos_incidence: np.ndarray | None = None, hard_detected: np.ndarray | None = None,
+                  beam_end_m: np.ndarray | None = None) -> WeatherReturns:
     """Apply a weather model to the hard hits of a set of rays (vectorised over rays).
 
     Parameters
     ----------
-    weather : WeatherModel or anything :func:`weather_model` accepts
+    weather : a weather model or anything :func:`weather_model` accepts
     ranges_m : ndarray of shape (N,), float32
         Clean range of each ray's hard hit (total path with mirrors), ``inf``
         where it hits nothing.  Hits beyond ``rule.max_range_m`` never return
@@ -211,99 +253,17 @@ def apply_weather(weather, *, ranges_m, reflectivity, rule: DetectionRule, optic
     model = weather_model(weather)
     if echo not in ECHOES:
         raise ValueError(f"echo = {echo!r}; allowed: {list(ECHOES)}")
-    ranges = np.asarray(ranges_m)
-    refl = np.asarray(reflectivity)
-    if ranges.ndim != 1 or refl.shape != ranges.shape:
-        raise ValueError(f"ranges_m and reflectivity must have the same shape (N,), got {ranges.shape}, {refl.shape}")
-    if cos_incidence is not None:
-        refl = refl * np.asarray(cos_incidence, dtype=refl.dtype)
-    n = len(ranges)
+    kind = weather_kind(model.kind)
+    ranges, refl = _checked_rays(ranges_m, reflectivity, cos_incidence)
     clear = isinstance(model, ClearWeather)
     alpha = float(model.alpha_per_m)
-
-    # 1. hard returns: attenuated apparent reflectivity against eq. 6.1 (+ floor in weather)
-    hard_range = ranges
-    if hard_detected is None:
-        candidates = np.flatnonzero(ranges <= ranges.dtype.type(rule.max_range_m))
-        r_c = np.take(ranges, candidates)
-        rho_c = np.take(refl, candidates)
-        if not clear:
-            rho_c = rho_c * transmission_sq(alpha, r_c).astype(rho_c.dtype, copy=False)
-        hard_ok_c = rule.detected(r_c, rho_c, floor=not clear)
-        hard = np.zeros(n, dtype=bool)
-        hard[candidates[hard_ok_c]] = True
-        hard_rho = np.zeros(n, dtype=np.float32)
-        hard_rho[candidates] = rho_c
-    else:
-        hard = np.asarray(hard_detected, dtype=bool)
-        if hard.shape != ranges.shape:
-            raise ValueError(f"hard_detected must have shape {ranges.shape}, got {hard.shape}")
-        hard_rho = refl.astype(np.float32, copy=False)
-    n_hard = int(np.count_nonzero(hard))
+    hard, hard_rho = _hard_returns(ranges, refl, rule, alpha, clear, hard_detected)
     end = ranges if beam_end_m is None else np.asarray(beam_end_m)
     if end.shape != ranges.shape:
         raise ValueError(f"beam_end_m must have shape {ranges.shape}, got {end.shape}")
-
-    # 2. the weather candidate of each ray (sparse: rays w_ray)
-    w_ray = np.zeros(0, dtype=np.intp)
-    w_range = np.zeros(0)
-    w_rho = np.zeros(0)
-    if isinstance(model, FogModel) and model.backscatter:
-        table = fog_peak_table(model, optics)
-        rep, power = table.lookup(end)
-        rho_fog = power * rep * rep
-        ok = (power > 0) & (rep > 0) & rule.detected(rep, rho_fog, floor=True)
-        w_ray = np.flatnonzero(ok)
-        w_range, w_rho = rep[w_ray], rho_fog[w_ray]
-    elif isinstance(model, (RainModel, SnowModel)):
-        if key is None or ray_ids is None:
-            raise ValueError(f"{model.kind}: apply_weather needs key= (draw_key(rng)) and ray_ids=")
-        ray_ids = np.asarray(ray_ids)
-        if ray_ids.shape != ranges.shape:
-            raise ValueError(f"ray_ids must have shape {ranges.shape}, got {ray_ids.shape}")
-        medium = model.medium
-        table = detectable_table(medium, rule, optics)
-        lengths = np.minimum(end.astype(np.float64), rule.max_range_m)
-        parts = sample_particles(table, key, ray_ids, lengths)
-        rho_p = particle_reflectivity(medium, parts.diameter_mm, parts.range_m, optics)
-        ok = rule.detected(parts.range_m, rho_p, floor=True) & (parts.range_m > 0)
-        p_ray, p_range, p_rho = parts.ray[ok], parts.range_m[ok], rho_p[ok]
-        if echo == "strongest":
-            score = p_rho / (p_range * p_range)
-        elif echo == "first":
-            score = -p_range
-        else:
-            score = p_range
-        pick, w_ray = _best_per_ray(p_ray, score)
-        w_range, w_rho = p_range[pick], p_rho[pick]
-
-    # 3. one echo per ray
-    use_w = np.ones(len(w_ray), dtype=bool)
-    h_at_w = hard[w_ray]
-    if len(w_ray):
-        if echo == "strongest":
-            r_h = hard_range[w_ray].astype(np.float64)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                p_h = np.where(h_at_w, hard_rho[w_ray] / (r_h * r_h), 0.0)
-            use_w = ~h_at_w | (w_rho / (w_range * w_range) > p_h)
-        elif echo == "first":
-            use_w = ~h_at_w | (w_range < hard_range[w_ray])
-        else:
-            use_w = ~h_at_w
-    reported = hard.copy()
-    w_ray, w_range, w_rho = w_ray[use_w], w_range[use_w], w_rho[use_w]
-    reported[w_ray] = True
-    index = np.flatnonzero(reported)
-    kind = np.zeros(len(index), dtype=np.uint8)
-    out_range = np.take(ranges, index).astype(np.float32, copy=True)
-    intensity = np.take(hard_rho, index)
-    at = np.searchsorted(index, w_ray)
-    kind[at] = KIND_CODES[model.kind] if len(w_ray) else 0
-    out_range[at] = w_range.astype(np.float32)
-    intensity[at] = w_rho.astype(np.float32)
-    if clear:
-        sigma_scale = np.ones(len(index), dtype=np.float32)
-    else:
-        sigma_scale = np.exp(np.float32(alpha) * out_range)
-    return WeatherReturns(index=index, kind=kind, range_m=out_range, intensity=intensity,
-                          sigma_scale=sigma_scale.astype(np.float32, copy=False), n_hard_detected=n_hard)
+    w = WeatherCandidates.none()
+    if kind.candidates is not None:
+        w = kind.candidates(model, WeatherRays(ranges, end, rule, optics, echo, key=key, ray_ids=ray_ids))
+    use_w = _weather_wins(w, hard, ranges, hard_rho, echo)
+    w = WeatherCandidates(w.ray[use_w], w.range_m[use_w], w.reflectivity[use_w])
+    return _merge_returns(kind, w, hard, ranges, hard_rho, alpha, clear)

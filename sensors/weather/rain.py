@@ -59,9 +59,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .scatterers import ExponentialPSD, PrecipitationModel
+from .scatterers import ExponentialPSD, PrecipitationModel, precipitation_kind
 
-__all__ = ["MP_N0_PER_M3_MM", "WATER_REFRACTIVE_INDEX", "DROP_REFLECTIVITY", "marshall_palmer", "RainModel"]
+__all__ = ["MP_N0_PER_M3_MM", "WATER_REFRACTIVE_INDEX", "DROP_REFLECTIVITY", "marshall_palmer", "RainModel", "RAIN"]
 
 #: Marshall and Palmer (1948): N_0 = 8000 m^-3 mm^-1 (0.08 cm^-4).
 MP_N0_PER_M3_MM = 8000.0
@@ -95,3 +95,7 @@ class RainModel(PrecipitationModel):
     size_distribution = staticmethod(marshall_palmer)
     particle_reflectivity = DROP_REFLECTIVITY
     sources = "Marshall & Palmer 1948; LISA (Kilic et al. 2021) drop model, n = 1.328"
+
+
+#: Rain as a weather kind (``{kind: rain, rate_mm_h}``); its returns are ``ReturnKind.RAIN``.
+RAIN = precipitation_kind(RainModel, return_code=2)

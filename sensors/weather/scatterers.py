@@ -76,6 +76,7 @@ from typing import ClassVar
 import numpy as np
 
 from . import streams
+from .kinds import ClearWeather, FieldGetter, WeatherCandidates, WeatherKind, WeatherRays
 from .power import DetectionRule, LidarOptics
 
 __all__ = [
@@ -90,6 +91,8 @@ __all__ = [
     "particle_reflectivity",
     "poisson_inverse",
     "sample_particles",
+    "precipitation_candidates",
+    "precipitation_kind",
 ]
 
 #: Range grid of the particle tables, m.
@@ -415,3 +418,64 @@ def sample_particles(table: ParticleTable, key, ray_ids, lengths_m) -> Particles
         r = np.zeros(0)
         d = np.zeros(0)
     return Particles(ray=ray, range_m=r, diameter_mm=d, count=count)
+
+
+def _best_per_ray(ray: np.ndarray, score: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index (into the particle arrays) of the highest ``score`` per ray, and those rays.
+
+    ``ray`` is non-decreasing (particles come grouped by ray); ties go to the first particle.
+    """
+    if not len(ray):
+        return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
+    starts = np.flatnonzero(np.diff(ray, prepend=-1) != 0)
+    counts = np.diff(np.append(starts, len(ray)))
+    best = np.maximum.reduceat(score, starts)
+    is_best = np.flatnonzero(score == np.repeat(best, counts))
+    group = np.repeat(np.arange(len(starts)), counts)[is_best]
+    pick = is_best[np.diff(group, prepend=-1) != 0]
+    return pick, ray[pick]
+
+
+def precipitation_candidates(model: PrecipitationModel, rays: WeatherRays) -> WeatherCandidates:
+    """The detectable drop or flake each ray reports: the strongest, nearest or farthest, as ``rays.echo`` says.
+
+    Raises
+    ------
+    ValueError
+        ``rays`` has no ``key`` or ``ray_ids``, or ``ray_ids`` is not of shape (N,).
+    """
+    if rays.key is None or rays.ray_ids is None:
+        raise ValueError(f"{model.kind}: apply_weather needs key= (draw_key(rng)) and ray_ids=")
+    ray_ids = np.asarray(rays.ray_ids)
+    if ray_ids.shape != rays.ranges_m.shape:
+        raise ValueError(f"ray_ids must have shape {rays.ranges_m.shape}, got {ray_ids.shape}")
+    medium, rule = model.medium, rays.rule
+    table = detectable_table(medium, rule, rays.optics)
+    lengths = np.minimum(rays.end_m.astype(np.float64), rule.max_range_m)
+    parts = sample_particles(table, rays.key, ray_ids, lengths)
+    rho_p = particle_reflectivity(medium, parts.diameter_mm, parts.range_m, rays.optics)
+    ok = rule.detected(parts.range_m, rho_p, floor=True) & (parts.range_m > 0)
+    p_ray, p_range, p_rho = parts.ray[ok], parts.range_m[ok], rho_p[ok]
+    if rays.echo == "strongest":
+        score = p_rho / (p_range * p_range)
+    elif rays.echo == "first":
+        score = -p_range
+    else:
+        score = p_range
+    pick, ray = _best_per_ray(p_ray, score)
+    return WeatherCandidates(ray, p_range[pick], p_rho[pick])
+
+
+def precipitation_kind(model_type: type[PrecipitationModel], return_code: int) -> WeatherKind:
+    """The weather kind of a precipitation model (``{kind, rate_mm_h}``; a rate of 0 is clear weather)."""
+    kind = model_type.kind
+
+    def build(get: FieldGetter) -> PrecipitationModel | ClearWeather:
+        rate = get("rate_mm_h")
+        if rate is None:
+            raise ValueError(f"weather kind {kind!r} needs rate_mm_h")
+        if float(rate) == 0.0:
+            return ClearWeather()
+        return model_type(rate)
+
+    return WeatherKind(kind, model_type, build, precipitation_candidates, return_code=return_code, stochastic=True)

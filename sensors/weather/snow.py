@@ -49,9 +49,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .scatterers import ExponentialPSD, PrecipitationModel
+from .scatterers import ExponentialPSD, PrecipitationModel, precipitation_kind
 
-__all__ = ["FLAKE_REFLECTIVITY", "gunn_marshall", "SnowModel"]
+__all__ = ["FLAKE_REFLECTIVITY", "gunn_marshall", "SnowModel", "SNOW"]
 
 #: Hahner et al. CVPR 2022: snowflakes as targets of 90 % reflectivity.
 FLAKE_REFLECTIVITY = 0.9
@@ -81,3 +81,7 @@ class SnowModel(PrecipitationModel):
     size_distribution = staticmethod(gunn_marshall)
     particle_reflectivity = FLAKE_REFLECTIVITY
     sources = "Gunn & Marshall 1958 via Hahner et al. CVPR 2022; flakes at 90 % reflectivity"
+
+
+#: Snowfall as a weather kind (``{kind: snow, rate_mm_h}``); its returns are ``ReturnKind.SNOW``.
+SNOW = precipitation_kind(SnowModel, return_code=3)

@@ -1,0 +1,157 @@
+"""Weather kinds: one descriptor per kind of ``world.weather``, all on one registry.
+
+A :class:`WeatherKind` says what its kind does to the rays of a LiDAR, in the
+terms of :func:`railcert.sensors.weather.model.apply_weather`: how to build its
+model from a scenario's ``world.weather`` (step 0), and which weather return
+each ray offers (step 2, the fog's soft-target peak or the best drop or flake).
+Steps 1, 3 and 4 (hard-return attenuation by the model's ``alpha_per_m``, the
+echo choice, the range-noise scale) are the same for every kind.
+
+The kinds live on :data:`WEATHER_KINDS` (entry-point group
+``railcert.weather_kinds``); railcert's own ``clear``, ``fog``, ``rain`` and
+``snow`` are declared in its ``pyproject.toml`` like a third-party kind
+(docs/ARCHITECTURE.md, "Recipe: add a weather kind").
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from railcert.harness.registry import Registry, RegistryError
+
+from .power import DetectionRule, LidarOptics
+
+__all__ = ["ClearWeather", "CLEAR", "WeatherCandidates", "WeatherKind", "WeatherRays", "WEATHER_KINDS",
+           "weather_kind"]
+
+#: ``get(name, default=None)``: one field of a scenario's ``world.weather`` (a mapping's or a WeatherSpec's).
+FieldGetter = Callable[..., Any]
+
+
+@dataclass(frozen=True)
+class ClearWeather:
+    """Clear air: no extinction, no scatterers (the simulations' eq. 6.1 exactly)."""
+
+    kind = "clear"
+    alpha_per_m = 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class WeatherRays:
+    """The rays of one :func:`~railcert.sensors.weather.model.apply_weather` call, as a kind's step 2 sees them.
+
+    Attributes
+    ----------
+    ranges_m : ndarray of shape (N,)
+        Clean range of each ray's hard hit, m (``inf``: a miss).
+    end_m : ndarray of shape (N,)
+        Where each beam ends for the weather's own returns, m.
+    rule : DetectionRule
+        The sensor's eq. 6.1 figures.
+    optics : LidarOptics
+        Footprint, overlap and pulse of the sensor.
+    echo : {"strongest", "first", "last"}
+        Which echo the sensor reports.
+    key : numpy.uint64 or None
+        The frame's weather key (stochastic kinds).
+    ray_ids : array_like of shape (N,) or None
+        Firing position of each ray in the full scan: its random stream (stochastic kinds).
+    """
+
+    ranges_m: np.ndarray
+    end_m: np.ndarray
+    rule: DetectionRule
+    optics: LidarOptics
+    echo: str
+    key: Any = None
+    ray_ids: Any = None
+
+
+@dataclass(frozen=True, eq=False)
+class WeatherCandidates:
+    """At most one weather return per ray: the rays that have one, its range and its apparent reflectivity.
+
+    Attributes
+    ----------
+    ray : ndarray of shape (M,), intp
+        Positions of the rays (into the input arrays, ascending).
+    range_m : ndarray of shape (M,)
+        Reported range of the weather return, m.
+    reflectivity : ndarray of shape (M,)
+        Its apparent reflectivity ``rho_app`` (received power times ``R^2``, in units of the hard-target model).
+    """
+
+    ray: np.ndarray
+    range_m: np.ndarray
+    reflectivity: np.ndarray
+
+    @classmethod
+    def none(cls) -> WeatherCandidates:
+        """No weather return on any ray."""
+        return cls(np.zeros(0, dtype=np.intp), np.zeros(0), np.zeros(0))
+
+
+@dataclass(frozen=True)
+class WeatherKind:
+    """One kind of ``world.weather``, as the LiDAR simulations apply it.
+
+    Attributes
+    ----------
+    name : str
+        The ``kind`` of ``world.weather`` (and the models' ``kind`` attribute).
+    model_type : type or tuple of type
+        The model class(es) the kind builds; an instance of one is taken as it is.
+    build : callable
+        ``build(get) -> model``: the model of a ``world.weather`` whose fields ``get(name, default=None)``
+        reads; raises ValueError naming a missing or invalid field.  The model has ``kind`` and
+        ``alpha_per_m`` (extinction, 1/m).
+    candidates : callable or None
+        ``candidates(model, rays: WeatherRays) -> WeatherCandidates``: the weather return each ray offers
+        (step 2 of ``apply_weather``); None: the kind has none (clear air, or attenuation only).
+    return_code : int
+        The frame's ``return_kind`` of its returns (:class:`railcert.sensors.lidar.frame.ReturnKind`: FOG 1,
+        RAIN 2, SNOW 3).
+    stochastic : bool
+        Whether ``candidates`` draws random numbers (then ``apply_weather`` needs ``key`` and ``ray_ids``).
+    """
+
+    name: str
+    model_type: type | tuple[type, ...]
+    build: Callable[[FieldGetter], Any]
+    candidates: Callable[[Any, WeatherRays], WeatherCandidates] | None = None
+    return_code: int = 0
+    stochastic: bool = False
+
+
+def _build_clear(get: FieldGetter) -> ClearWeather:
+    return ClearWeather()
+
+
+#: Clear air (no weather path at all: the simulations' frame of today, byte for byte).
+CLEAR = WeatherKind("clear", ClearWeather, _build_clear)
+
+#: Every weather kind, by name (entry-point group ``railcert.weather_kinds``).
+WEATHER_KINDS: Registry[WeatherKind] = Registry("weather kind", "railcert.weather_kinds")
+
+
+def weather_kind(name: object) -> WeatherKind:
+    """The weather kind called ``name`` (found once, then cached by the registry).
+
+    Raises
+    ------
+    ValueError
+        ``name`` is not a registered kind (the message lists them).
+    RegistryError
+        Its entry point fails to load (the message names the entry point and its distribution).
+    """
+    if isinstance(name, str):
+        try:
+            return WEATHER_KINDS.get(name)
+        except RegistryError:
+            if name in WEATHER_KINDS:
+                raise
+    raise ValueError(f"unknown weather kind {name!r}; allowed: {list(WEATHER_KINDS)}")
