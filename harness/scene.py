@@ -15,7 +15,7 @@ poses are 4x4 homogeneous ``T_world_x`` matrices.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -90,6 +90,7 @@ class SceneTrack(Protocol):
         ...
 
 
+@runtime_checkable
 class Scene(Protocol):
     """A built world as the camera reads it.
 

@@ -15,7 +15,7 @@ frame's mid-exposure time, through a ray engine (the engine contract of
 
 Rail polylines
 --------------
-The left and right rails' crown lines (:meth:`World.rail_points_m`, the top
+The left and right rails' crown lines (:meth:`Scene.rail_points_m`, the top
 of each head on its axis) and the track centreline at top-of-rail height
 (:meth:`Alignment.track_point` with lateral 0) are sampled every
 ``step_m`` of arc length from ``s_cam + s_range_m[0]`` to ``s_cam +
@@ -27,7 +27,7 @@ inside the image rectangle) and ``visible`` (``in_image`` and, with
 is no nearer than the point less ``max(0.03 m, 1e-3 d)``).  ``segments_uv``
 are the maximal runs of consecutive visible points: the polylines as they
 appear in the image.  ``bev_m`` is every sample in the train frame at the same
-time (x ahead, y left, metres; :meth:`World.train_pose_at`): the bird's-eye
+time (x ahead, y left, metres; :meth:`Scene.train_pose_at`): the bird's-eye
 view the track detector's inverse perspective mapping produces.
 
 Files (all atomic, deterministic bytes)
@@ -47,14 +47,17 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
+from numpy.typing import ArrayLike
 
 from railcert.harness.fileio import atomic_write_bytes
 from railcert.harness.frames import invert_pose, transform_points
-from railcert.harness.world.world import World
+from railcert.harness.scene import Scene
 from railcert.sensors.depth.depthmap import DepthMap, write_npz, write_pfm, write_png16
+from railcert.sensors.engines import Engine
 
-from .model import CameraSpec, project_points
+from .model import CameraSpec, body_pixel_rays, project_points
 
 __all__ = ["SKY_CLASS", "RailPolyline", "GroundTruth", "ground_truth", "rail_polylines", "polylines_json",
            "write_ground_truth", "encode_png", "visible_runs"]
@@ -103,7 +106,7 @@ class RailPolyline:
         return tuple(self.bev_m[a:b] for a, b in visible_runs(self.visible))
 
 
-def visible_runs(mask) -> list[tuple[int, int]]:
+def visible_runs(mask: ArrayLike) -> list[tuple[int, int]]:
     """``[(start, stop), ...]`` of the maximal runs of True in a boolean vector."""
     m = np.asarray(mask, dtype=bool).astype(np.int8)
     edges = np.diff(np.concatenate([[0], m, [0]]))
@@ -136,7 +139,7 @@ class GroundTruth:
     depth_m: np.ndarray
     range_m: np.ndarray
     normal_world: np.ndarray
-    rails: dict
+    rails: dict[str, RailPolyline]
     time_s: float
     pose: np.ndarray
     train_pose: np.ndarray
@@ -149,18 +152,19 @@ class GroundTruth:
                         time_s=self.time_s, max_distance_m=max_distance_m)
 
 
-def _check_engine(engine):
+def _check_engine(engine: object) -> None:
     if not hasattr(engine, "cast"):
         raise TypeError(f"engine must be a ray engine (railcert.sensors.engines.make_engine), got {type(engine).__name__}")
 
 
-def ground_truth(world: World, spec: CameraSpec, *, pose, time_s: float, engine, s_range_m=(2.0, 200.0),
-                 step_m: float = 0.5, occlusion: bool = True) -> GroundTruth:
+def ground_truth(world: Scene, spec: CameraSpec, *, pose: ArrayLike, time_s: float, engine: Engine,
+                 s_range_m: tuple[float, float] = (2.0, 200.0), step_m: float = 0.5,
+                 occlusion: bool = True) -> GroundTruth:
     """Ground truth of the frame seen from ``pose`` at ``time_s`` (module docstring).
 
     Parameters
     ----------
-    world : World
+    world : Scene
     spec : CameraSpec
     pose : array_like of shape (4, 4), keyword-only
         ``T_world_camera`` (body frame, REP 103) at ``time_s``.
@@ -185,8 +189,6 @@ def ground_truth(world: World, spec: CameraSpec, *, pose, time_s: float, engine,
         raise ValueError(f"pose must be a finite (4, 4) T_world_camera, got shape {pose.shape}")
     time_s = float(time_s)
     h, w = spec.height_px, spec.width_px
-    from .render import body_pixel_rays
-
     body = body_pixel_rays(spec).reshape(-1, 3)
     directions = (body.astype(np.float32) @ pose[:3, :3].T.astype(np.float32))
     origins = np.broadcast_to(pose[:3, 3].astype(np.float32), directions.shape)
@@ -211,8 +213,9 @@ def ground_truth(world: World, spec: CameraSpec, *, pose, time_s: float, engine,
                        intrinsics=spec.camera_matrix)
 
 
-def rail_polylines(world: World, spec: CameraSpec, *, pose, time_s: float, engine=None, s_range_m=(2.0, 200.0),
-                   step_m: float = 0.5) -> tuple[dict, np.ndarray]:
+def rail_polylines(world: Scene, spec: CameraSpec, *, pose: ArrayLike, time_s: float, engine: Engine | None = None,
+                   s_range_m: tuple[float, float] = (2.0, 200.0),
+                   step_m: float = 0.5) -> tuple[dict[str, RailPolyline], np.ndarray]:
     """The left/right crown lines and the centreline, projected (module docstring).
 
     Parameters
@@ -264,7 +267,7 @@ def rail_polylines(world: World, spec: CameraSpec, *, pose, time_s: float, engin
     return rails, train_pose
 
 
-def _floats(array) -> list:
+def _floats(array: ArrayLike) -> list:
     """Nested lists of floats with NaN/inf as None (strict JSON)."""
     a = np.asarray(array, dtype=np.float64)
     out = a.tolist()
@@ -297,8 +300,6 @@ def polylines_json(gt: GroundTruth) -> dict:
 
 def encode_png(image: np.ndarray) -> bytes:
     """PNG bytes of a uint8/uint16 grey (H, W) or RGB (H, W, 3) image (OpenCV's encoder: deterministic bytes)."""
-    import cv2
-
     a = np.ascontiguousarray(image)
     if a.dtype not in (np.uint8, np.uint16):
         raise ValueError(f"PNG images must be uint8 or uint16, got {a.dtype}")
@@ -314,7 +315,8 @@ def encode_png(image: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-def write_ground_truth(gt: GroundTruth, directory, *, stem: str = "frame", depth_max_m: float = 655.35) -> dict:
+def write_ground_truth(gt: GroundTruth, directory: str | Path, *, stem: str = "frame",
+                       depth_max_m: float = 655.35) -> dict[str, Path]:
     """Write the ground truth files of the module docstring; returns ``{kind: Path}``.
 
     Parameters

@@ -83,6 +83,7 @@ __all__ = [
     "MODALITIES",
     "OSDAR23_CALIBRATION_FILE",
     "CameraSpec",
+    "body_pixel_rays",
     "camera_spec",
     "osdar23_camera",
     "distort_normalized",
@@ -137,7 +138,6 @@ CAMERA_MODELS: Mapping[str, CameraModel] = MappingProxyType({
     "flir-pathfindir": CameraModel("flir-pathfindir", 320, 240, 8.3, "thermal", fov_h_deg=36.0, fov_v_deg=29.0,
                                    bit_depth=14, default_exposure_s=1.0 / 8.3),
 })
-assert tuple(CAMERA_MODELS) == catalog.CAMERA_MODELS
 
 #: Options a camera spec takes (``model`` plus these); ``camera_matrix``/``distortion`` override the model.
 OPTION_NAMES = ("model", "width_px", "height_px", "focal_length_mm", "fx_px", "fy_px", "cx_px", "cy_px",
@@ -328,7 +328,7 @@ class CameraSpec:
         return any(d != 0.0 for d in self.distortion)
 
 
-def camera_spec(model: str = catalog.CAMERA_MODELS[0], **options) -> CameraSpec:
+def camera_spec(model: str = "basler-sca1300", **options) -> CameraSpec:
     """:meth:`CameraSpec.from_options` with keyword options."""
     return CameraSpec.from_options(options, model=model)
 
@@ -477,6 +477,14 @@ def pixel_rays(spec: CameraSpec, *, pixel_offset=(0.0, 0.0)) -> np.ndarray:
     u, v = np.meshgrid(np.arange(w, dtype=np.float64) + pixel_offset[0],
                        np.arange(h, dtype=np.float64) + pixel_offset[1])
     return rays_through_pixels(spec, np.column_stack([u.ravel(), v.ravel()])).reshape(h, w, 3)
+
+
+@lru_cache(maxsize=4)
+def body_pixel_rays(spec: CameraSpec) -> np.ndarray:
+    """:func:`pixel_rays` of ``spec``, cached (read-only), ndarray of shape (H, W, 3): unit body-frame rays."""
+    rays = pixel_rays(spec)
+    rays.setflags(write=False)
+    return rays
 
 
 def rays_through_pixels(spec: CameraSpec, uv) -> np.ndarray:

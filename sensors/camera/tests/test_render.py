@@ -14,8 +14,10 @@ from railcert.sensors.camera import radiometry as rad
 from railcert.sensors.camera.groundtruth import encode_png
 from railcert.sensors.camera.model import camera_spec, pixel_rays, project_points
 from railcert.sensors.camera.sky import sun_sky
-from railcert.sensors.camera.render import (RAIL_HEAD_F0, RAIL_HEAD_ROUGHNESS_DRY, RAIL_HEAD_ROUGHNESS_WET, CameraScene,
-                                   RenderError, camera_scene, render, render_radiance)
+from railcert.sensors.camera.render import CameraScene, RenderError, camera_scene, render, render_radiance
+from railcert.sensors.camera.shading import (MIRROR_REFLECTANCE, RAIL_HEAD_F0, RAIL_HEAD_ROUGHNESS_DRY,
+                                             RAIL_HEAD_ROUGHNESS_WET)
+from railcert.sensors.camera.textures import albedo_texture_factor
 from railcert.sensors.engines import make_engine
 from railcert.sensors.engines.testing import box_mesh, grid_mesh
 
@@ -434,7 +436,6 @@ def test_bad_options_are_named(rail_world, base_world, static_pose):
 @pytest.mark.parametrize("kind, scale", [("voronoi", 0.04), ("clouds", 2.0), ("noise", 0.1)])
 def test_procedural_albedo_textures_are_the_materials_own(world_of, kind, scale):
     """The Dr.Jit port gives the same modulation as Material.reflectivity_at (same hash, same cells)."""
-    from railcert.sensors.camera.render import albedo_texture_factor
 
     mat = Material(f"{kind}_test", 0.25, (0.2, 0.2, 0.2), texture={"kind": kind, "scale_m": scale,
                                                                     "amplitude": 0.3, "seed": 7})
@@ -486,7 +487,6 @@ def test_image_texture_modulates_the_albedo(world_of, make_sun, static_pose, tmp
 
 def test_a_mirror_shows_what_is_behind_the_camera(world_of, make_sun, static_pose):
     """A vertical mirror 5 m ahead reflects a sun-lit wall 5 m behind the camera with reflectance 0.9."""
-    from railcert.sensors.camera.render import MIRROR_REFLECTANCE
 
     mirror = Material("mirror_test", 0.9, (0.9, 0.9, 0.9), mirror=True)
     wall = Material("wall_test", 0.5, (0.3, 0.3, 0.3))

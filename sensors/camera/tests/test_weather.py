@@ -21,10 +21,12 @@ from railcert.sensors.camera import radiometry as rad
 from railcert.sensors.camera.glare import DEFAULT_VGI, glare_spread, hood_factor
 from railcert.sensors.camera.lights import BAND_LUMINOUS_EFFICACY_LM_W, Headlight, resolve_headlights, train_headlights
 from railcert.sensors.camera.model import camera_spec, pixel_rays
-from railcert.sensors.camera.precipitation import (Particles, Precipitation, accumulate_streaks, drop_phase_function,
-                                          fresnel_reflectance, particle_radiance, peak_coverage, rain_fall_speed_m_s,
-                                          sample_particles, smallest_visible_diameter_mm, snow_fall_speed_m_s)
-from railcert.sensors.camera import render as render_module
+from railcert.sensors.camera import radiance as radiance_module
+from railcert.sensors.camera.particle_light import (Environment, drop_phase_function, fresnel_reflectance,
+                                                    particle_radiance)
+from railcert.sensors.camera.precipitation import (Particles, Precipitation, peak_coverage, rain_fall_speed_m_s,
+                                                   sample_particles, smallest_visible_diameter_mm, snow_fall_speed_m_s)
+from railcert.sensors.camera.streaks import accumulate_streaks
 from railcert.sensors.camera.render import (SUN_ANGULAR_RADIUS_DEG, RenderError, render, render_radiance,
                                             weather_kind)
 from railcert.sensors.camera.sky import sun_sky
@@ -309,8 +311,6 @@ def test_drop_phase_function_is_geometric_optics_of_a_water_sphere():
 
 
 def test_flake_radiance_is_a_lambertian_sphere():
-    from railcert.sensors.camera.precipitation import Environment
-
     env = Environment(drop=0.0, cone_mean=0.0, sky_mean=10.0, ground_mean=4.0, horizon=0.0)
     rho = np.asarray(material("snow").rgb_linear)
     flake = Particles("snow", np.array([[5.0, 0.0, 0.0]]), np.zeros((1, 3)), np.array([2.0]), 0.0)
@@ -551,5 +551,5 @@ def test_a_weather_mapping_takes_the_world_weather_keys_and_fog_has_the_lidars_e
     with pytest.raises(RenderError, match="allowed: kind, visibility_m, rate_mm_h, ground_cover"):
         weather_kind(rail_world, {"kind": "snow", "cover": True})
     # one Koschmieder constant for the camera's fog and the LiDARs' extinction (ln 20 / MOR)
-    assert render_module._fog_beta(WeatherSpec("fog", visibility_m=80.0)) == FogModel(80.0).alpha_per_m
+    assert radiance_module._fog_beta(WeatherSpec("fog", visibility_m=80.0)) == FogModel(80.0).alpha_per_m
     assert FogModel(80.0).alpha_per_m == MOR_CONTRAST / 80.0
