@@ -11,6 +11,7 @@ from railcert.harness.calibration.common import CalibrationError
 from railcert.harness.calibration.intrinsics import (board_points, calibrate_images, calibrate_views, detect_board,
                                                      opencv_yaml, read_opencv_yaml, write_intrinsics_raillabel,
                                                      write_opencv_yaml)
+from railcert.sensors.camera.model import osdar23_camera
 
 ROOT = pathlib.Path(__file__).resolve().parents[3]
 SAMPLES = sorted((ROOT / "fixtures" / "opencv_calib").glob("left*.jpg"))
@@ -67,8 +68,6 @@ def test_reads_opencv_sample_output():
 
 
 def test_raillabel_output_is_read_by_the_osdar23_reader(sample_result, tmp_path):
-    from railcert.sensors.camera.model import osdar23_camera
-
     path = write_intrinsics_raillabel(tmp_path / "calib.json", sample_result, stream="left")
     camera = osdar23_camera("left", path=path)
     np.testing.assert_allclose(camera.camera_matrix, sample_result.camera_matrix, rtol=1e-12)

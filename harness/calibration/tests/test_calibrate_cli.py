@@ -1,0 +1,59 @@
+"""``railcert calibrate intrinsics`` (issue 19): files written, exit 2 on bad input with the file named."""
+
+import pathlib
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+from railcert.harness.cli import main
+from railcert.sensors.camera.model import osdar23_camera
+
+ROOT = pathlib.Path(__file__).resolve().parents[3]
+SAMPLES = [str(p) for p in sorted((ROOT / "fixtures" / "opencv_calib").glob("left*.jpg"))]
+
+
+def test_intrinsics_writes_yaml_and_raillabel(tmp_path, capsys):
+    out, label = tmp_path / "calib.yml", tmp_path / "calib.json"
+    code = main(["calibrate", "intrinsics", *SAMPLES, "--pattern", "9x6", "--square-m", "0.025",
+                 "--out", str(out), "--raillabel", str(label), "--stream", "left"])
+    printed = capsys.readouterr().out
+    assert code == 0, printed
+    assert "13 views (0 without a board), rms 0.196" in printed and "per-view rms px" in printed
+    storage = cv2.FileStorage(str(out), cv2.FILE_STORAGE_READ)
+    k = storage.getNode("camera_matrix").mat()
+    assert storage.getNode("square_size").real() == pytest.approx(0.025)
+    storage.release()
+    assert abs(k[0, 0] - 532.80992189) < 0.5  # OpenCV test_calibration.py (fixtures/opencv_calib/README.md)
+    assert np.allclose(osdar23_camera("left", path=label).camera_matrix, k)
+
+
+def test_bad_input_exits_2_naming_the_file(tmp_path, capsys):
+    blank = tmp_path / "blank.png"
+    cv2.imwrite(str(blank), np.zeros((480, 640), np.uint8))
+    code = main(["calibrate", "intrinsics", str(blank), *SAMPLES[:2], "--pattern", "9x6", "--square-m", "0.025",
+                 "--out", str(tmp_path / "c.yml")])
+    err = capsys.readouterr().err
+    assert code == 2 and "blank.png: no 9x6 chessboard found; 2 of 3 image(s) show the board" in err
+    assert not (tmp_path / "c.yml").exists()
+    assert main(["calibrate", "intrinsics", *SAMPLES, "--pattern", "9by6", "--square-m", "0.025",
+                 "--out", str(tmp_path / "c.yml")]) == 2
+    assert "--pattern=9by6: write COLSxROWS" in capsys.readouterr().err
+
+
+def test_threshold_refuses_unless_accepted(tmp_path, capsys):
+    args = ["calibrate", "intrinsics", *SAMPLES[:4], "--pattern", "9x6", "--square-m", "0.025",
+            "--out", str(tmp_path / "c.yml"), "--max-rms-px", "0.1"]
+    assert main(args) == 2
+    assert "max_rms_px=0.1" in capsys.readouterr().err and not (tmp_path / "c.yml").exists()
+    assert main([*args, "--accept-error"]) == 0 and (tmp_path / "c.yml").is_file()
+
+
+def test_command_line_entry_point(tmp_path):
+    done = subprocess.run([sys.executable, "-m", "railcert", "calibrate", "intrinsics", SAMPLES[0], "--pattern",
+                           "9x6", "--square-m", "0.025", "--out", str(tmp_path / "c.yml")],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2, done.stderr
+    assert "1 of 1 image(s) show the board" in done.stderr and "left01.jpg" in done.stderr
