@@ -19,10 +19,25 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
+from collections.abc import Callable, Sequence
+from typing import Any
 
+import numpy as np
+from numpy.typing import ArrayLike
+
+from railcert.detectors.track import (BUILTIN_TRACK_DETECTORS, TrackDetection, centreline_error_m,
+                                      load_track_detector)
+from railcert.harness.expand import Case
 from railcert.harness.frames import invert_pose, pose_matrix, rotation_rpy, transform_points
+from railcert.harness.scan import frame_noise_stream
+from railcert.harness.scenario.model import ArcSegment, LightingSpec, StraightSegment
 from railcert.harness.world.alignment import Alignment, TrackPoint
+from railcert.harness.world.world import World
+from railcert.sensors.camera.model import CameraSpec
+from railcert.sensors.engines import Engine
+from railcert.sensors.camera.render import CameraFrame, CameraScene, camera_scene, render
+from railcert.sensors.camera.sky import SunSky, sun_sky
+from railcert.sensors.rig import camera_spec_for
 
 __all__ = ["ERROR_DISTANCES_M", "PlacedAlignment", "detected_alignment", "true_centreline_train",
            "DETECTED_TRACK_LENGTH_M", "STRAIGHT_RADIUS_M", "TrackDetectionRun", "TrackRecord", "make_track_detector",
@@ -36,7 +51,8 @@ DETECTED_TRACK_LENGTH_M = 2000.0
 STRAIGHT_RADIUS_M = 1e5
 
 
-def true_centreline_train(world, time_s: float, *, distances_m=ERROR_DISTANCES_M, step_m: float = 0.5) -> np.ndarray:
+def true_centreline_train(world: World, time_s: float, *, distances_m: Sequence[float] = ERROR_DISTANCES_M,
+                          step_m: float = 0.5) -> np.ndarray:
     """The true track centreline in the train frame at ``time_s``, as ``(x ahead, y left)`` points.
 
     Parameters
@@ -91,44 +107,45 @@ class PlacedAlignment:
     def rail_centre_distance_m(self) -> float:
         return self.local.rail_centre_distance_m
 
-    def evaluate(self, s_m) -> TrackPoint:
+    def evaluate(self, s_m: ArrayLike) -> TrackPoint:
         s = np.atleast_1d(np.asarray(s_m, dtype=np.float64)).ravel()
         point = self.local.evaluate(s - self.s_offset_m)
         return TrackPoint(s_m=s, position_m=transform_points(self.world_from_local, point.position_m),
                           heading_rad=point.heading_rad + self._yaw, curvature_1pm=point.curvature_1pm,
                           gradient=point.gradient, cant_m=point.cant_m, roll_rad=point.roll_rad)
 
-    def position_m(self, s_m) -> np.ndarray:
+    def position_m(self, s_m: ArrayLike) -> np.ndarray:
         return self.evaluate(s_m).position_m
 
-    def heading_rad(self, s_m) -> np.ndarray:
+    def heading_rad(self, s_m: ArrayLike) -> np.ndarray:
         return self.evaluate(s_m).heading_rad
 
-    def curvature_1pm(self, s_m) -> np.ndarray:
+    def curvature_1pm(self, s_m: ArrayLike) -> np.ndarray:
         return self.evaluate(s_m).curvature_1pm
 
     def curvature_range_1pm(self, s_from_m: float, s_to_m: float) -> tuple[float, float]:
         return self.local.curvature_range_1pm(s_from_m - self.s_offset_m, s_to_m - self.s_offset_m)
 
-    def frame_at(self, s_m) -> np.ndarray:
+    def frame_at(self, s_m: ArrayLike) -> np.ndarray:
         local = self.local.frame_at(np.asarray(s_m, dtype=np.float64) - self.s_offset_m)
         return self.world_from_local @ local
 
-    def plan_point(self, s_m, lateral_m, height_m=0.0) -> np.ndarray:
+    def plan_point(self, s_m: ArrayLike, lateral_m: ArrayLike, height_m: ArrayLike = 0.0) -> np.ndarray:
         s = np.asarray(s_m, dtype=np.float64) - self.s_offset_m
         return transform_points(self.world_from_local, self.local.plan_point(s, lateral_m, height_m))
 
-    def track_point(self, s_m, lateral_m, height_m=0.0) -> np.ndarray:
+    def track_point(self, s_m: ArrayLike, lateral_m: ArrayLike, height_m: ArrayLike = 0.0) -> np.ndarray:
         s = np.asarray(s_m, dtype=np.float64) - self.s_offset_m
         return transform_points(self.world_from_local, self.local.track_point(s, lateral_m, height_m))
 
-    def project(self, points_m) -> tuple[np.ndarray, np.ndarray]:
+    def project(self, points_m: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         points = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
         s, lateral = self.local.project(transform_points(invert_pose(self.world_from_local), points))
         return s + self.s_offset_m, lateral
 
 
-def detected_alignment(centreline_train_xy, *, train_pose, train_s_m: float, rail_centre_distance_m: float,
+def detected_alignment(centreline_train_xy: ArrayLike, *, train_pose: np.ndarray, train_s_m: float,
+                       rail_centre_distance_m: float,
                        length_m: float = DETECTED_TRACK_LENGTH_M) -> PlacedAlignment:
     """The alignment of a detected centreline: a circular arc fitted to it, placed at the train.
 
@@ -169,8 +186,6 @@ def detected_alignment(centreline_train_xy, *, train_pose, train_s_m: float, rai
     xy = xy[np.isfinite(xy).all(axis=1)]
     if len(xy) < 3:
         raise ValueError(f"a detected centreline needs at least 3 finite points, got {len(xy)}")
-    from railcert.harness.scenario.model import ArcSegment, StraightSegment
-
     x, y = xy[:, 0], xy[:, 1]
     design = np.column_stack([x, y, np.ones(len(x))])
     (d, e, f), _, rank, _ = np.linalg.lstsq(design, -(x * x + y * y), rcond=None)
@@ -200,10 +215,8 @@ def detected_alignment(centreline_train_xy, *, train_pose, train_s_m: float, rai
                            s_offset_m=float(train_s_m))
 
 
-def sun_for(lighting):
+def sun_for(lighting: LightingSpec) -> SunSky:
     """The :class:`~railcert.sensors.camera.sky.SunSky` of a scenario's ``world.lighting``."""
-    from railcert.sensors.camera.sky import sun_sky
-
     return sun_sky(time_of_day_h=lighting.time_of_day_h, day_of_year=lighting.day_of_year,
                    latitude_deg=lighting.latitude_deg, longitude_deg=lighting.longitude_deg,
                    overcast=lighting.overcast)
@@ -211,14 +224,13 @@ def sun_for(lighting):
 
 def camera_noise_stream(camera_name: str, time_s: float) -> str:
     """The named random stream of the camera frame exposed from ``time_s`` (see :mod:`railcert.harness.scan`)."""
-    from railcert.harness.scan import frame_noise_stream
-
     return frame_noise_stream(camera_name, time_s)
 
 
-def render_case_camera(world, case, camera_name: str, time_s: float, *, scene=None, sun=None,
-                       samples_per_pixel: int | None = None, ground_truth: bool = False, engine=None,
-                       pose_wrapper=None):
+def render_case_camera(world: World, case: Case, camera_name: str, time_s: float, *, scene: CameraScene | None = None,
+                       sun: SunSky | None = None, samples_per_pixel: int | None = None, ground_truth: bool = False,
+                       engine: Engine | None = None,
+                       pose_wrapper: Callable[[Callable[[np.ndarray], np.ndarray]], Callable[[np.ndarray], np.ndarray]] | None = None) -> CameraFrame:
     """A camera's frame of a case exposed from ``time_s``, as every railcert command renders it.
 
     The camera's spec from the rig, the sun of ``world.lighting``, the
@@ -246,12 +258,9 @@ def render_case_camera(world, case, camera_name: str, time_s: float, *, scene=No
     -------
     railcert.sensors.camera.render.CameraFrame
     """
-    from railcert.sensors.camera.render import render
-    from railcert.sensors.rig import camera_spec_for
-
     camera = camera_spec_for(world.spec.sensor(camera_name))
 
-    def pose(t):
+    def pose(t: np.ndarray) -> np.ndarray:
         return world.sensor_pose_at(camera_name, t)
 
     return render(world, camera, sensor_pose_at=pose if pose_wrapper is None else pose_wrapper(pose), time_s=time_s,
@@ -260,16 +269,13 @@ def render_case_camera(world, case, camera_name: str, time_s: float, *, scene=No
                   auto_exposure=camera.auto_exposure, ground_truth=ground_truth, engine=engine)
 
 
-def make_track_detector(world, name: str, camera_name: str):
+def make_track_detector(world: World, name: str, camera_name: str) -> tuple[CameraSpec, Any]:
     """The registered track detector ``name`` for camera ``camera_name`` of ``world``, told the track's geometry.
 
     The detector learns what a real system knows from the line's data: the
     gauge, the rail-head width of the profile, and whether the bed is snow
     (then it inverts the image, thesis §5.3).
     """
-    from railcert.detectors.track import BUILTIN_TRACK_DETECTORS, load_track_detector
-    from railcert.sensors.rig import camera_spec_for
-
     spec = camera_spec_for(world.spec.sensor(camera_name))
     factory = load_track_detector(name)
     options = {}
@@ -307,9 +313,8 @@ class TrackDetectionRun:
         Override of the camera's own.
     """
 
-    def __init__(self, world, case, *, distances_m=ERROR_DISTANCES_M, samples_per_pixel: int | None = None):
-        from railcert.sensors.camera.render import camera_scene
-
+    def __init__(self, world: World, case: Case, *, distances_m: Sequence[float] = ERROR_DISTANCES_M,
+                 samples_per_pixel: int | None = None) -> None:
         detection = world.spec.track_detection
         self.world, self.case = world, case
         self.camera = detection.camera
@@ -327,11 +332,11 @@ class TrackDetectionRun:
         """Exposure start times of the camera frames: every ``every_s`` from 0 while inside the case."""
         return self.every_s * np.arange(int(math.floor(duration_s / self.every_s + 1e-9)) + 1)
 
-    def step(self, time_s: float):
+    def step(self, time_s: float) -> TrackDetection:
         """Render the frame exposed from ``time_s``, detect the track, score it; returns the detection."""
         return self.detect(self.render(time_s))
 
-    def render(self, time_s: float, *, pose_wrapper=None):
+    def render(self, time_s: float, *, pose_wrapper: Callable[[Callable[[np.ndarray], np.ndarray]], Callable[[np.ndarray], np.ndarray]] | None = None) -> CameraFrame:
         """The camera frame exposed from ``time_s`` (:class:`railcert.sensors.camera.render.CameraFrame`).
 
         ``pose_wrapper(pose_fn) -> pose_fn`` changes the pose it is rendered
@@ -340,10 +345,8 @@ class TrackDetectionRun:
         return render_case_camera(self.world, self.case, self.camera, time_s, scene=self.scene, sun=self.sun,
                                   samples_per_pixel=self.samples_per_pixel, pose_wrapper=pose_wrapper)
 
-    def detect(self, frame):
+    def detect(self, frame: CameraFrame) -> TrackDetection:
         """Detect the track in a (delivered) camera frame and score it against the truth; returns the detection."""
-        from railcert.detectors.track import centreline_error_m
-
         world = self.world
         mid = frame.mid_exposure_s
         detection = self.detector.detect(frame.image, time_s=mid)
@@ -359,7 +362,7 @@ class TrackDetectionRun:
             self.latest = (mid, detection)
         return detection
 
-    def alignment(self):
+    def alignment(self) -> PlacedAlignment | None:
         """The latest detected track as a :class:`PlacedAlignment`, or None before the first detection."""
         if self.latest is None:
             return None

@@ -32,7 +32,6 @@ from typing import Mapping
 
 import numpy as np
 
-from railcert.harness.world.rails import rail_profile
 from railcert.sensors.camera.model import CameraSpec
 
 from .evaluation import lateral_at_m
@@ -44,14 +43,13 @@ from .maxima import DEFAULT_MORPHOLOGY, apply_morphology, block_thresholds, loca
 from .polynomial import (DEFAULT_T_C_PX, build_track_candidates, image_zero_point, sample_rotated_polynomial,
                          select_best_candidate)
 from .preprocess import THESIS_DOG_SIGMAS_PX, preprocess
-from .segments import THESIS_T_ALPHA_DEG, THESIS_T_D_PX, filter_segment_pairs, rail_centre_distance_m, slice_segments
+from .segments import (DEFAULT_HEAD_WIDTH_M, THESIS_T_ALPHA_DEG, THESIS_T_D_PX, filter_segment_pairs,
+                       rail_centre_distance_m, slice_segments)
 
 __all__ = ["METHODS", "TrackDetection", "TrackDetectorConfig", "TrackDetector", "rails_from_centreline"]
 
 #: The two track models of the thesis.
 METHODS = ("polynomial", "hough")
-
-_DEFAULT_HEAD_WIDTH_M = rail_profile("60E1").head_width_m      # 0.072 m, EN 13674-1
 
 
 def _frozen(a, shape=(-1, 2)):
@@ -199,7 +197,7 @@ class TrackDetectorConfig:
     min_contour_points: int = 20
     min_segment_px: float = 50.0
     gauge_m: float = 1.435
-    head_width_m: float = _DEFAULT_HEAD_WIDTH_M
+    head_width_m: float = DEFAULT_HEAD_WIDTH_M
     t_d_px: float = THESIS_T_D_PX
     t_alpha_deg: float = THESIS_T_ALPHA_DEG
     t_c_px: float = DEFAULT_T_C_PX

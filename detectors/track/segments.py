@@ -27,7 +27,7 @@ from .maxima import slice_bounds
 
 __all__ = ["THESIS_T_ALPHA_DEG", "THESIS_T_D_PX", "slice_contours", "fit_line_segments", "slice_segments",
            "segment_distance", "segment_angle_deg", "filter_segment_pairs", "centre_segment",
-           "rail_centre_distance_m"]
+           "rail_centre_distance_m", "DEFAULT_HEAD_WIDTH_M"]
 
 #: Angle threshold of eq. 5.9 (thesis §5.8: 11 degrees).
 THESIS_T_ALPHA_DEG = 11.0
@@ -35,7 +35,11 @@ THESIS_T_ALPHA_DEG = 11.0
 THESIS_T_D_PX = 10.0
 
 
-def rail_centre_distance_m(gauge_m: float = 1.435, head_width_m: float = 0.072) -> float:
+#: Rail-head width of 60E1, m (EN 13674-1; 54E1: 0.070, 49E1: 0.067): the detector's default.
+DEFAULT_HEAD_WIDTH_M = 0.072
+
+
+def rail_centre_distance_m(gauge_m: float = 1.435, head_width_m: float = DEFAULT_HEAD_WIDTH_M) -> float:
     """Distance between the two rail-head axes, ``gauge + head_width`` (metres).
 
     The gauge is measured between the running edges (inner faces of the heads,

@@ -102,3 +102,11 @@ def test_pairs_are_ordered_left_right_and_only_matching_ones():
     np.testing.assert_allclose(centre_segment(LEFT, right), LEFT + (W / 2, 0.0))
     # Custom thresholds
     assert len(filter_segment_pairs([LEFT, LEFT + (W + 15, 0.0)], distance_px=W, t_d_px=20)) == 1
+
+
+def test_default_head_width_is_the_60e1_profile_of_the_world_builder():
+    # the detector keeps its own copy (detectors never import the world builder): it must stay the catalogue's
+    from railcert.detectors.track.segments import DEFAULT_HEAD_WIDTH_M
+    from railcert.harness.world.rails import rail_profile
+
+    assert DEFAULT_HEAD_WIDTH_M == rail_profile("60E1").head_width_m
