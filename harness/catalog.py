@@ -2,37 +2,43 @@
 
 The schema validates against these sets; the modules that give a name its
 physics (world builder, sensors, clearance) look their data up by the same
-name.  Adding a model or kind means adding it here *and* implementing it
-there; the tests check that both sides agree.
+name.  Adding a kind means adding it here *and* implementing it there; the
+tests check that both sides agree.  Sensor models are the exception: each is
+a descriptor registered in its own folder (railcert.harness.sensor_model), and
+the model tuples here are views of that registry.
 """
 
 from __future__ import annotations
 
+from railcert.harness import sensor_model
+
 #: Scenario format versions this release reads.
 FORMAT_VERSIONS = (1,)
 
-#: Rotating LiDARs (thesis §6.3.1), configured from the Velodyne calibration files.
-ROTATING_LIDAR_MODELS = ("velodyne-hdl64e-s2", "velodyne-hdl32e", "velodyne-vlp16")
-#: Line LiDAR with a rotating mirror (thesis §6.3.2).
-LINE_LIDAR_MODELS = ("ibeo-lux",)
-#: Time-of-flight camera (thesis §6.3.3).
-TOF_MODELS = ("tof-sr4000",)
-#: Structured-light depth camera (thesis §6.3.4).
-STRUCTURED_LIGHT_MODELS = ("kinect-v1",)
-#: Cameras by data sheet.  ``osdar23:<stream>`` takes a camera from the OSDaR23 calibration.
-CAMERA_MODELS = ("basler-sca1300", "flir-pathfindir")
-#: Camera streams in the OSDaR23 calibration file (fixtures/railway/osdar23/): the
-#: ``streams`` of ``1_calibration_1.1_labels.json`` whose type is ``camera``.
-OSDAR23_CAMERA_STREAMS = (
-    "ir_center", "ir_left", "ir_right",
-    "rgb_center", "rgb_left", "rgb_right",
-    "rgb_highres_center", "rgb_highres_left", "rgb_highres_right",
-)
+#: Prefix of the OSDaR23 calibrated cameras' model names: ``osdar23:<stream>`` (sensors/camera/models.py).
 OSDAR23_PREFIX = "osdar23:"
 
-SENSOR_MODELS = (
-    ROTATING_LIDAR_MODELS + LINE_LIDAR_MODELS + TOF_MODELS + STRUCTURED_LIGHT_MODELS + CAMERA_MODELS
-)
+#: Sensor model names by family, derived from the registered descriptors (railcert.harness.sensor_model):
+#: catalog attribute -> (family or None for every family).  The registry is the one list of sensor models;
+#: these views keep the catalog's names for the modules that read them.
+_SENSOR_MODEL_VIEWS = {
+    "ROTATING_LIDAR_MODELS": "rotating-lidar",  # thesis §6.3.1, configured from the Velodyne calibration files
+    "LINE_LIDAR_MODELS": "line-lidar",  # thesis §6.3.2, a line LiDAR with a rotating mirror
+    "TOF_MODELS": "tof",  # thesis §6.3.3, time-of-flight camera
+    "STRUCTURED_LIGHT_MODELS": "structured-light",  # thesis §6.3.4, structured-light depth camera
+    "CAMERA_MODELS": "camera",  # cameras by data sheet; osdar23:<stream> is a model with variants
+    "SENSOR_MODELS": None,
+}
+
+
+def __getattr__(name: str) -> tuple[str, ...]:
+    """The sensor model views (:data:`_SENSOR_MODEL_VIEWS`) and ``OSDAR23_CAMERA_STREAMS``, from the registry."""
+    if name in _SENSOR_MODEL_VIEWS:
+        return sensor_model.model_names(family=_SENSOR_MODEL_VIEWS[name])
+    if name == "OSDAR23_CAMERA_STREAMS":
+        return sensor_model.SENSOR_MODELS.get(OSDAR23_PREFIX.removesuffix(":")).variants
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 #: Loading gauges (EN 15273-2 / UIC 506 reference profiles).
 LOADING_GAUGES = ("UIC-G1", "UIC-G2", "UIC-GA", "UIC-GB", "UIC-GC")

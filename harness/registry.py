@@ -18,6 +18,7 @@ its value and the exception.
 from __future__ import annotations
 
 import difflib
+import sys
 from importlib import metadata
 from typing import Callable, Generic, Iterator, TypeVar
 
@@ -54,6 +55,7 @@ class Registry(Generic[T]):
     def __init__(self, kind: str, group: str, *, error: type[Exception] = RegistryError):
         self.kind, self.group, self.error = kind, group, error
         self._registered: dict[str, T] = {}
+        self._entry_points: tuple[tuple[str, ...], dict[str, metadata.EntryPoint]] | None = None
 
     def register(self, name: str, obj: T | None = None) -> Callable[[T], T] | T:
         """Register ``obj`` as ``name`` (usable as a decorator); the same object again is a no-op.
@@ -75,11 +77,18 @@ class Registry(Generic[T]):
         return add if obj is None else add(obj)
 
     def entry_points(self) -> dict[str, metadata.EntryPoint]:
-        """The group's entry points by name (a name declared twice: the first distribution's)."""
-        found: dict[str, metadata.EntryPoint] = {}
-        for entry in metadata.entry_points(group=self.group):
-            found.setdefault(entry.name, entry)
-        return found
+        """The group's entry points by name (a name declared twice: the first distribution's).
+
+        Read once per ``sys.path``: reading them scans every installed distribution's metadata, and
+        validation asks for every case of a campaign.
+        """
+        key = tuple(sys.path)
+        if self._entry_points is None or self._entry_points[0] != key:
+            found: dict[str, metadata.EntryPoint] = {}
+            for entry in metadata.entry_points(group=self.group):
+                found.setdefault(entry.name, entry)
+            self._entry_points = (key, found)
+        return self._entry_points[1]
 
     def names(self) -> tuple[str, ...]:
         """Every available name, registered in code or declared as an entry point, sorted."""

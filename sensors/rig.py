@@ -1,109 +1,119 @@
 """From a scenario's sensor entry to the sensor model that simulates it.
 
-The scenario schema (:mod:`railcert.harness.scenario.world_schema`) validates each
-sensor's options; this module turns a validated
-:class:`~railcert.harness.scenario.model.SensorSpec` into the model's own frozen spec
-and runs its pure ``simulate`` function.  It is the one place that knows which
-model family implements which name.
+The scenario schema (:mod:`railcert.harness.scenario.sensor_schema`) validates
+each sensor's options against its model's descriptor
+(:class:`railcert.harness.sensor_model.SensorModel`); this module turns a
+validated :class:`~railcert.harness.scenario.model.SensorSpec` into the
+model's own frozen spec through the same descriptor.  Which family implements
+which name is declared once, in each sensor's folder (``models.py``).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from railcert.harness import catalog
 from railcert.harness.errors import RailcertError
 from railcert.harness.scenario.model import SensorSpec
+from railcert.harness.sensor_model import DEPTH_IMAGE, IMAGE, SensorModel, find_sensor_model, model_names
 
-__all__ = ["calibration_file_of", "SensorNotSimulated", "SIMULATED_MODELS", "LIDAR_MODELS", "DEPTH_MODELS", "sensor_spec_for",
-           "lidar_spec_for", "camera_spec_for", "is_lidar", "is_camera"]
+__all__ = ["calibration_file_of", "SensorNotSimulated", "SIMULATED_MODELS", "LIDAR_MODELS", "DEPTH_MODELS",
+           "CAMERA_MODELS", "sensor_model_of", "sensor_spec_for", "lidar_spec_for", "camera_spec_for", "is_lidar",
+           "is_camera"]
 
-#: Range sensors whose frames are point clouds (:class:`railcert.sensors.lidar.LidarFrame`).
-LIDAR_MODELS = catalog.ROTATING_LIDAR_MODELS + catalog.LINE_LIDAR_MODELS
-#: Depth cameras whose frames are images (:class:`railcert.sensors.depth.frame.DepthFrame`).
-DEPTH_MODELS = catalog.TOF_MODELS + catalog.STRUCTURED_LIGHT_MODELS
-#: Cameras whose frames are rendered images (:class:`railcert.sensors.camera.render.CameraFrame`); plus
-#: ``osdar23:<stream>`` for every stream in :data:`railcert.harness.catalog.OSDAR23_CAMERA_STREAMS`.
-CAMERA_MODELS = catalog.CAMERA_MODELS
-#: Sensor models with a simulation in this release.
-SIMULATED_MODELS = LIDAR_MODELS + DEPTH_MODELS + CAMERA_MODELS
+#: Views of the registry (module attribute -> what it lists), read when asked for: a descriptor registered in
+#: code after this module is imported is listed too.
+_VIEWS = {
+    #: Sensors whose point clouds the obstacle detectors of a campaign read (railcert.sensors.lidar.LidarFrame).
+    "LIDAR_MODELS": dict(campaign_detects=True),
+    #: Depth cameras whose frames are images (railcert.sensors.depth.frame.DepthFrame).
+    "DEPTH_MODELS": dict(frame_kind=DEPTH_IMAGE),
+    #: Cameras whose frames are rendered images; plus ``<name>:<variant>`` of a model with variants
+    #: (``osdar23:<stream>``).
+    "CAMERA_MODELS": dict(frame_kind=IMAGE),
+    #: Every sensor model a scenario may name (those with variants as ``<name>:<variant>``).
+    "SIMULATED_MODELS": {},
+}
+
+
+def __getattr__(name: str) -> tuple[str, ...]:
+    """``LIDAR_MODELS``, ``DEPTH_MODELS``, ``CAMERA_MODELS``, ``SIMULATED_MODELS``: names from the registry."""
+    if name in _VIEWS:
+        return model_names(**_VIEWS[name])
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class SensorNotSimulated(RailcertError):
     """The scenario names a valid sensor model that this release cannot simulate yet."""
 
 
-def is_lidar(sensor: SensorSpec) -> bool:
-    return sensor.model in LIDAR_MODELS
-
-
-def is_camera(sensor: SensorSpec) -> bool:
-    return sensor.model in CAMERA_MODELS or sensor.model.startswith(catalog.OSDAR23_PREFIX)
-
-
-def sensor_spec_for(sensor: SensorSpec):
-    """The model spec (VelodyneSpec, IbeoSpec, TofSpec, KinectSpec or CameraSpec) of a scenario sensor.
+def sensor_model_of(sensor: SensorSpec) -> SensorModel:
+    """The descriptor of a scenario sensor's model.
 
     Raises
     ------
     SensorNotSimulated
-        For models outside :data:`SIMULATED_MODELS` (the message names the model
-        and the simulated ones).
+        The model is not registered (the message names it and the registered ones).
     """
-    options = dict(sensor.options)
-    if sensor.rate_hz is not None:
-        options["rate_hz"] = sensor.rate_hz
-    if sensor.model in catalog.ROTATING_LIDAR_MODELS:
-        from railcert.sensors.lidar import VelodyneSpec
-        return VelodyneSpec.from_options(options, model=sensor.model, noise=sensor.noise)
-    if sensor.model in catalog.LINE_LIDAR_MODELS:
-        from railcert.sensors.lidar.ibeo import IbeoSpec
-        return IbeoSpec.from_options(options, model=sensor.model, noise=sensor.noise)
-    if sensor.model in catalog.TOF_MODELS:
-        from railcert.sensors.depth.tof import TofSpec
-        return TofSpec.from_options(options, model=sensor.model, noise=sensor.noise)
-    if sensor.model in catalog.STRUCTURED_LIGHT_MODELS:
-        from railcert.sensors.depth.kinect import KinectSpec
-        return KinectSpec.from_options(options, model=sensor.model, noise=sensor.noise)
-    if is_camera(sensor):
-        from railcert.sensors.camera.model import CameraSpec
-        return CameraSpec.from_options(options, model=sensor.model, noise=sensor.noise)
-    raise SensorNotSimulated(
-        f"sensor {sensor.name!r}: model {sensor.model!r} is valid in scenario files but has no simulation in "
-        f"this release; simulated models: {', '.join(SIMULATED_MODELS)}")
+    found = find_sensor_model(sensor.model) if isinstance(sensor.model, str) else None
+    if found is None:
+        raise SensorNotSimulated(
+            f"sensor {sensor.name!r}: model {sensor.model!r} is valid in scenario files but has no simulation in "
+            f"this release; simulated models: {', '.join(model_names())}")
+    return found
 
 
-def lidar_spec_for(sensor: SensorSpec):
+def is_lidar(sensor: SensorSpec) -> bool:
+    """Whether a campaign's obstacle detectors read the sensor's frames (a LiDAR's point clouds)."""
+    found = find_sensor_model(sensor.model) if isinstance(sensor.model, str) else None
+    return found is not None and found.campaign_detects
+
+
+def is_camera(sensor: SensorSpec) -> bool:
+    """Whether the sensor's frames are rendered images."""
+    found = find_sensor_model(sensor.model) if isinstance(sensor.model, str) else None
+    return found is not None and found.frame_kind == IMAGE
+
+
+def sensor_spec_for(sensor: SensorSpec) -> Any:
+    """The model spec (VelodyneSpec, IbeoSpec, TofSpec, KinectSpec, CameraSpec, ...) of a scenario sensor.
+
+    Raises
+    ------
+    SensorNotSimulated
+        For models that are not registered (the message names the model and the registered ones).
+    """
+    return sensor_model_of(sensor).spec_for(sensor)
+
+
+def lidar_spec_for(sensor: SensorSpec) -> Any:
     """The spec of a point-cloud sensor (rotating or line LiDAR); refuses depth cameras and others."""
-    if sensor.model not in LIDAR_MODELS:
-        if is_camera(sensor):
+    found = sensor_model_of(sensor)
+    if not found.campaign_detects:
+        lidars = ", ".join(model_names(campaign_detects=True))
+        if found.frame_kind == IMAGE:
             raise SensorNotSimulated(f"sensor {sensor.name!r}: {sensor.model} is a camera; obstacle detectors in "
-                                     f"campaigns run on LiDAR point clouds ({', '.join(LIDAR_MODELS)}); render it "
+                                     f"campaigns run on LiDAR point clouds ({lidars}); render it "
                                      "with railcert render, or detect the track with railcert detect-track")
-        if sensor.model in DEPTH_MODELS:
-            raise SensorNotSimulated(f"sensor {sensor.name!r}: {sensor.model} is a depth camera; campaigns run "
-                                     f"detectors on LiDAR point clouds ({', '.join(LIDAR_MODELS)}); scan it with "
-                                     "railcert scan")
-        sensor_spec_for(sensor)  # raises SensorNotSimulated with the list
-    return sensor_spec_for(sensor)
+        what = "a depth camera" if found.frame_kind == DEPTH_IMAGE else f"a {found.family} sensor"
+        raise SensorNotSimulated(f"sensor {sensor.name!r}: {sensor.model} is {what}; campaigns run "
+                                 f"detectors on LiDAR point clouds ({lidars}); scan it with railcert scan")
+    return found.spec_for(sensor)
 
 
-def camera_spec_for(sensor: SensorSpec):
+def camera_spec_for(sensor: SensorSpec) -> Any:
     """The :class:`~railcert.sensors.camera.model.CameraSpec` of a scenario camera; refuses other sensors by name."""
     if not is_camera(sensor):
         raise SensorNotSimulated(f"sensor {sensor.name!r}: model {sensor.model!r} is not a camera; cameras: "
-                                 f"{', '.join(CAMERA_MODELS)}, {catalog.OSDAR23_PREFIX}<stream>")
+                                 f"{', '.join(model_names(frame_kind=IMAGE))}, {catalog.OSDAR23_PREFIX}<stream>")
     return sensor_spec_for(sensor)
 
 
 def calibration_file_of(sensor: SensorSpec) -> Path | None:
     """The calibration file a scenario sensor's model reads (a Velodyne's per-laser table, the OSDaR23
     calibration of an ``osdar23:`` camera), or ``None`` for models defined by data-sheet values alone."""
-    if sensor.model in catalog.ROTATING_LIDAR_MODELS:
-        from railcert.sensors.lidar.velodyne import CALIBRATION_DIR, MODELS  # the LiDAR stack: only when asked
-        path = dict(sensor.options).get("calibration_file")
-        return Path(path) if path is not None else CALIBRATION_DIR / MODELS[sensor.model].calibration_file
-    if isinstance(sensor.model, str) and sensor.model.startswith(catalog.OSDAR23_PREFIX):
-        from railcert.sensors.camera.model import OSDAR23_CALIBRATION_FILE  # the camera stack: only when asked
-        return OSDAR23_CALIBRATION_FILE
-    return None
+    found = find_sensor_model(sensor.model) if isinstance(sensor.model, str) else None
+    if found is None or found.calibration_file is None:
+        return None
+    return found.calibration_file(sensor)

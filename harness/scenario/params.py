@@ -39,7 +39,7 @@ def references(node: Node, path: str) -> Iterator[tuple[str, ScalarNode, str]]:
             yield from references(item, f"{path}.{key}" if path else key)
 
 
-def format_scalar(value) -> str:
+def format_scalar(value: object) -> str:
     """Text of a scalar as it is interpolated into a string (YAML spelling)."""
     if value is None:
         return "null"

@@ -156,7 +156,7 @@ class Float(Schema):
         text = " and ".join(parts)
         return f"{text}, or .inf" if self.allow_inf else text
 
-    def check(self, node, path, checker):
+    def check(self, node: Node, path: str, checker: Checker) -> Any:
         value = self._scalar(node, path, checker)
         if value is INVALID:
             return INVALID
@@ -185,7 +185,7 @@ class Int(Schema):
         self.min, self.max, self.why = min, max, why
         self.expected = "an integer"
 
-    def check(self, node, path, checker):
+    def check(self, node: Node, path: str, checker: Checker) -> Any:
         value = self._scalar(node, path, checker)
         if value is INVALID:
             return INVALID
@@ -203,7 +203,7 @@ class Int(Schema):
 class Bool(Schema):
     expected = "true or false"
 
-    def check(self, node, path, checker):
+    def check(self, node: Node, path: str, checker: Checker) -> Any:
         value = self._scalar(node, path, checker)
         if value is INVALID:
             return INVALID
@@ -228,7 +228,7 @@ class Str(Schema):
         self.strict = strict
         self.expected = "a string"
 
-    def check(self, node, path, checker):
+    def check(self, node: Node, path: str, checker: Checker) -> Any:
         if self.strict and isinstance(node, ScalarNode) and not isinstance(node.value, str):
             written = f" (quote it: \"{node.text}\")" if node.text else ""
             return checker.bad_value(node, path, f"expected a string, got {_type_name(node)}{written}")
@@ -255,7 +255,7 @@ class Enum(Schema):
         self.extra_text = extra_text
         self.expected = f"a {what} name"
 
-    def check(self, node, path, checker):
+    def check(self, node: Node, path: str, checker: Checker) -> Any:
         value = self._text(node, path, checker)
         if value is INVALID:
             return INVALID
@@ -274,7 +274,7 @@ class Vector(Schema):
         self.item, self.length = item, length
         self.expected = f"a list of {length} numbers"
 
-    def check(self, node, path, checker):
+    def check(self, node: Node, path: str, checker: Checker) -> Any:
         if not isinstance(node, SeqNode) or len(node) != self.length:
             got = f"{len(node)} items" if isinstance(node, SeqNode) else _type_name(node)
             return checker.bad_value(node, path, f"expected a list of {self.length} values, got {got}")
@@ -287,7 +287,7 @@ class ListOf(Schema):
         self.item, self.min_length, self.max_length = item, min_length, max_length
         self.expected = "a list"
 
-    def check(self, node, path, checker):
+    def check(self, node: Node, path: str, checker: Checker) -> Any:
         if not isinstance(node, SeqNode):
             return checker.error(node, path, f"expected a list, got {_type_name(node)}")
         if not self.min_length <= len(node) <= self.max_length:
@@ -305,7 +305,7 @@ class MapOf(Schema):
         self.min_length = min_length
         self.expected = "a mapping"
 
-    def check(self, node, path, checker):
+    def check(self, node: Node, path: str, checker: Checker) -> Any:
         if not isinstance(node, MapNode):
             return checker.error(node, path, f"expected a mapping, got {_type_name(node)}")
         if len(node) < self.min_length:
@@ -350,7 +350,7 @@ class Record(Schema):
         self.what = what
         self.expected = "a mapping"
 
-    def check(self, node, path, checker):
+    def check(self, node: Node, path: str, checker: Checker) -> Any:
         if not isinstance(node, MapNode):
             keys = ", ".join(self.fields)
             return checker.error(node, path, f"expected a mapping{f' ({self.what})' if self.what else ''} "
@@ -411,26 +411,34 @@ class Tagged(Schema):
         self.extra_text = extra_text
         self.expected = "a mapping"
 
-    def check(self, node, path, checker):
+    def check(self, node: Node, path: str, checker: Checker) -> Any:
         if not isinstance(node, MapNode):
             return checker.error(node, path, f"expected a mapping with {self.tag!r}, got {_type_name(node)}")
         tag_node = node.items.get(self.tag)
         if tag_node is None:
             if self.default is None:
                 return checker.error(node, f"{path}.{self.tag}", f"required key {self.tag!r} is missing; "
-                                     f"allowed: {', '.join(self.visible)}")
+                                     f"allowed: {', '.join(self.allowed()[0])}")
             name = self.default
         else:
             name = tag_node.value if isinstance(tag_node, ScalarNode) else None
-        variant_key = name
-        if isinstance(name, str) and name not in self.variants and self.resolve is not None:
-            variant_key = self.resolve(name)
-        if not isinstance(name, str) or variant_key not in self.variants:
-            near = suggest(name, self.visible) if isinstance(name, str) else ""
-            allowed = ", ".join(self.visible) + (f", {self.extra_text}" if self.extra_text else "")
+        variant = self.variant(name) if isinstance(name, str) else None
+        if variant is None:
+            visible, extra_text = self.allowed()
+            near = suggest(name, visible) if isinstance(name, str) else ""
+            allowed = ", ".join(visible) + (f", {extra_text}" if extra_text else "")
             return checker.bad_value(tag_node, f"{path}.{self.tag}", f"unknown {self.what}{near} Allowed: {allowed}"
                                      if near else f"unknown {self.what}; allowed: {allowed}")
-        return self.variants[variant_key].check(node, path, checker)
+        return variant.check(node, path, checker)
+
+    def variant(self, name: str) -> Schema | None:
+        """The schema of the tag value ``name`` (through ``resolve`` if it is not a variant key), or None."""
+        key = name if name in self.variants or self.resolve is None else self.resolve(name)
+        return self.variants.get(key)
+
+    def allowed(self) -> tuple[tuple[str, ...], str]:
+        """The tag values offered by name, and the text that describes the others (``extra_text``)."""
+        return self.visible, self.extra_text
 
 
 class ByKey(Schema):
@@ -441,7 +449,7 @@ class ByKey(Schema):
         self.what = what
         self.expected = "a mapping"
 
-    def check(self, node, path, checker):
+    def check(self, node: Node, path: str, checker: Checker) -> Any:
         keys = " | ".join(f"{{{key}: ...}}" for key in self.variants)
         if not isinstance(node, MapNode):
             return checker.error(node, path, f"expected a {self.what}: one of {keys}; got {_type_name(node)}")

@@ -9,28 +9,25 @@ from __future__ import annotations
 
 import math
 import os
+from typing import Any
 
-from railcert.detectors import clearance
 from railcert.harness import catalog
-from railcert.harness.errors import RailcertError
 from railcert.harness.scenario import model
+from railcert.harness.scenario.campaign_schema import EXPECT, loop_inputs, remember_world
+from railcert.harness.scenario.fields import KMH, NAME
+from railcert.harness.scenario.fields import default_of as _default
+from railcert.harness.scenario.nodes import Node
 from railcert.harness.scenario.schema import (
-    INVALID, Bool, ByKey, Enum, Field, Float, Int, ListOf, MapOf, Record, Str, Tagged, Vector, describe, suggest,
+    INVALID, Bool, ByKey, Checker, Enum, Field, Float, Int, ListOf, MapOf, Record, Str, Tagged, Vector, describe,
+    suggest,
 )
+from railcert.harness.scenario.sensor_schema import MOUNT, SENSOR, SENSORS, laser_count, sensor_rate_range_hz
+from railcert.harness.scenario.validators import path_exists as _path_exists
+from railcert.harness.sensor_model import IMAGE, find_sensor_model
 
-__all__ = ["WORLD", "EXPECT", "NAME", "sensor_rate_range_hz", "laser_count"]
+__all__ = ["WORLD", "EXPECT", "MAX_TEXTURE_MPIXEL_KEY", "NAME", "MOUNT", "SENSOR", "SENSORS", "sensor_rate_range_hz",
+           "laser_count"]
 
-KMH = 1.0 / 3.6
-
-
-def _default(spec_class, name: str):
-    """The default of ``spec_class.name``: a default a file may leave out is defined once, on the dataclass of
-    :mod:`railcert.harness.scenario.model` that the key builds, and the schema takes it from there."""
-    return spec_class.__dataclass_fields__[name].default
-
-#: Names of sensors and objects: they become column names, file names and CLI arguments.
-NAME = Str(pattern=r"[A-Za-z][A-Za-z0-9_]{0,63}",
-           rule="must start with a letter and contain only letters, digits and '_' (at most 64 characters)")
 
 # --- track -------------------------------------------------------------------
 
@@ -146,286 +143,6 @@ TRAIN = Record(
 )
 
 
-# --- sensors -----------------------------------------------------------------
-
-_ANGLE_90 = Float(min=-90.0, max=90.0, unit="deg")
-MOUNT = Record(
-    {
-        "x_m": Field(Float(min=-100.0, max=100.0, unit="m"), default=0.0),
-        "y_m": Field(Float(min=-5.0, max=5.0, unit="m"), default=0.0),
-        "z_m": Field(Float(min=-2.0, max=8.0, unit="m"), default=0.0),
-        "roll_deg": Field(_ANGLE_90, default=0.0),
-        "pitch_deg": Field(_ANGLE_90, default=0.0),
-        "yaw_deg": Field(Float(min=-180.0, max=180.0, unit="deg"), default=0.0),
-    },
-    build=lambda v: model.MountSpec(x_m=v["x_m"], y_m=v["y_m"], z_m=v["z_m"], roll_rad=math.radians(v["roll_deg"]),
-                                    pitch_rad=math.radians(v["pitch_deg"]), yaw_rad=math.radians(v["yaw_deg"])),
-    what="mount pose in the train frame",
-)
-
-#: Frame-rate envelopes from the data sheets (Hz): (min, max) or a tuple of discrete rates.
-_RATES_HZ: dict[str, tuple[float, float] | tuple[float, ...]] = {
-    # Velodyne HDL-64E S2 user's manual: 300-900 RPM (5-15 Hz).
-    "velodyne-hdl64e-s2": (5.0, 15.0),
-    # Velodyne HDL-32E and VLP-16 user's manuals: 300-1200 RPM (5-20 Hz).
-    "velodyne-hdl32e": (5.0, 20.0),
-    "velodyne-vlp16": (5.0, 20.0),
-    # Ibeo LUX data sheet / thesis §6.3.2: scan frequencies 12.5, 25 and 50 Hz.
-    "ibeo-lux": (12.5, 25.0, 50.0),
-    # MESA SwissRanger SR4000 data sheet: up to 54 frames per second.
-    "tof-sr4000": (0.1, 54.0),
-    # Kinect v1 (PrimeSense PS1080): 30 frames per second.
-    "kinect-v1": (0.1, 30.0),
-    # Basler scout scA1300-32gm data sheet: 32 frames per second at full resolution.
-    "basler-sca1300": (0.1, 32.0),
-    # FLIR PathFindIR: 8.3 Hz as exported (export-controlled frame rate).
-    "flir-pathfindir": (0.1, 8.3),
-}
-#: OSDaR23 cameras: the data set records at 10 Hz; allow any plausible camera rate.
-_OSDAR23_RATES_HZ = (0.1, 60.0)
-
-#: Lasers (rows) per rotating or line LiDAR, from the calibration files and data sheets.
-_LASERS = {"velodyne-hdl64e-s2": 64, "velodyne-hdl32e": 32, "velodyne-vlp16": 16, "ibeo-lux": 4}
-
-
-def laser_count(model_name: str) -> int | None:
-    """Number of lasers of a LiDAR model (None for sensors without lasers)."""
-    return _LASERS.get(model_name)
-
-
-def sensor_rate_range_hz(model_name: str):
-    if model_name.startswith(catalog.OSDAR23_PREFIX):
-        return _OSDAR23_RATES_HZ
-    return _RATES_HZ[model_name]
-
-
-def _check_rate(values, node, path, checker):
-    rate = values["rate_hz"]
-    if rate is None:
-        return
-    allowed = sensor_rate_range_hz(values["model"])
-    rate_node = node.items["rate_hz"]
-    if len(allowed) == 2:
-        low, high = allowed
-        if not low <= rate <= high:
-            checker.bad_value(rate_node, f"{path}.rate_hz",
-                              f"must be between {low:g} and {high:g} Hz for {values['model']} (data sheet)")
-    elif rate not in allowed:
-        checker.bad_value(rate_node, f"{path}.rate_hz", f"must be one of {', '.join(f'{r:g}' for r in allowed)} Hz "
-                          f"for {values['model']} (data sheet)")
-
-
-def _path_exists(field_name: str, suffixes: tuple[str, ...]):
-    def validator(values, node, path, checker):
-        value = values.get(field_name)
-        if value is None:
-            return
-        base = checker.context.get("base_dir_of", {}).get(node.items[field_name].loc.file)
-        resolved = value if os.path.isabs(value) or base is None else os.path.join(base, value)
-        if suffixes and not value.lower().endswith(suffixes):
-            checker.bad_value(node.items[field_name], f"{path}.{field_name}",
-                              f"must be a {' or '.join(suffixes)} file")
-        elif not os.path.isfile(resolved):
-            checker.bad_value(node.items[field_name], f"{path}.{field_name}",
-                              "file not found (paths are relative to the scenario file that names them)")
-        else:
-            values[field_name] = os.path.abspath(resolved)
-    return validator
-
-
-#: (resolved path, mtime, size) -> why the file is not a Velodyne calibration, or None; validation resolves
-#: every combination of a campaign, and each would otherwise parse the same file again
-_CALIBRATION_VERDICTS: dict[tuple[str, int, int], str | None] = {}
-
-
-def _velodyne_calibration(values, node, path, checker):
-    """``calibration_file`` exists and the run's own reader accepts it (a stray .yaml would fail mid-campaign)."""
-    before = len(checker.issues)
-    _path_exists("calibration_file", (".yaml", ".yml", ".xml"))(values, node, path, checker)
-    value = values.get("calibration_file")
-    # a value that is not an existing file was reported above, or is an unresolved ${name} reported where the
-    # parameter is missing (those are silent here): nothing to parse
-    if value is None or len(checker.issues) != before or not os.path.isfile(value):
-        return
-    info = os.stat(value)
-    key = (os.path.realpath(value), info.st_mtime_ns, info.st_size)
-    if key not in _CALIBRATION_VERDICTS:
-        try:
-            # the sensors layer sits above the scenario language (and imports it): read the file with the
-            # LiDAR's own reader only when a scenario names one
-            from railcert.sensors.lidar.calibration import load_calibration
-
-            load_calibration(value)
-            _CALIBRATION_VERDICTS[key] = None
-        except RailcertError as error:  # railcert.sensors.lidar.calibration.CalibrationError
-            # the reader names the file first; the issue already points at the field that names it
-            _CALIBRATION_VERDICTS[key] = str(error).removeprefix(f"{value}: ")
-        except (ValueError, TypeError, RecursionError) as error:
-            # the run would crash on the same file (undecodable text, mixed-type keys, deep nesting)
-            _CALIBRATION_VERDICTS[key] = f"the reader fails with {type(error).__name__}: {error}"
-    reason = _CALIBRATION_VERDICTS[key]
-    if reason is not None:
-        checker.bad_value(node.items["calibration_file"], f"{path}.calibration_file",
-                          f"is not a Velodyne calibration (ROS YAML or db.xml) that railcert can read: {reason}")
-
-
-def _sector_order(values, node, path, checker):
-    sector = values.get("sector_deg")
-    if sector is not None and not sector[0] < sector[1]:
-        checker.bad_value(node.items["sector_deg"], f"{path}.sector_deg",
-                          "is [low, high] in degrees with low < high (0 = straight ahead, positive left)")
-
-
-def _sensor_fields(extra: dict[str, Field] | None = None) -> dict[str, Field]:
-    fields = {
-        "model": Field(Str(), required=True),
-        "mount": Field(MOUNT, default=model.MountSpec()),
-        "rate_hz": Field(Float(min=0.0, min_exclusive=True, unit="Hz")),
-        "noise": Field(Bool(), default=True),
-    }
-    fields.update(extra or {})
-    return fields
-
-
-_COMMON_SENSOR_KEYS = ("model", "mount", "rate_hz", "noise")
-
-
-def _sensor_record(name_of_model: str, extra: dict[str, Field] | None = None, validators=()) -> Record:
-    def build(values):
-        options = {key: value for key, value in values.items()
-                   if key not in _COMMON_SENSOR_KEYS and value is not None}
-        return model.SensorSpec(name="", model=values["model"], mount=values["mount"], rate_hz=values["rate_hz"],
-                                noise=values["noise"], options=model.frozen_mapping(options))
-    return Record(_sensor_fields(extra), build=build, validators=[_check_rate, *validators],
-                  what=f"{name_of_model} sensor")
-
-
-#: Options of the rotating Velodyne LiDARs (thesis §6.3.1, eq. 6.1-6.2).
-_ROTATING_LIDAR_OPTIONS = {
-    "calibration_file": Field(Str()),
-    "max_range_m": Field(Float(min=1.0, max=500.0, unit="m")),
-    "d_lower_m": Field(Float(min=0.0, max=500.0, unit="m")),
-    "sigma_ray_m": Field(Float(min=0.0, max=1.0, unit="m")),
-    "sigma_bias_m": Field(Float(min=0.0, max=1.0, unit="m")),
-    "incidence_cosine": Field(Bool()),
-    "simulation_interval_s": Field(Float(min=0.0, max=0.1, min_exclusive=True, unit="s")),
-    "sector_deg": Field(Vector(Float(min=-180.0, max=180.0, unit="deg"), 2)),
-}
-
-
-def _one_of_numbers(field_name: str, allowed: tuple):
-    def validator(values, node, path, checker):
-        value = values.get(field_name)
-        if value is not None and value not in allowed:
-            checker.bad_value(node.items[field_name], f"{path}.{field_name}",
-                              f"must be one of {', '.join(f'{a:g}' for a in allowed)}")
-    return validator
-
-
-#: Options of the Ibeo LUX line LiDAR (thesis §6.3.2; sources in sensors/lidar/ibeo.py).
-_LINE_LIDAR_OPTIONS = {
-    "layers": Field(Int(min=2, max=4), doc="2 (110° field) or 4 (85°)"),
-    "angular_resolution_deg": Field(Float(min=0.125, max=0.5, unit="deg", why="Ibeo LUX: 0.125 to 0.5°")),
-    "max_range_m": Field(Float(min=1.0, max=500.0, unit="m")),
-    "sigma_ray_m": Field(Float(min=0.0, max=1.0, unit="m")),
-    "sigma_bias_m": Field(Float(min=0.0, max=1.0, unit="m")),
-    "incidence_cosine": Field(Bool()),
-    "echo": Field(Enum(("first", "last", "strongest"), what="echo")),
-    "simulation_interval_s": Field(Float(min=0.0, max=0.1, min_exclusive=True, unit="s")),
-}
-
-#: Options of the time-of-flight camera (thesis §6.3.3; sources in sensors/depth/tof.py).
-_TOF_OPTIONS = {
-    "width_px": Field(Int(min=1, max=4096)),
-    "height_px": Field(Int(min=1, max=4096)),
-    "fov_h_deg": Field(Float(min=1.0, max=170.0, unit="deg")),
-    "fov_v_deg": Field(Float(min=1.0, max=170.0, unit="deg")),
-    "modulation_frequency_hz": Field(Float(min=1e5, max=1e9, unit="Hz")),
-    "backfolding": Field(Enum(("phase", "eq6.3", "none"), what="back-folding model")),
-    "max_distance_m": Field(Float(min=0.1, max=1000.0, unit="m")),
-    "noise_model": Field(Enum(("constant", "amplitude"), what="noise model")),
-    "sigma_m": Field(Float(min=0.0, max=1.0, unit="m")),
-    "amplitude_threshold": Field(Float(min=0.0, max=1.0)),
-}
-
-
-#: Options of the structured-light camera (thesis §6.3.4; sources in sensors/depth/kinect.py).
-_STRUCTURED_LIGHT_OPTIONS = {
-    "baseline_m": Field(Float(min=0.01, max=1.0, unit="m")),
-    "disparity_step_px": Field(Float(min=0.0, max=1.0, min_exclusive=True, unit="px")),
-    "min_distance_m": Field(Float(min=0.0, max=100.0, unit="m")),
-    "max_distance_m": Field(Float(min=0.1, max=100.0, unit="m")),
-    "window_px": Field(Int(min=1, max=31)),
-    "fill_radius_px": Field(Float(min=0.0, max=50.0, unit="px")),
-    "sigma_disparity_px": Field(Float(min=0.0, max=10.0, unit="px")),
-}
-
-
-#: Options of the cameras (sources in sensors/camera/model.py).  ``focal_length_mm`` applies to models
-#: whose data sheet gives the pixel pitch (the Basler scout); the others take ``fx_px``/``fy_px``.
-_CAMERA_OPTIONS = {
-    "width_px": Field(Int(min=1, max=16384)),
-    "height_px": Field(Int(min=1, max=16384)),
-    "fx_px": Field(Float(min=0.0, min_exclusive=True, unit="px")),
-    "fy_px": Field(Float(min=0.0, min_exclusive=True, unit="px")),
-    "cx_px": Field(Float(unit="px")),
-    "cy_px": Field(Float(unit="px")),
-    "distortion": Field(Vector(Float(), 5), doc="OpenCV k1, k2, p1, p2, k3"),
-    "exposure_s": Field(Float(min=0.0, max=1.0, min_exclusive=True, unit="s")),
-    "auto_exposure": Field(Bool(), doc="meter each frame (default on for visible cameras)"),
-    "bit_depth": Field(Int(min=8, max=16)),
-    "samples_per_pixel": Field(Int(min=1, max=4096)),
-}
-_LENS_CAMERA_OPTIONS = {**_CAMERA_OPTIONS,
-                        "focal_length_mm": Field(Float(min=0.0, max=1000.0, min_exclusive=True, unit="mm"))}
-
-
-def _calibration_mount(values, node, path, checker):
-    if values.get("mount_from_calibration") and "mount" in node.items:
-        checker.error(node.items["mount_from_calibration"], f"{path}.mount_from_calibration=true",
-                      "takes the camera's pose from the OSDaR23 calibration; remove either it or mount")
-
-
-def _sensor_variants() -> dict[str, Record]:
-    variants: dict[str, Record] = {}
-    for name in catalog.ROTATING_LIDAR_MODELS:
-        variants[name] = _sensor_record(name, _ROTATING_LIDAR_OPTIONS,
-                                        validators=[_velodyne_calibration, _sector_order])
-    for name in catalog.LINE_LIDAR_MODELS:
-        variants[name] = _sensor_record(name, _LINE_LIDAR_OPTIONS, validators=[_one_of_numbers("layers", (2, 4))])
-    for name in catalog.TOF_MODELS:
-        variants[name] = _sensor_record(name, _TOF_OPTIONS)
-    for name in catalog.STRUCTURED_LIGHT_MODELS:
-        variants[name] = _sensor_record(name, _STRUCTURED_LIGHT_OPTIONS)
-    for name in catalog.CAMERA_MODELS:
-        variants[name] = _sensor_record(name, _LENS_CAMERA_OPTIONS if name == "basler-sca1300" else _CAMERA_OPTIONS)
-    variants["osdar23"] = _sensor_record("OSDaR23 camera",
-                                         {**_CAMERA_OPTIONS, "mount_from_calibration": Field(Bool())},
-                                         validators=[_calibration_mount])
-    return variants
-
-
-def _resolve_osdar23(model_name: str) -> str | None:
-    if model_name.startswith(catalog.OSDAR23_PREFIX) and \
-            model_name[len(catalog.OSDAR23_PREFIX):] in catalog.OSDAR23_CAMERA_STREAMS:
-        return "osdar23"
-    return None
-
-
-SENSOR = Tagged("model", _sensor_variants(), what="sensor model", resolve=_resolve_osdar23, hidden=("osdar23",),
-                extra_text="osdar23:<stream> with stream one of " + ", ".join(catalog.OSDAR23_CAMERA_STREAMS))
-
-
-class _Sensors(MapOf):
-    def check(self, node, path, checker):
-        result = super().check(node, path, checker)
-        if result is INVALID:
-            return INVALID
-        return tuple(model.SensorSpec(name=name, model=spec.model, mount=spec.mount, rate_hz=spec.rate_hz,
-                                      noise=spec.noise, options=spec.options) for name, spec in result.items())
-
-
-SENSORS = _Sensors(SENSOR, key=NAME)
 
 
 # --- objects -----------------------------------------------------------------
@@ -645,7 +362,7 @@ OBJECT = Tagged("kind", {
 
 
 class _Objects(ListOf):
-    def check(self, node, path, checker):
+    def check(self, node: Node, path: str, checker: Checker) -> Any:
         result = super().check(node, path, checker)
         if result is INVALID:
             return INVALID
@@ -877,6 +594,11 @@ TRACK_DETECTION = Record({
 
 # --- world -------------------------------------------------------------------
 
+def _frame_kind(model_name: str) -> str | None:
+    found = find_sensor_model(model_name)
+    return found.frame_kind if found is not None else None
+
+
 def _world_consistency(values, node, path, checker):
     track: model.TrackSpec = values["track"]
     length = track.length_m
@@ -892,8 +614,7 @@ def _world_consistency(values, node, path, checker):
     sensors = {sensor.name: sensor for sensor in values["sensors"]}
     detection = values["track_detection"]
     if detection is not None:
-        cameras = [name for name, sensor in sensors.items()
-                   if sensor.model in catalog.CAMERA_MODELS or sensor.model.startswith(catalog.OSDAR23_PREFIX)]
+        cameras = [name for name, sensor in sensors.items() if _frame_kind(sensor.model) == IMAGE]
         if detection.camera not in cameras:
             checker.error(node.items["track_detection"].items["camera"],
                           f"{path}.track_detection.camera={describe(detection.camera)}",
@@ -924,146 +645,6 @@ def _world_consistency(values, node, path, checker):
                           "LiDAR returns (thesis §3)")
 
 
-# --- what running a case needs of its world -----------------------------------
-#
-# A case that is run builds more than the world: the obstacle space (railcert.detectors.api.TrackKnowledge),
-# the LiDAR rig, the closed loop.  What those need of the scenario is checked here, at validation, so a
-# campaign that cannot run fails before its first case and not once per case (railcert issue 13).
-
-#: Checker context key under which the world's validator leaves the checked world for the expect rules.
-#: The loader checks ``world`` and then ``expect`` of one case with one checker; what a case needs of its
-#: world depends on whether it is run, and a file with expect rules is a campaign (one without them may be
-#: only scanned or rendered, which build no obstacle space).
-_CHECKED_WORLD_KEY = "_checked_world"
-#: Sensors whose frames a campaign's obstacle detectors read (railcert.sensors.rig.LIDAR_MODELS).
-CAMPAIGN_LIDAR_MODELS = catalog.ROTATING_LIDAR_MODELS + catalog.LINE_LIDAR_MODELS
-#: CAN interfaces a closed-loop case runs on without CAN hardware (railcert.harness.loop.case).
-CAMPAIGN_CAN_INTERFACES = ("virtual", "udp_multicast")
-_CAMPAIGN = "a file with expect rules is a campaign"
-
-
-def _child(node, key):
-    """The node of ``key`` in a mapping node, else the node itself (a default has no node of its own)."""
-    items = getattr(node, "items", None)
-    return items.get(key, node) if isinstance(items, dict) else node
-
-
-def _loop_inputs(values, node, path, checker):
-    """world.loop.enabled: everything the closed loop reads of the scenario is there and runs in this release."""
-    loop = values["loop"]
-    if not loop.enabled:
-        return
-    loop_node = _child(node, "loop")
-    enabled = _child(loop_node, "enabled")
-    if values["train"].brake is None:
-        checker.error(enabled, f"{path}.loop.enabled=true", "the closed loop brakes with the train's brake, so "
-                      "world.train.brake must be given ({deceleration_mps2, delay_s, build_up_s} or "
-                      "{brake_percentage})")
-    if loop.max_jerk_mps3 is None:
-        checker.error(enabled, f"{path}.loop.enabled=true", "the control module limits jerk to "
-                      "world.loop.max_jerk_mps3, which is not given; railcert cannot cite a jerk limit for your "
-                      "vehicle: give its control module's value (e.g. max_jerk_mps3: 0.8)")
-    if loop.can_interface not in CAMPAIGN_CAN_INTERFACES:
-        checker.error(_child(loop_node, "can_interface"), f"{path}.loop.can_interface={describe(loop.can_interface)}",
-                      f"closed-loop cases run on {' or '.join(map(repr, CAMPAIGN_CAN_INTERFACES))}; "
-                      f"{loop.can_interface!r} needs CAN hardware")
-    if values["track_detection"] is not None:
-        checker.error(_child(node, "track_detection"), f"{path}.track_detection",
-                      "the closed loop runs the LiDARs only in this release; remove world.track_detection or "
-                      "world.loop.enabled")
-    if values["failures"]:
-        checker.error(_child(node, "failures"), f"{path}.failures", "sensor failures are not simulated in the "
-                      "closed loop in this release; run them open-loop (world.loop.enabled: false)")
-
-
-def _remember_world(values, node, path, checker):
-    checker.context[_CHECKED_WORLD_KEY] = (values, node, path)
-
-
-def _smallest_radius(segment) -> tuple[str, float] | None:
-    """The key and value of a segment's smallest radius (a clothoid is sharpest at its smaller end)."""
-    if isinstance(segment, model.ArcSegment):
-        return "radius_m", segment.radius_m
-    if isinstance(segment, model.ClothoidSegment):
-        return min((("from_radius_m", segment.from_radius_m), ("to_radius_m", segment.to_radius_m)),
-                   key=lambda item: item[1])
-    return None
-
-
-def _campaign_inputs(values, node, path, checker):
-    """What every case of a campaign builds before its first frame: the obstacle space and the LiDAR rig.
-
-    The same functions build them at run time (``TrackKnowledge.from_world``,
-    ``railcert.harness.runner.preflight``), so a world they refuse is refused
-    here with their own reason, located.
-    """
-    track, train = values["track"], values["train"]
-    track_node, train_node = _child(node, "track"), _child(node, "train")
-    try:
-        gauge = clearance.gauge_for(track, train)
-    except clearance.ClearanceError as error:
-        owner, owner_path = (train_node, f"{path}.train") if train.loading_gauge is not None else \
-            (track_node, f"{path}.track")
-        name = train.loading_gauge if train.loading_gauge is not None else track.loading_gauge
-        checker.error(_child(owner, "loading_gauge"), f"{owner_path}.loading_gauge={describe(name)}",
-                      f"{str(error).removeprefix(f'loading gauge {name!r}: ')}; {_CAMPAIGN}, and every case "
-                      "builds the obstacle space from the loading gauge")
-        gauge = None
-    if gauge is not None:
-        try:
-            length, axles = clearance.vehicle_dimensions(train, gauge)
-        except clearance.ClearanceError as error:
-            checker.error(train_node, f"{path}.train", f"{error}; {_CAMPAIGN}, and every case builds the obstacle "
-                          "space, whose widening in curves needs both (thesis eq. 4.1-4.3)")
-        else:
-            if train.brake is not None:
-                try:
-                    clearance.brake_model_for(train.brake, train_length_m=length)
-                except clearance.ClearanceError as error:
-                    checker.error(_child(train_node, "brake"), f"{path}.train.brake", f"{error}; {_CAMPAIGN}, and "
-                                  "every case computes the braking point from it")
-            settings = values["clearance"]
-            epsilon = settings.epsilon_m if settings is not None else clearance.DEFAULT_EPSILON_M
-            segments_node = _child(track_node, "alignment")
-            for index, segment in enumerate(track.alignment):
-                smallest = _smallest_radius(segment)
-                if smallest is None or not math.isfinite(smallest[1]):
-                    continue
-                key, radius = smallest
-                try:
-                    clearance.lateral_limits_m(gauge.max_half_width_m, 1.0 / radius, axle_distance_m=axles,
-                                               vehicle_length_m=length, epsilon_m=epsilon)
-                except clearance.ClearanceError:
-                    segment_node = segments_node.items[index] if hasattr(segments_node, "items") and \
-                        isinstance(segments_node.items, list) else segments_node
-                    reach = math.sqrt(max(radius * radius - 0.25 * axles * axles, 0.0))
-                    checker.error(_child(segment_node, key), f"{path}.track.alignment[{index}].{key}={radius:g}",
-                                  f"the train (axle_distance_m={axles:g}) does not fit this curve: sqrt(r^2 - "
-                                  f"(d/2)^2) = {reach:.3g} m must exceed the half-width {gauge.max_half_width_m:g} m "
-                                  f"of {gauge.name} (thesis eq. 4.1-4.2); {_CAMPAIGN}, and every case builds the "
-                                  "obstacle space along it: widen the curve or give the train's real pivot distance")
-    sensors = values["sensors"]
-    sensors_node = _child(node, "sensors")
-    detection = values["track_detection"]
-    track_camera = detection.camera if detection is not None else None
-    lidars = ", ".join(CAMPAIGN_LIDAR_MODELS)
-    if not sensors:
-        checker.error(sensors_node, f"{path}.sensors", f"no sensor is given; {_CAMPAIGN}, and its obstacle "
-                      f"detectors need a LiDAR ({lidars})")
-        return
-    unsimulated = [sensor for sensor in sensors
-                   if sensor.model not in CAMPAIGN_LIDAR_MODELS and sensor.name != track_camera]
-    for sensor in unsimulated:
-        checker.error(_child(_child(sensors_node, sensor.name), "model"),
-                      f"{path}.sensors.{sensor.name}.model={describe(sensor.model)}",
-                      f"{_CAMPAIGN}, and campaigns detect obstacles with LiDARs ({lidars}) and the track with the "
-                      "camera named by world.track_detection; scan depth cameras with railcert scan and render "
-                      "cameras with railcert render, from a file without expect rules")
-    if not unsimulated and not any(sensor.model in CAMPAIGN_LIDAR_MODELS for sensor in sensors):
-        checker.error(sensors_node, f"{path}.sensors", f"has no LiDAR; {_CAMPAIGN}, and its obstacle detectors "
-                      f"need one ({lidars})")
-
-
 WORLD = Record({
     "track": Field(TRACK, required=True),
     "train": Field(TRAIN, required=True),
@@ -1078,52 +659,10 @@ WORLD = Record({
     "duration_s": Field(Float(min=0.0, max=3600.0, min_exclusive=True, unit="s")),
     "lighting": Field(LIGHTING, default=model.LightingSpec()),
     "track_detection": Field(TRACK_DETECTION),
-}, build=lambda v: model.WorldSpec(**v), validators=[_world_consistency, _loop_inputs, _remember_world],
+}, build=lambda v: model.WorldSpec(**v), validators=[_world_consistency, loop_inputs, remember_world],
     what="world")
 
 
-# --- expect ------------------------------------------------------------------
-
-def _rule(name: str, extra: dict[str, Field] | None = None) -> Record:
-    fields = {"requirement": Field(Str(), required=True), "rule": Field(Str(), required=True), **(extra or {})}
-
-    def build(values):
-        options = {key: value for key, value in values.items() if key not in ("requirement", "rule")}
-        return model.ExpectRule(requirement=values["requirement"], rule=name,
-                                options=model.frozen_mapping(options))
-    return Record(fields, build=build, what=f"{name} rule")
-
-
-_MARGIN = Float(min=-1000.0, max=1000.0, unit="m")
-EXPECT_RULE = Tagged("rule", {
-    "detected_before_braking_point": _rule("detected_before_braking_point", {"margin_m": Field(_MARGIN, default=0.0)}),
-    "detected_within_m": _rule("detected_within_m", {"distance_m": Field(Float(min=0.0, max=10_000.0,
-                                                                               min_exclusive=True, unit="m"),
-                                                                         required=True)}),
-    "no_false_alarm": _rule("no_false_alarm"),
-    "stops_before_obstacle": _rule("stops_before_obstacle", {"margin_m": Field(_MARGIN, default=0.0)}),
-    "no_unnecessary_stop": _rule("no_unnecessary_stop"),
-    # every camera frame's detected centreline within error_m of the true one at distance_m ahead (thesis §5.11)
-    "track_error_within_m": _rule("track_error_within_m", {
-        "distance_m": Field(Float(min=1.0, max=200.0, unit="m"), required=True),
-        "error_m": Field(Float(min=0.0, max=10.0, min_exclusive=True, unit="m"), required=True)}),
-}, what="expect rule")
-class _Expect(ListOf):
-    """The expect rules.  A file that has any is a campaign, so its world must give what a run builds."""
-
-    def check(self, node, path, checker):
-        world = checker.context.pop(_CHECKED_WORLD_KEY, None)
-        result = super().check(node, path, checker)
-        # an unreadable rule is reported first; which rules there are decides nothing until it is fixed
-        if result is not INVALID and result and world is not None:
-            _campaign_inputs(*world, checker)
-        return result
-
-
-EXPECT = _Expect(EXPECT_RULE, max_length=1000)
-
-assert set(EXPECT_RULE.variants) == set(catalog.EXPECT_RULES)
 assert set(FAILURE.variants) == set(catalog.FAILURE_MODES)
 assert set(OBJECT.variants) == set(catalog.OBJECT_KINDS)
 assert set(WEATHER.variants) == set(catalog.WEATHER_KINDS)
-assert set(_RATES_HZ) == set(catalog.SENSOR_MODELS)

@@ -90,7 +90,7 @@ class _Loader(yaml.reader.Reader, yaml.scanner.Scanner, yaml.parser.Parser,
         _CoreResolver.__init__(self)
         self.depth = 0
 
-    def compose_node(self, parent, index):
+    def compose_node(self, parent: yaml.Node | None, index: object) -> yaml.Node | None:
         # PyYAML composes recursively: stop at MAX_DEPTH, long before Python's recursion limit
         # (about 480 levels) would end the parse with a RecursionError and no location
         event = self.peek_event()
