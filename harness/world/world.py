@@ -53,6 +53,7 @@ from railcert.harness.world.materials import (AMBIENT_TEMPERATURE_K, Material, l
                                               material)
 from railcert.harness.world.objects import build_object
 from railcert.harness.world.primitives import Part
+from railcert.harness.world.rails import GAUGE_DEPTH_M
 from railcert.harness.world.surface import TrackSurface
 from railcert.harness.world.terrain import GROUND_WIDTH_M, Terrain, build_ground
 from railcert.harness.world.track_geometry import TrackBed, build_ballast, build_rails, build_sleepers
@@ -242,8 +243,6 @@ class World:
         ndarray of shape (2, N, 3)
             Left rail, then right rail, world frame.
         """
-        from railcert.harness.world.rails import GAUGE_DEPTH_M
-
         if at == "crown":
             lateral, height = self.bed.rail_axis_m, 0.0
         elif at == "gauge_face":

@@ -105,7 +105,7 @@ an assumed radiometric span) onto ``[0, 2^bits - 1]``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
@@ -240,8 +240,6 @@ class Emva1288Sensor:
 
     def with_bit_depth(self, bit_depth: int) -> "Emva1288Sensor":
         """The same sensor digitised with ``bit_depth`` bits (the gain follows)."""
-        from dataclasses import replace
-
         return replace(self, bit_depth=bit_depth, black_level_dn=min(self.black_level_dn, (1 << bit_depth) - 1))
 
 
@@ -277,8 +275,6 @@ def visible_sensor_for(spec) -> Emva1288Sensor:
     they get the same figures, pixel pitch included -- an assumption; pass an
     :class:`Emva1288Sensor` with the real figures to the renderer instead.
     """
-    from dataclasses import replace
-
     base = BASLER_SCA1300_32GM.with_bit_depth(spec.bit_depth)
     return base if spec.model == base.name else replace(base, name=spec.model)
 
@@ -569,8 +565,6 @@ FLIR_PATHFINDIR = ThermalSensor(name="flir-pathfindir")
 
 def thermal_sensor_for(spec) -> ThermalSensor:
     """The :class:`ThermalSensor` of a thermal :class:`~railcert.sensors.camera.model.CameraSpec` (PathFindIR figures)."""
-    from dataclasses import replace
-
     return replace(FLIR_PATHFINDIR, name=spec.model, bit_depth=int(spec.bit_depth))
 
 
