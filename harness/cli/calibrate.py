@@ -2,13 +2,16 @@
 
 ``railcert calibrate intrinsics``: intrinsics from board images with OpenCV (thesis §2.1-2.2,
 :mod:`railcert.harness.calibration.intrinsics`).
+``railcert calibrate extrinsics``: a camera's mount on a case's train from rail points (§3.1.1) or from the
+rails and a pole of its rendered frame (§3.1.2), scored against the true mount
+(:mod:`railcert.harness.calibration.extrinsics`, :mod:`railcert.harness.calibration.fieldwork`).
 """
 
 from __future__ import annotations
 
 import argparse
 
-from railcert.harness.cli.case import UsageError
+from railcert.harness.cli.case import UsageError, case_arguments, load_case
 from railcert.harness.outcomes import EXIT_OK
 
 
@@ -20,6 +23,24 @@ naming the files and what is missing.
 
 examples:
   railcert calibrate intrinsics fixtures/opencv_calib/left*.jpg --pattern 9x6 --square-m 0.025 --out calib.yml
+  railcert calibrate extrinsics scenarios/track_beds.yaml --case first --camera cab_camera --out mount.json
+"""
+
+_EXTRINSICS_EPILOG = """\
+Estimates the camera's mount on the train of one case and scores it against
+the true mount (rotation error in degrees, translation error in metres):
+  rails-pole  thesis 3.1.2, eq. 3.1-3.2: the two rails and a mast of the
+              frame rendered at --time-s (a straight track with masts in
+              view; x is not observable and is taken from the true mount)
+  points      thesis 3.1.1: 16 markers on the rails at measured distances
+              (click noise 0.5 px, distance noise 0.01 m), PnP
+Writes an OSDaR23/raillabel calibration with the camera's intrinsics and the
+estimated mount (stream = --camera), readable as model osdar23:<camera>.
+
+examples:
+  railcert calibrate extrinsics scenarios/track_beds.yaml --case first --camera cab_camera --out mount.json
+  railcert calibrate extrinsics scenarios/track_beds.yaml --case first --camera cab_camera --method points \\
+      --out mount.json
 """
 
 _INTRINSICS_EPILOG = """\
@@ -38,7 +59,7 @@ examples:
 
 
 def register(commands) -> None:
-    calibrate = commands.add_parser("calibrate", help="calibrate sensors (intrinsics), each result with its error",
+    calibrate = commands.add_parser("calibrate", help="calibrate sensors (intrinsics, extrinsics), each result with its error",
                                     epilog=_CALIBRATE_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
                                     description="Calibrate the rig (thesis ch. 2-3); see the subcommands.")
     methods = calibrate.add_subparsers(dest="method", metavar="METHOD")
@@ -60,6 +81,19 @@ def register(commands) -> None:
                             help="stream name in the raillabel file (default camera)")
     _error_options(intrinsics)
     intrinsics.set_defaults(handler=_intrinsics)
+
+    extrinsics = methods.add_parser("extrinsics", help="a camera's mount from rails and a pole or rail points "
+                                    "(thesis 3.1.1-3.1.2), scored against the true mount",
+                                    epilog=_EXTRINSICS_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
+                                    description="Extrinsic (camera-to-train) calibration on one case.")
+    case_arguments(extrinsics)
+    extrinsics.add_argument("--camera", required=True, metavar="NAME", help="camera name from world.sensors")
+    extrinsics.add_argument("--method", default="rails-pole", choices=("rails-pole", "points"),
+                            help="thesis 3.1.2 (default) or 3.1.1")
+    extrinsics.add_argument("--time-s", type=float, default=0.0, metavar="T", help="time of the frame (default 0)")
+    extrinsics.add_argument("--out", required=True, metavar="OUT.json", help="raillabel calibration to write")
+    _error_options(extrinsics)
+    extrinsics.set_defaults(handler=_extrinsics)
 
 
 def _error_options(command) -> None:
@@ -104,4 +138,55 @@ def _intrinsics(args) -> int:
     worst = int(result.per_view_rms_px.argmax())
     print(f"per-view rms px: min {result.per_view_rms_px.min():.4f}, max {result.per_view_rms_px.max():.4f} "
           f"({result.files[worst]})")
+    return EXIT_OK
+
+
+def _extrinsics(args) -> int:
+    import numpy as np
+
+    from railcert.harness.calibration.common import DEFAULT_MAX_RMS_PX, write_raillabel  # heavy: OpenCV
+    from railcert.harness.calibration.extrinsics import (  # heavy: OpenCV, SciPy
+        extrinsics_from_points, extrinsics_from_rails_and_pole, mount_angles_deg)
+    from railcert.harness.calibration.fieldwork import (  # heavy: OpenCV, Mitsuba
+        pose_errors, rail_point_correspondences, render_with_mount, rendered_rail_and_pole_pixels)
+    from railcert.harness.scan import build_case_world  # lazy: only this command loads it
+    from railcert.sensors.rig import camera_spec_for, is_camera  # lazy: only this command loads it
+
+    if not args.out.lower().endswith(".json"):
+        raise UsageError(f"--out={args.out}: write a .json file (OSDaR23/raillabel calibration)")
+    spec, case = load_case(args)
+    world = build_case_world(spec, case)
+    cameras = [s.name for s in world.spec.sensors if is_camera(s)]
+    if args.camera not in cameras:
+        raise UsageError(f"--camera={args.camera}: not a camera of this scenario; cameras: "
+                         f"{', '.join(cameras) or 'none'}")
+    camera = camera_spec_for(world.spec.sensor(args.camera))
+    k, dist, true = camera.camera_matrix, np.array(camera.distortion), world.mount_pose(args.camera)
+    gauge, gate = world.track.rail_centre_distance_m, args.max_rms_px or DEFAULT_MAX_RMS_PX
+    what = f"{args.file} case {case.case_id} camera {args.camera}"
+    if args.method == "points":
+        points, pixels = rail_point_correspondences(true, camera_matrix=k, distortion=dist, gauge_m=gauge,
+                                                    image_size=(camera.width_px, camera.height_px),
+                                                    rng=case.rng(f"calibration/{args.camera}"))
+        result = extrinsics_from_points(points, pixels, camera_matrix=k, distortion=dist, max_rms_px=gate,
+                                        accept_error=args.accept_error, what=what)
+    else:
+        frame = render_with_mount(world, case, args.camera, true, time_s=args.time_s)
+        seen = rendered_rail_and_pole_pixels(frame, [o.name for o in world.objects], what=what)
+        result = extrinsics_from_rails_and_pole(seen["rail_left"], seen["rail_right"], seen["pole"], camera_matrix=k,
+                                                distortion=dist, gauge_m=gauge, x_m=float(true[0, 3]),
+                                                max_rms_px=gate, accept_error=args.accept_error, what=what)
+    rotation_deg, translation_m = pose_errors(result.pose, true, ignore_x=args.method == "rails-pole")
+    roll, pitch, yaw = mount_angles_deg(result.pose)
+    section = "3.1.1" if args.method == "points" else "3.1.2"
+    comment = (f"railcert extrinsic calibration ({args.method}, thesis {section}) of {args.camera} in {what}: "
+               f"rms_px={result.rms_px:.6f}; against the true mount: rotation error {rotation_deg:.4f} deg, "
+               f"translation error {translation_m:.4f} m; pose = T_train_camera (REP 103)")
+    written = write_raillabel(args.out, {args.camera: {"pose": result.pose, "camera_matrix": k, "distortion": dist,
+                                                       "image_size": (camera.width_px, camera.height_px)}},
+                              comment=comment)
+    x, y, z = result.pose[:3, 3]
+    print(f"{written}: {args.method} mount of {args.camera}: x {x:.3f} y {y:.3f} z {z:.3f} m, roll {roll:.3f} "
+          f"pitch {pitch:.3f} yaw {yaw:.3f} deg, rms {result.rms_px:.4f} px; error against the true mount: "
+          f"rotation {rotation_deg:.4f} deg, translation {translation_m:.4f} m")
     return EXIT_OK

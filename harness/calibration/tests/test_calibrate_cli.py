@@ -57,3 +57,22 @@ def test_command_line_entry_point(tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 2, done.stderr
     assert "1 of 1 image(s) show the board" in done.stderr and "left01.jpg" in done.stderr
+
+
+def test_extrinsics_points_writes_a_calibration_the_camera_model_reads(tmp_path, capsys):
+    out = tmp_path / "mount.json"
+    code = main(["calibrate", "extrinsics", str(ROOT / "scenarios" / "track_beds.yaml"), "--case", "first",
+                 "--camera", "cab_camera", "--method", "points", "--out", str(out)])
+    printed = capsys.readouterr().out
+    assert code == 0, printed
+    assert "error against the true mount: rotation" in printed
+    mount = np.reshape(osdar23_camera("cab_camera", path=out).mount_in_calibration_frame, (4, 4))
+    # scenarios/common/cab_camera.yaml: x 1.5, z 2.6, pitch 18 deg
+    assert np.allclose(mount[:3, 3], [1.5, 0.0, 2.6], atol=0.1)
+    assert np.degrees(np.arcsin(-mount[2, 0])) == pytest.approx(18.0, abs=0.5)
+
+
+def test_extrinsics_bad_camera_exits_2(tmp_path, capsys):
+    assert main(["calibrate", "extrinsics", str(ROOT / "scenarios" / "track_beds.yaml"), "--case", "first",
+                 "--camera", "nope", "--out", str(tmp_path / "m.json")]) == 2
+    assert "--camera=nope: not a camera of this scenario; cameras: cab_camera" in capsys.readouterr().err
