@@ -30,23 +30,39 @@ computed in any processes or on any hosts, into exactly the single pass.
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import math
 import weakref
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from railcert.harness import catalog
 from railcert.harness.errors import RailcertError
 from railcert.harness.expand import Case
 from railcert.harness.fileio import atomic_write_bytes
 from railcert.harness.scenario import ScenarioSpec
+from railcert.harness.scene import ObjectEntry, SceneOptics
+from railcert.harness.world.world import World, build_world
+from railcert.sensors import optics
+from railcert.sensors.depth import kinect, tof
+from railcert.sensors.depth.frame import DepthFrame, DepthSequence, frame_slice_bounds, merge_sequences, simulate_frames
+from railcert.sensors.engines import Engine, make_engine
+from railcert.sensors.failures import CONTENT_MODES, FailurePlan
+from railcert.sensors.lidar import LidarFrame, draw_laser_bias, ibeo, merge_frames, velodyne
+from railcert.sensors.range import FrameRequest
+from railcert.sensors.rig import is_lidar, sensor_spec_for
 
 __all__ = ["ScanError", "build_case_world", "scan_case", "merge_scan_slices", "frame_noise_stream",
-           "lidar_materials", "DeliveredScan", "scan_case_delivered", "describe_failure", "annotate_scan_outputs",
-           "FAILURES_METADATA_KEY"]
+           "lidar_materials", "scene_optics", "DeliveredScan", "scan_case_delivered", "describe_failure",
+           "annotate_scan_outputs", "FAILURES_METADATA_KEY"]
+
+PoseFn = Callable[[np.ndarray], np.ndarray]
 
 
 class ScanError(RailcertError, ValueError):
@@ -54,18 +70,17 @@ class ScanError(RailcertError, ValueError):
 
 
 def frame_noise_stream(sensor_name: str, start_time_s: float) -> str:
+    """The name of the per-frame noise stream of ``sensor_name``'s frame starting at ``start_time_s`` s."""
     return f"sensor/{sensor_name}/noise@{float(start_time_s)!r}"
 
 
-def build_case_world(spec: ScenarioSpec, case: Case, *, section_m: float | None = None):
+def build_case_world(spec: ScenarioSpec, case: Case, *, section_m: float | None = None) -> World:
     """The :class:`~railcert.harness.world.world.World` of a case (geometry from the case's ``world`` stream)."""
-    from railcert.harness.world.world import build_world
-
     resolved = spec.resolve(case.axis_indices)
     return build_world(resolved.world, rng=case.rng("world"), section_m=section_m)
 
 
-def lidar_materials(world):
+def lidar_materials(world: World) -> list | None:
     """Materials whose texture modulates range-sensor reflectivity (thesis §6.3.6), or None for none.
 
     Only textures a scenario declares (``material: {texture: ...}`` on an
@@ -75,8 +90,6 @@ def lidar_materials(world):
     rounded library values to begin with.  Mirrors (§6.3.5) need no material
     list: ``world.mirror_by_object`` carries them.
     """
-    import dataclasses
-
     declared = {obj.name for obj in world.spec.objects if obj.material.texture is not None}
     if not declared:
         return None
@@ -84,9 +97,72 @@ def lidar_materials(world):
             else dataclasses.replace(obj.material, texture=None) for obj in world.objects]
 
 
-def scan_case(spec: ScenarioSpec, case: Case, sensor_name: str, *, time_s: float = 0.0, engine=None,
-              engine_name: str | None = None, world=None, time_slice: tuple[int, int] | None = None,
-              n_frames: int = 1, pose_wrapper=None):
+#: Per-world inputs of the sensors (the scene's optical table, the instances' draws), computed once
+#: per world and dropped with it: a campaign scans one world many times.
+_WORLD_LOOKUPS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    array.setflags(write=False)
+    return array
+
+
+def _world_lookups(world: World) -> dict[str, Any]:
+    """``{"scene": SceneOptics, "draws": {}}`` of a world, built once (the draws filled by :func:`_instance_draw`)."""
+    cached = _WORLD_LOOKUPS.get(world)
+    if cached is None:
+        table = tuple(ObjectEntry(obj.object_id, obj.name, obj.kind, obj.semantic_class.label)
+                      for obj in world.objects)
+        materials = lidar_materials(world)
+        scene = SceneOptics(
+            reflectivity_by_object=_read_only(world.reflectivity_by_object),
+            semantic_class_by_object=_read_only(world.semantic_class_by_object),
+            rgb_by_object=_read_only(world.rgb_by_object), mirror_by_object=_read_only(world.mirror_by_object),
+            object_table=table, materials=materials,
+            texcoords=world.texcoords_by_object if optics.has_image_texture(materials) else None)
+        cached = {"scene": scene, "draws": {}}
+        _WORLD_LOOKUPS[world] = cached
+    return cached
+
+
+def scene_optics(world: World) -> SceneOptics:
+    """The :class:`~railcert.harness.scene.SceneOptics` the range sensors look a world's hits up in (built once)."""
+    return _world_lookups(world)["scene"]
+
+
+def _instance_draw(lookups: dict[str, Any], case: Case, sensor_name: str, what: str, model: Any) -> Any:
+    """A sensor instance's fixed draw (a LiDAR's laser bias, a structured-light pattern), once per case and sensor.
+
+    A pure function of the case's seed and the stream ``sensor/<name>/<what>``, so caching it changes nothing.
+    """
+    key = (case.seed, sensor_name, what)
+    draw = lookups["draws"].get(key)
+    if draw is None:
+        rng = case.rng(f"sensor/{sensor_name}/{what}")
+        draw = kinect.draw_speckle_map(model, rng) if what == "speckle" else _read_only(draw_laser_bias(model, rng))
+        lookups["draws"][key] = draw
+    return draw
+
+
+def _slice_of(time_slice: tuple[int, int] | None, bounds: Callable[[int], list[tuple[int, int]]],
+              ) -> tuple[int, int] | None:
+    """The scan units ``(first, last)`` of the ``k``-th of ``n`` slices ``time_slice = (k, n)``; None: the whole scan."""
+    if time_slice is None:
+        return None
+    try:
+        k, n = time_slice
+    except (TypeError, ValueError):
+        raise ScanError(f"time_slice={time_slice!r}: must be (k, n), the k-th (0-based) of n slices") from None
+    slices = bounds(n)  # checks n against the scan's units, naming them
+    if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k < len(slices):
+        raise ScanError(f"time_slice={time_slice!r}: k must be an int in [0, {len(slices) - 1}]")
+    return slices[k]
+
+
+def scan_case(spec: ScenarioSpec, case: Case, sensor_name: str, *, time_s: float = 0.0, engine: Engine | None = None,
+              engine_name: str | None = None, world: World | None = None, time_slice: tuple[int, int] | None = None,
+              n_frames: int = 1, pose_wrapper: Callable[[PoseFn], PoseFn] | None = None,
+              ) -> LidarFrame | DepthFrame | DepthSequence:
     """Simulate the frame of ``sensor_name`` that starts at ``time_s`` in ``case`` (or a slice, or a sequence).
 
     Parameters
@@ -126,9 +202,6 @@ def scan_case(spec: ScenarioSpec, case: Case, sensor_name: str, *, time_s: float
         own error for a slice count the scan cannot be split into); the
         message names the value and the allowed range.
     """
-    from railcert.sensors.engines import make_engine
-    from railcert.sensors.rig import is_lidar, sensor_spec_for
-
     if world is None:
         world = build_case_world(spec, case)
     sensor = world.spec.sensor(sensor_name)
@@ -141,104 +214,34 @@ def scan_case(spec: ScenarioSpec, case: Case, sensor_name: str, *, time_s: float
         engine = make_engine(engine_name, world.to_mesh_instances())
     lookups = _world_lookups(world)
 
-    def pose(times):
+    def pose(times: np.ndarray) -> np.ndarray:
         return world.sensor_pose_at(sensor_name, times)
 
     if pose_wrapper is not None:
         pose = pose_wrapper(pose)
-
-    def part(bounds):
-        if time_slice is None:
-            return None
-        try:
-            k, n = time_slice
-        except (TypeError, ValueError):
-            raise ScanError(f"time_slice={time_slice!r}: must be (k, n), the k-th (0-based) of n slices") from None
-        slices = bounds(n)  # checks n against the scan's units, naming them
-        if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k < len(slices):
-            raise ScanError(f"time_slice={time_slice!r}: k must be an int in [0, {len(slices) - 1}]")
-        return slices[k]
-
+    request = FrameRequest(start_time_s=time_s, rng=case.rng(frame_noise_stream(sensor_name, time_s)))
     if lidar:
+        family = ibeo if sensor.model in catalog.LINE_LIDAR_MODELS else velodyne
         # world.weather acts on every LiDAR return (railcert.sensors.weather): extinction, fog backscatter, drops, flakes
-        weather = world.spec.weather if world.spec.weather.kind != "clear" else None
-        common = dict(start_time_s=time_s, rng=case.rng(frame_noise_stream(sensor_name, time_s)),
-                      laser_bias_m=_instance_draw(lookups, case, sensor_name, "bias", model) if model.noise else None,
-                      weather=weather, **lookups["lidar"])
-        if sensor.model in catalog.LINE_LIDAR_MODELS:
-            from railcert.sensors.lidar import ibeo
-
-            return ibeo.simulate(model, engine, pose, steps=part(lambda n: ibeo.slice_bounds(model, n)), **common)
-        from railcert.sensors.lidar import simulate, slice_bounds
-        return simulate(model, engine, pose, sequences=part(lambda n: slice_bounds(model, n)), **common)
-
-    from railcert.sensors.depth.frame import frame_slice_bounds, simulate_frames
-
-    kwargs = dict(lookups["depth"])
+        request = dataclasses.replace(
+            request, part=_slice_of(time_slice, lambda n: family.slice_bounds(model, n)),
+            weather=world.spec.weather if world.spec.weather.kind != "clear" else None,
+            laser_bias_m=_instance_draw(lookups, case, sensor_name, "bias", model) if model.noise else None)
+        return family.simulate(model, engine, pose, scene=lookups["scene"], request=request)
+    depth = tof
     if sensor.model in catalog.STRUCTURED_LIGHT_MODELS:
-        from railcert.sensors.depth.kinect import simulate as simulate_depth
+        depth = kinect
         # the projected pattern belongs to the sensor instance: one map for all its frames
-        kwargs["speckle_map"] = _instance_draw(lookups, case, sensor_name, "speckle", model)
-    else:
-        from railcert.sensors.depth.tof import simulate as simulate_depth
+        request = dataclasses.replace(request, speckle_map=_instance_draw(lookups, case, sensor_name, "speckle",
+                                                                          model))
     if n_frames == 1 and time_slice is None:
-        return simulate_depth(model, engine, pose, time_s=time_s, rng=case.rng(frame_noise_stream(sensor_name, time_s)),
-                              **kwargs)
-    return simulate_frames(simulate_depth, model, engine, pose, start_time_s=time_s, n_frames=n_frames,
-                           frames=part(lambda n: frame_slice_bounds(n_frames, n)),
-                           rng_for_frame=lambda k, t: case.rng(frame_noise_stream(sensor_name, t)), **kwargs)
+        return depth.simulate(model, engine, pose, scene=lookups["scene"], request=request)
+    return simulate_frames(depth.simulate, model, engine, pose, scene=lookups["scene"], request=request,
+                           n_frames=n_frames, frames=_slice_of(time_slice, lambda n: frame_slice_bounds(n_frames, n)),
+                           rng_for_frame=lambda k, t: case.rng(frame_noise_stream(sensor_name, t)))
 
 
-#: Per-world inputs of the sensors (lookups, the object table, the instances' draws), computed once
-#: per world and dropped with it: a campaign scans one world many times.
-_WORLD_LOOKUPS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
-
-
-def _read_only(array):
-    array.setflags(write=False)
-    return array
-
-
-def _world_lookups(world) -> dict:
-    cached = _WORLD_LOOKUPS.get(world)
-    if cached is not None:
-        return cached
-    from railcert.sensors import optics
-    from railcert.sensors.lidar import ObjectEntry
-
-    table = tuple(ObjectEntry(obj.object_id, obj.name, obj.kind, obj.semantic_class.label) for obj in world.objects)
-    materials = lidar_materials(world)
-    shared = {"reflectivity_by_object": _read_only(world.reflectivity_by_object), "object_table": table,
-              "mirror_by_object": _read_only(world.mirror_by_object), "materials": materials,
-              "texcoords": world.texcoords_by_object if optics.has_image_texture(materials) else None}
-    cached = {"depth": shared,
-              "lidar": {**shared, "semantic_class_by_object": _read_only(world.semantic_class_by_object),
-                        "rgb_by_object": _read_only(world.rgb_by_object)},
-              "draws": {}}
-    _WORLD_LOOKUPS[world] = cached
-    return cached
-
-
-def _instance_draw(lookups: dict, case: Case, sensor_name: str, what: str, model):
-    """A sensor instance's fixed draw (a LiDAR's laser bias, a structured-light pattern), once per case and sensor.
-
-    A pure function of the case's seed and the stream ``sensor/<name>/<what>``, so caching it changes nothing.
-    """
-    key = (case.seed, sensor_name, what)
-    draw = lookups["draws"].get(key)
-    if draw is None:
-        rng = case.rng(f"sensor/{sensor_name}/{what}")
-        if what == "speckle":
-            from railcert.sensors.depth.kinect import draw_speckle_map
-            draw = draw_speckle_map(model, rng)
-        else:
-            from railcert.sensors.lidar import draw_laser_bias
-            draw = _read_only(draw_laser_bias(model, rng))
-        lookups["draws"][key] = draw
-    return draw
-
-
-def merge_scan_slices(parts):
+def merge_scan_slices(parts: Iterable[LidarFrame | DepthSequence]) -> LidarFrame | DepthSequence:
     """Merge the slices of one scan interval from :func:`scan_case` (``time_slice=(k, n)``, any order).
 
     LiDAR frames merge with :func:`railcert.sensors.lidar.velodyne.merge_frames` (the
@@ -246,9 +249,6 @@ def merge_scan_slices(parts):
     :func:`railcert.sensors.depth.frame.merge_sequences`; the result equals the single
     pass byte for byte.
     """
-    from railcert.sensors.depth.frame import DepthSequence, merge_sequences
-    from railcert.sensors.lidar import LidarFrame, merge_frames
-
     parts = list(parts)
     if parts and all(isinstance(p, LidarFrame) for p in parts):
         return merge_frames(parts)
@@ -256,7 +256,7 @@ def merge_scan_slices(parts):
         return merge_sequences(parts)
     kinds = sorted({type(p).__name__ for p in parts}) or ["nothing"]
     raise ScanError(f"merge_scan_slices: the slices must be all LidarFrame or all DepthSequence, got "
-                             f"{', '.join(kinds)}")
+                    f"{', '.join(kinds)}")
 
 
 # --- the frame the detector receives: world.failures applied ------------------------------------
@@ -326,8 +326,6 @@ class DeliveredScan:
 
 def _acts_on(failure, start_s: float, completed_s: float) -> bool:
     """Whether an entry acts on the frame: content modes anywhere in its interval, others at its completion."""
-    from railcert.sensors.failures import CONTENT_MODES
-
     if failure.mode in CONTENT_MODES:
         return failure.start_s <= completed_s and start_s < failure.end_s
     return failure.active_at(completed_s)
@@ -364,10 +362,6 @@ def scan_case_delivered(spec: ScenarioSpec, case: Case, sensor_name: str, *, tim
     RailcertError
         What :func:`scan_case` and the failure plan raise.
     """
-    from railcert.sensors.engines import make_engine
-    from railcert.sensors.failures import FailurePlan
-    from railcert.sensors.rig import is_lidar
-
     if world is None:
         world = build_case_world(spec, case)
     plan = FailurePlan.for_sensor(world.spec, sensor_name)

@@ -26,13 +26,17 @@ exactly the single pass's sequence, byte for byte.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
 from railcert.harness.errors import RailcertError
 from railcert.harness.frames import transform_points
-from railcert.sensors.lidar.frame import POINT_DTYPE, ObjectEntry, ReturnKind
+from railcert.harness.scene import ObjectEntry, SceneOptics
+from railcert.sensors.engines.base import Engine
+from railcert.sensors.lidar.frame import POINT_DTYPE, ReturnKind
+from railcert.sensors.range import FrameRequest, check_slice, even_slices
 
 __all__ = ["DepthFrame", "DepthSequence", "DepthSequenceError", "frame_times_s", "frame_slice_bounds",
            "simulate_frames", "merge_sequences", "same_frame"]
@@ -158,7 +162,7 @@ class DepthFrame:
 # ---------------------------------------------------------------------------------------------
 
 
-def frame_times_s(start_time_s: float, rate_hz: float, indices) -> np.ndarray:
+def frame_times_s(start_time_s: float, rate_hz: float, indices: int | np.ndarray) -> np.ndarray:
     """Times of frames ``indices`` of a sequence: ``start_time_s + k / rate_hz`` (float64, s)."""
     rate = float(rate_hz)
     if not (np.isfinite(rate) and rate > 0.0):
@@ -205,14 +209,13 @@ class DepthSequence:
 
 def frame_slice_bounds(n_frames: int, n_slices: int) -> list[tuple[int, int]]:
     """Split ``n_frames`` frames into ``n_slices`` contiguous, non-empty ranges (lengths differ by at most one)."""
-    from railcert.sensors.lidar.velodyne import even_slices
-
     return even_slices(n_frames, n_slices, what="frames", error=DepthSequenceError)
 
 
-def simulate_frames(simulate: Callable, spec, engine, sensor_pose_fn, *, start_time_s: float, n_frames: int,
-                    rng_for_frame: Callable[[int, float], np.random.Generator | None],
-                    frames: tuple[int, int] | None = None, **kwargs) -> DepthSequence:
+def simulate_frames(simulate: Callable[..., DepthFrame], spec: Any, engine: Engine,
+                    sensor_pose_fn: Callable[[np.ndarray], np.ndarray], *, scene: SceneOptics, request: FrameRequest,
+                    n_frames: int, rng_for_frame: Callable[[int, float], np.random.Generator | None],
+                    frames: tuple[int, int] | None = None) -> DepthSequence:
     """Frames ``first <= k < last`` of a sequence of ``n_frames`` depth-camera frames at ``spec.rate_hz``.
 
     Parameters
@@ -220,13 +223,19 @@ def simulate_frames(simulate: Callable, spec, engine, sensor_pose_fn, *, start_t
     simulate : callable
         The model's one-frame function, :func:`railcert.sensors.depth.tof.simulate` or
         :func:`railcert.sensors.depth.kinect.simulate` (``simulate(spec, engine,
-        sensor_pose_fn, time_s=..., rng=..., **kwargs)``).
+        sensor_pose_fn, scene=..., request=...)``).
     spec : TofSpec or KinectSpec
         Its ``rate_hz`` spaces the frames.
     engine, sensor_pose_fn
         As for ``simulate``.
-    start_time_s : float
-        Time of frame 0.
+    scene : SceneOptics
+        The scene of every frame.
+    request : FrameRequest
+        ``start_time_s`` is the time of frame 0; frame ``k`` gets a copy at its
+        own time with its own ``rng``.  The other fields (a structured-light
+        camera's ``speckle_map`` -- the pattern belongs to the sensor instance,
+        so pass it rather than let each frame draw one --, mirror bounces) are
+        the same for every frame.
     n_frames : int
         Frames in the whole sequence (the scan interval), >= 1.
     rng_for_frame : callable
@@ -235,24 +244,20 @@ def simulate_frames(simulate: Callable, spec, engine, sensor_pose_fn, *, start_t
         must depend on ``k`` (or ``t_k``) only, never on the order of the calls.
     frames : (int, int), optional
         The slice ``(first, last)``; None: all ``n_frames``.
-    **kwargs
-        Passed to every ``simulate`` call (lookups, ``speckle_map`` -- a
-        structured-light camera's pattern belongs to the sensor instance, so
-        pass it rather than let each frame draw one --, mirrors, materials).
 
     Returns
     -------
     DepthSequence
     """
-    from railcert.sensors.lidar.velodyne import check_slice
-
     if isinstance(n_frames, bool) or not isinstance(n_frames, (int, np.integer)) or n_frames < 1:
         raise DepthSequenceError(f"n_frames must be an int >= 1, got {n_frames!r}")
     first, last = check_slice(frames, int(n_frames), name="frames", total="n_frames", error=DepthSequenceError)
-    times = frame_times_s(start_time_s, spec.rate_hz, np.arange(first, last))
-    out = tuple(simulate(spec, engine, sensor_pose_fn, time_s=float(t), rng=rng_for_frame(k, float(t)), **kwargs)
+    start = float(request.start_time_s)
+    times = frame_times_s(start, spec.rate_hz, np.arange(first, last))
+    out = tuple(simulate(spec, engine, sensor_pose_fn, scene=scene,
+                         request=replace(request, start_time_s=float(t), rng=rng_for_frame(k, float(t))))
                 for k, t in zip(range(first, last), times))
-    return DepthSequence(out, float(start_time_s), float(spec.rate_hz), (first, last, int(n_frames)))
+    return DepthSequence(out, start, float(spec.rate_hz), (first, last, int(n_frames)))
 
 
 def _same_array(a, b) -> bool:

@@ -78,18 +78,34 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, replace
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
-from railcert.harness.errors import RailcertError
-from railcert.sensors.options import merge_options, pop_model
 from railcert.harness.frames import OPTICAL_FROM_BODY, rotate_components_f32
+from railcert.harness.scene import SceneOptics
 from railcert.sensors import optics
-from railcert.sensors.lidar.frame import normalise_object_table
+from railcert.sensors.engines.base import Engine
+from railcert.sensors.range import FrameRequest, resolve_call, steps
 
 from .frame import DepthFrame
+from .tof_model import (
+    BACKFOLDING_MODES,
+    DEFAULT_AMPLITUDE_THRESHOLD,
+    DEFAULT_MODEL,
+    DEFAULT_REFERENCE_AMPLITUDE,
+    MODELS,
+    NOISE_MODELS,
+    OPTION_NAMES,
+    SPEED_OF_LIGHT_M_S,
+    TofModel,
+    TofSpec,
+    TofSpecError,
+    TofVariant,
+    non_ambiguity_range_m,
+    tof_spec,
+)
 
 __all__ = [
     "SPEED_OF_LIGHT_M_S",
@@ -112,381 +128,11 @@ __all__ = [
     "amplitude",
     "max_valid_range_m",
     "simulate",
+    "DEFAULT_AMPLITUDE_THRESHOLD",
+    "DEFAULT_REFERENCE_AMPLITUDE",
+    "FrameRequest",
+    "SceneOptics",
 ]
-
-#: Speed of light in vacuum, m/s (exact, SI).  The air's refractive index
-#: (1.0003) shortens ranges by 0.03 %, i.e. 1.5 mm at 5 m; not modelled.
-SPEED_OF_LIGHT_M_S = 299_792_458.0
-
-
-class TofSpecError(RailcertError, ValueError):
-    """An invalid ToF camera specification or simulation input; the message names the field, value and allowed set."""
-
-
-@dataclass(frozen=True)
-class TofVariant:
-    """One modulation-frequency variant of a ToF camera (its data-sheet accuracy).
-
-    Attributes
-    ----------
-    modulation_frequency_hz : float
-    sigma_m : float
-        Repeatability (1 sigma) of the central pixels.
-    absolute_accuracy_m : float
-        Absolute accuracy (+/-) of the central pixels: a systematic error,
-        recorded here, not simulated (see :class:`TofSpec`).
-    """
-
-    modulation_frequency_hz: float
-    sigma_m: float
-    absolute_accuracy_m: float
-
-
-@dataclass(frozen=True)
-class TofModel:
-    """Data-sheet facts of one ToF camera (the defaults of :class:`TofSpec`).
-
-    Attributes
-    ----------
-    name : str
-    width_px, height_px : int
-    fov_h_deg, fov_v_deg : float
-        Full horizontal and vertical field of view.
-    variants : tuple of TofVariant
-        Modulation frequencies sold, the first the default.
-    max_rate_hz : float
-        Highest frame rate.
-    calibrated_range_m : tuple of float
-        Range over which the accuracy figures hold (documentation only).
-    sources : str
-    """
-
-    name: str
-    width_px: int
-    height_px: int
-    fov_h_deg: float
-    fov_v_deg: float
-    variants: tuple[TofVariant, ...]
-    max_rate_hz: float
-    calibrated_range_m: tuple[float, float]
-    sources: str
-
-    def variant_for(self, modulation_frequency_hz: float) -> TofVariant | None:
-        """The variant sold at ``modulation_frequency_hz`` (within 1 %), or None."""
-        for v in self.variants:
-            if abs(modulation_frequency_hz - v.modulation_frequency_hz) <= 0.01 * v.modulation_frequency_hz:
-                return v
-        return None
-
-
-#: The models railcert knows, by name.
-MODELS: dict[str, TofModel] = {
-    "tof-sr4000": TofModel(
-        name="tof-sr4000",
-        # 176 x 144 pixels; "Standard FOV: 43.6 deg (h) 34.6 deg (v)": BlenSor tof.py header
-        # ("INFO: SR4000"), its scan_advanced() defaults (tof_res_x=176, tof_res_y=144,
-        # lens_angle_w=43.6, lens_angle_h=34.6) and Wikipedia "Time-of-flight camera"
-        # ("ranges of 5 or 10 meters and a resolution of 176 x 144 pixels").
-        width_px=176,
-        height_px=144,
-        fov_h_deg=43.6,
-        fov_v_deg=34.6,
-        variants=(
-            # BlenSor tof.py header: "Model 1: unambiguity distance 5m / Absolute accuracy of
-            # central pixels +-10mm / Repeatability of central pixels (sigma) 4mm"; Player
-            # swissranger driver docs: "1 == 30MHz, SR3k, SR4k: maximal range 5m".
-            TofVariant(modulation_frequency_hz=30e6, sigma_m=0.004, absolute_accuracy_m=0.010),
-            # BlenSor tof.py header: "Model 2: unambiguity distance 10m / +-15mm / (sigma) 6mm";
-            # Player swissranger driver docs: "6 == 15MHz, SR4k: maximal range 10m".
-            TofVariant(modulation_frequency_hz=15e6, sigma_m=0.006, absolute_accuracy_m=0.015),
-        ),
-        # "up to 54 frames per second": harness/scenario/world_schema.py's rate envelope
-        # (cites the SR4000 data sheet); not re-verified against the data sheet here.
-        max_rate_hz=54.0,
-        # Calibrated range 0.1-5 m as the railcert brief states it; not verified against the
-        # data sheet here (documentation only: nothing in the model depends on it).
-        calibrated_range_m=(0.1, 5.0),
-        sources="MESA Imaging SR4000 data sheet as transcribed in BlenSor tof.py (mgschwan/blensor); "
-                "Player swissranger driver documentation (modulation frequency -> range); thesis §6.3.3",
-    ),
-}
-DEFAULT_MODEL = "tof-sr4000"
-
-#: Options accepted by :meth:`TofSpec.from_options` (types and ranges: see the class).
-OPTION_NAMES: tuple[str, ...] = (
-    "model",
-    "width_px",
-    "height_px",
-    "fov_h_deg",
-    "fov_v_deg",
-    "modulation_frequency_hz",
-    "backfolding",
-    "max_distance_m",
-    "noise",
-    "noise_model",
-    "sigma_m",
-    "reference_amplitude",
-    "amplitude_threshold",
-    "rate_hz",
-)
-
-BACKFOLDING_MODES = ("phase", "eq6.3", "none")
-NOISE_MODELS = ("constant", "amplitude")
-
-#: Default amplitude threshold (units of :func:`amplitude`).  Chosen so that a
-#: 10 % reflective Lambertian target facing the camera drops out at 4 m, inside
-#: the 5 m working range of the 30 MHz SR4000: 0.10 / 4^2 = 6.25e-3.  A white
-#: target then stays valid to sqrt(1 / 6.25e-3) = 12.6 m, a 50 % one to 8.9 m.
-#: The real camera's threshold (libMesaSR's amplitude threshold, exposed by the
-#: ROS and Player drivers) is in raw sensor counts and is not transferable.
-DEFAULT_AMPLITUDE_THRESHOLD = 0.10 / 4.0**2
-
-#: Default amplitude at which the amplitude-dependent noise equals ``sigma_m``:
-#: a white Lambertian target facing the camera at 2 m (1 / 2^2).  A modelling
-#: choice (the data sheet's test conditions for the repeatability were not
-#: verified here).
-DEFAULT_REFERENCE_AMPLITUDE = 0.25
-
-
-def _check_number(name, value, *, low=None, high=None, low_open=False, allowed=""):
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise TofSpecError(f"option {name!r} must be a number{allowed}, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise TofSpecError(f"option {name!r} must be finite{allowed}, got {value!r}")
-    if low is not None and (value < low or (low_open and value == low)):
-        raise TofSpecError(f"option {name!r} = {value!r} is out of range{allowed}")
-    if high is not None and value > high:
-        raise TofSpecError(f"option {name!r} = {value!r} is out of range{allowed}")
-    return value
-
-
-def _check_int(name, value, *, low, high):
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise TofSpecError(f"option {name!r} must be an integer in [{low}, {high}], got {value!r}")
-    if not low <= int(value) <= high:
-        raise TofSpecError(f"option {name!r} = {value!r} is out of range; allowed [{low}, {high}]")
-    return int(value)
-
-
-@dataclass(frozen=True)
-class TofSpec:
-    """A continuous-wave time-of-flight camera: model and simulation options.
-
-    Build one with :meth:`from_options` (or :func:`tof_spec`), which fills every
-    option from the model's data sheet (:data:`MODELS`).
-
-    Attributes
-    ----------
-    model : str
-        One of :data:`MODELS`: ``"tof-sr4000"``.
-    width_px, height_px : int
-        Pixel grid.  SR4000: 176 x 144.
-    fov_h_deg, fov_v_deg : float
-        Full field of view between the outer pixel edges, degrees, each in
-        (0, 170).  SR4000 standard lens: 43.6 x 34.6 deg.  (BlenSor also lists
-        a wide lens, 69 x 56 deg.)
-    modulation_frequency_hz : float
-        ``f_mod``.  Default 30 MHz (the SR4000's 5 m variant; 15 MHz is the
-        10 m variant).  The non-ambiguity range is ``c / (2 f_mod)``: 4.9965 m
-        at 30 MHz and 9.9931 m at 15 MHz (the data sheet's round "5 m" and
-        "10 m").
-    backfolding : {"phase", "eq6.3", "none"}
-        How a range beyond the non-ambiguity range is reported.  ``"phase"``
-        (default): the phase wrap of a real CW camera, ``d mod (c / (2
-        f_mod))`` (:func:`phase_wrap`).  ``"eq6.3"``: the thesis's eq. 6.3,
-        BlenSor's one fold at ``max_distance_m / 2`` (:func:`backfold_eq63`);
-        the two agree for ``d < max_distance_m`` when ``max_distance_m`` is
-        twice the non-ambiguity range (the default).  ``"none"``: no folding
-        (an ideal, unambiguous camera).
-    max_distance_m : float or None
-        Surfaces farther than this return nothing (BlenSor's "Scan distance":
-        its rays are cast only that far); eq. 6.3's ``maxdistance``; the scale
-        of the 16-bit depth image (thesis §6.3.7, ``DepthFrame.depth16``).
-        None (default): twice the non-ambiguity range, 9.993 m at 30 MHz and
-        19.986 m at 15 MHz -- BlenSor's default scan distance is 20 m, which
-        with eq. 6.3 folds at 10 m, the thesis's example ("tuned to a distance
-        of 10 meters, a measurement of 15 meters would appear ... like ... 5
-        meters").  Use :attr:`scan_distance_m` for the resolved value.
-    noise : bool
-        Add range noise.  Default True.
-    noise_model : {"constant", "amplitude"}
-        ``"constant"`` (default): ``N(0, sigma_m)`` on every range, the
-        thesis's "per-ray noise" (§6.3.3) and BlenSor's
-        ``random.gauss(noise_mu, noise_sigma)``.  ``"amplitude"``: photon shot
-        noise, ``sigma = sigma_m sqrt(reference_amplitude / A)``.  Lange and
-        Seitz (2001, IEEE J. Quantum Electron. 37(3), 390-397) derive the range
-        resolution limit of a CW ToF pixel as proportional to the square root
-        of the detected (background plus signal) light over the modulation
-        amplitude, ``sigma_L ~ L sqrt(B) / A``; with the signal's own shot
-        noise dominating (``B ~ A``) this is ``sigma ~ 1 / sqrt(A)``.
-    sigma_m : float
-        Range noise sigma (m).  Default the data sheet's repeatability of the
-        variant at ``modulation_frequency_hz``: 4 mm at 30 MHz, 6 mm at 15 MHz
-        (the 30 MHz value for frequencies the SR4000 is not sold at).
-        BlenSor's default ``noise_sigma`` is 0.004 m as well.
-    reference_amplitude : float
-        Amplitude at which ``noise_model="amplitude"`` gives ``sigma_m``.
-        Default 0.25 (white target facing the camera at 2 m).
-    amplitude_threshold : float
-        Pixels whose amplitude is below this are invalid.  Default 6.25e-3:
-        a 10 % reflective target facing the camera becomes invalid beyond
-        4 m (:data:`DEFAULT_AMPLITUDE_THRESHOLD`, :func:`max_valid_range_m`).
-    rate_hz : float
-        Frame rate, in (0, 54] Hz (SR4000 "up to 54 fps").  Default 54 Hz, the
-        maximum.  :func:`simulate` makes one frame per call; a scan interval
-        of several frames (and its time slices, thesis §6.5.2) spaces them at
-        ``1 / rate_hz`` (:func:`railcert.sensors.depth.frame.simulate_frames`).  The
-        frame rate and the noise are not coupled in this model.
-
-    Notes
-    -----
-    The data sheet's absolute accuracy (+/-10 mm at 30 MHz, +/-15 mm at
-    15 MHz, :data:`MODELS`) is a systematic per-pixel error (calibration
-    residual, temperature drift, multi-path); it is recorded but not
-    simulated.
-    """
-
-    model: str = DEFAULT_MODEL
-    width_px: int = 176
-    height_px: int = 144
-    fov_h_deg: float = 43.6
-    fov_v_deg: float = 34.6
-    modulation_frequency_hz: float = 30e6
-    backfolding: str = "phase"
-    max_distance_m: float | None = None
-    noise: bool = True
-    noise_model: str = "constant"
-    sigma_m: float = 0.004
-    reference_amplitude: float = DEFAULT_REFERENCE_AMPLITUDE
-    amplitude_threshold: float = DEFAULT_AMPLITUDE_THRESHOLD
-    rate_hz: float = 54.0
-
-    def __post_init__(self):
-        if self.model not in MODELS:
-            raise TofSpecError(f"option 'model' = {self.model!r} is unknown; allowed: {sorted(MODELS)}")
-        model = MODELS[self.model]
-        _check_int("width_px", self.width_px, low=1, high=8192)
-        _check_int("height_px", self.height_px, low=1, high=8192)
-        for name in ("fov_h_deg", "fov_v_deg"):
-            v = _check_number(name, getattr(self, name), low=0.0, low_open=True, high=170.0, allowed=" in (0, 170] deg")
-            object.__setattr__(self, name, v)
-        f = _check_number("modulation_frequency_hz", self.modulation_frequency_hz, low=1e3, high=1e10,
-                          allowed=" in [1 kHz, 10 GHz]")
-        if self.backfolding not in BACKFOLDING_MODES:
-            raise TofSpecError(f"option 'backfolding' = {self.backfolding!r}; allowed: {list(BACKFOLDING_MODES)}")
-        if self.max_distance_m is not None:
-            v = _check_number("max_distance_m", self.max_distance_m, low=0.0, low_open=True, allowed=" > 0 (or None)")
-            object.__setattr__(self, "max_distance_m", v)
-        if not isinstance(self.noise, (bool, np.bool_)):
-            raise TofSpecError(f"option 'noise' must be true or false, got {self.noise!r}")
-        if self.noise_model not in NOISE_MODELS:
-            raise TofSpecError(f"option 'noise_model' = {self.noise_model!r}; allowed: {list(NOISE_MODELS)}")
-        for name, low_open in (("sigma_m", False), ("reference_amplitude", True), ("amplitude_threshold", False)):
-            v = _check_number(name, getattr(self, name), low=0.0, low_open=low_open,
-                              allowed=" > 0" if low_open else " >= 0")
-            object.__setattr__(self, name, v)
-        rate = _check_number("rate_hz", self.rate_hz, low=0.0, low_open=True, high=model.max_rate_hz,
-                             allowed=f" in (0, {model.max_rate_hz:g}] Hz for {self.model} (data sheet)")
-        object.__setattr__(self, "modulation_frequency_hz", f)
-        object.__setattr__(self, "rate_hz", rate)
-        object.__setattr__(self, "width_px", int(self.width_px))
-        object.__setattr__(self, "height_px", int(self.height_px))
-        object.__setattr__(self, "noise", bool(self.noise))
-
-    # -- construction -----------------------------------------------------------
-
-    @classmethod
-    def from_options(cls, options: Mapping | None = None, /, **overrides) -> "TofSpec":
-        """Spec from a dict of named options, every missing one at its default.
-
-        Parameters
-        ----------
-        options : mapping, optional
-            Option name -> value (names in :data:`OPTION_NAMES`; ``model``
-            defaults to ``"tof-sr4000"``).  Unknown names are rejected, all named.
-        **overrides
-            More options, applied after ``options``.
-
-        Returns
-        -------
-        TofSpec
-            ``sigma_m``, unless given, is the repeatability of the model's
-            variant at ``modulation_frequency_hz`` (the default variant's for
-            other frequencies).
-
-        Raises
-        ------
-        TofSpecError
-            Unknown option names, or a value of the wrong type or out of range.
-        """
-        merged = merge_options(options, overrides, allowed=OPTION_NAMES, error=TofSpecError)
-        name = pop_model(merged, default=DEFAULT_MODEL, models=MODELS, error=TofSpecError)
-        model = MODELS[name]
-        default = model.variants[0]
-        frequency = merged.get("modulation_frequency_hz", default.modulation_frequency_hz)
-        variant = None
-        if isinstance(frequency, (int, float, np.integer, np.floating)) and not isinstance(frequency, bool):
-            variant = model.variant_for(float(frequency))
-        kwargs = {
-            "model": name,
-            "width_px": model.width_px,
-            "height_px": model.height_px,
-            "fov_h_deg": model.fov_h_deg,
-            "fov_v_deg": model.fov_v_deg,
-            "modulation_frequency_hz": default.modulation_frequency_hz,
-            "sigma_m": (variant or default).sigma_m,
-            "rate_hz": model.max_rate_hz,
-        }
-        kwargs.update(merged)
-        return cls(**kwargs)
-
-    def replace(self, **changes) -> "TofSpec":
-        """A copy with some fields changed (validated again; ``sigma_m`` is kept as it is)."""
-        return replace(self, **changes)
-
-    # -- derived quantities -----------------------------------------------------
-
-    @property
-    def non_ambiguity_range_m(self) -> float:
-        """``c / (2 f_mod)``, m."""
-        return non_ambiguity_range_m(self.modulation_frequency_hz)
-
-    @property
-    def scan_distance_m(self) -> float:
-        """``max_distance_m`` resolved: twice the non-ambiguity range when None."""
-        if self.max_distance_m is None:
-            return 2.0 * self.non_ambiguity_range_m
-        return self.max_distance_m
-
-    @property
-    def focal_length_px(self) -> tuple[float, float]:
-        """``(f_x, f_y)`` of the pinhole model, px (module docstring)."""
-        fx = 0.5 * self.width_px / math.tan(math.radians(self.fov_h_deg) / 2.0)
-        fy = 0.5 * self.height_px / math.tan(math.radians(self.fov_v_deg) / 2.0)
-        return fx, fy
-
-    @property
-    def principal_point_px(self) -> tuple[float, float]:
-        """``(c_x, c_y)`` in pixel-edge coordinates (pixel (v, u)'s centre is (u + 0.5, v + 0.5))."""
-        return 0.5 * self.width_px, 0.5 * self.height_px
-
-    @property
-    def camera_matrix(self) -> np.ndarray:
-        """OpenCV camera matrix ``K`` (3, 3) with pixel-*centre* coordinates (centre of pixel (0, 0) at 0, 0)."""
-        fx, fy = self.focal_length_px
-        cx, cy = self.principal_point_px
-        return np.array([[fx, 0.0, cx - 0.5], [0.0, fy, cy - 0.5], [0.0, 0.0, 1.0]])
-
-
-def tof_spec(model: str = DEFAULT_MODEL, **options) -> TofSpec:
-    """Shorthand for ``TofSpec.from_options({"model": model, **options})``."""
-    return TofSpec.from_options({"model": model, **options})
-
-
-# ---------------------------------------------------------------------------------------------
-# Geometry
-# ---------------------------------------------------------------------------------------------
 
 
 @functools.lru_cache(maxsize=8)
@@ -529,19 +175,6 @@ def pixel_rays(spec: TofSpec) -> np.ndarray:
 # Phase measurement and back-folding (thesis §6.3.3, eq. 6.3)
 # ---------------------------------------------------------------------------------------------
 
-
-def non_ambiguity_range_m(modulation_frequency_hz: float) -> float:
-    """Largest range a CW ToF camera measures without ambiguity, ``c / (2 f_mod)`` (m).
-
-    The light travels to the target and back, so the phase wraps after a
-    one-way distance of half the modulation wavelength: 4.9965 m at 30 MHz,
-    9.9931 m at 15 MHz (the SR4000's "5 m" and "10 m"), 7.4948 m at the
-    thesis's example 20 MHz.
-    """
-    f = float(modulation_frequency_hz)
-    if not f > 0:
-        raise TofSpecError(f"modulation_frequency_hz must be > 0, got {modulation_frequency_hz!r}")
-    return SPEED_OF_LIGHT_M_S / (2.0 * f)
 
 
 def _wrap(d: np.ndarray, r: float):
@@ -684,19 +317,19 @@ def max_valid_range_m(spec: TofSpec, reflectivity: float, cos_incidence: float =
 # ---------------------------------------------------------------------------------------------
 
 
+#: The keywords of the earlier call, still accepted (:func:`railcert.sensors.range.resolve_call`).
+_KEYWORDS = ("reflectivity_by_object", "object_table", "mirror_by_object", "materials", "texcoords", "time_s", "rng",
+             "max_mirror_bounces")
+
+
 def simulate(
     spec: TofSpec,
-    engine,
+    engine: Engine,
     sensor_pose_fn: Callable[[np.ndarray], np.ndarray],
     *,
-    time_s: float,
-    rng: np.random.Generator | None,
-    reflectivity_by_object,
-    object_table=None,
-    mirror_by_object=None,
-    max_mirror_bounces: int = 3,
-    materials=None,
-    texcoords=None,
+    scene: SceneOptics | None = None,
+    request: FrameRequest | None = None,
+    **keywords: Any,
 ) -> DepthFrame:
     """Simulate one frame of a ToF camera (thesis §6.3.3).
 
@@ -708,42 +341,31 @@ def simulate(
     sensor_pose_fn : callable
         ``sensor_pose_fn(times ndarray of shape (1,)) -> ndarray of shape (1, 4, 4)``
         (a single ``(4, 4)`` is accepted too): ``T_world_sensor``, called
-        once with ``[time_s]``.  The camera looks along the sensor frame's +x.
-    time_s : float
-        The frame's instant (the middle of the exposure); sensor pose and moving
-        objects are evaluated at it.
-    rng : numpy.random.Generator or None
-        The frame's noise stream: exactly ``W H`` float32 standard normals,
-        one per pixel in row-major order whatever the pixel sees
+        once with ``[request.start_time_s]``.  The camera looks along the sensor frame's +x.
+    scene : SceneOptics
+        ``reflectivity_by_object`` (K,) at the camera's wavelength;
+        ``object_table`` passed through to the frame.  ``mirror_by_object``
+        (thesis §6.3.5), as in :func:`railcert.sensors.lidar.velodyne.simulate`:
+        pixel rays are traced with :func:`railcert.sensors.optics.trace_with_mirrors`
+        (at most ``request.max_mirror_bounces`` reflections); the measured range
+        (and ``range_clean_m``) is the total path, so the pixel shows a ghost
+        behind the mirror along its own ray; ``object_id`` is the surface finally
+        hit, whose reflectivity and incidence (on the final segment) give the
+        amplitude, and ``extras["mirror_object_id"]`` (H, W) int32 the first
+        mirror (-1 for none).  ``materials``: textured ones (thesis §6.3.6) take
+        their reflectivity at each hit point (image textures at the hit's
+        interpolated ``texcoords``, on the final segment after mirrors).
+    request : FrameRequest
+        ``start_time_s``: the frame's instant (the middle of the exposure);
+        sensor pose and moving objects are evaluated at it.  ``rng``: the
+        frame's noise stream, exactly ``W H`` float32 standard normals, one per
+        pixel in row-major order whatever the pixel sees
         (``rng.standard_normal(W * H, dtype=float32)``), so the stream's use
-        does not depend on the scene.  Unused (may be None) when
-        ``spec.noise`` is False.  No other randomness; the global RNG is
-        never touched.
-    reflectivity_by_object : array_like of shape (K,)
-        Diffuse reflectivity (0..1) at the camera's wavelength per object id.
-    object_table : optional
-        Passed through to the frame (:func:`~railcert.sensors.lidar.frame.normalise_object_table`).
-    mirror_by_object : array_like of shape (K,), bool, optional
-        Totally reflecting objects (thesis §6.3.5), as in
-        :func:`railcert.sensors.lidar.velodyne.simulate`: pixel rays are traced with
-        :func:`railcert.sensors.optics.trace_with_mirrors` (at most
-        ``max_mirror_bounces`` reflections); the measured range (and
-        ``range_clean_m``) is the total path, so the pixel shows a ghost
-        behind the mirror along its own ray; ``object_id`` is the surface
-        finally hit, whose reflectivity and incidence (on the final segment)
-        give the amplitude, and ``extras["mirror_object_id"]`` (H, W) int32 the
-        first mirror (-1 for none).  None or all False: one plain cast and no
-        ``"mirror_object_id"`` extra.
-    max_mirror_bounces : int
-    materials : sequence of Material, optional
-        Material per object id.  Textured ones (thesis §6.3.6) take their
-        reflectivity at each hit point
-        (:func:`railcert.sensors.optics.reflectivity_at_hits`); the others keep
-        ``reflectivity_by_object``.
-    texcoords : sequence, optional
-        Per object id ``(faces, uv)`` or None (``World.texcoords_by_object``),
-        for image textures (sampled at each hit's interpolated texture
-        coordinates, on the final segment after mirrors).
+        does not depend on the scene.  Unused (may be None) when ``spec.noise``
+        is False.  No other randomness; the global RNG is never touched.
+    **keywords
+        The earlier call's keywords (``time_s=`` for ``start_time_s``,
+        ``reflectivity_by_object=`` ...) instead of ``scene`` and ``request``.
 
     Returns
     -------
@@ -764,89 +386,86 @@ def simulate(
     Raises
     ------
     TofSpecError
-        Bad lookups or pose, an object id outside the lookup, or noise
-        requested without an rng.
+        Bad lookups or pose, an object id outside the lookup, noise requested
+        without an rng, or request fields the camera does not model.
     """
     if not isinstance(spec, TofSpec):
         raise TofSpecError(f"spec must be a TofSpec, got {type(spec).__name__}")
-    t = float(time_s)
-    if not math.isfinite(t):
-        raise TofSpecError(f"time_s must be finite, got {time_s!r}")
-    reflectivity = np.asarray(reflectivity_by_object, dtype=np.float32)
-    if reflectivity.ndim != 1:
-        raise TofSpecError(f"reflectivity_by_object must have shape (K,), got {reflectivity.shape}")
-    k = reflectivity.shape[0]
-    if spec.noise and not isinstance(rng, np.random.Generator):
-        raise TofSpecError(f"noise is on: rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    scene, request = resolve_call(scene, request, keywords, accepted=_KEYWORDS, error=TofSpecError)
+    request.check_supported(("rng",), sensor="ToF camera", error=TofSpecError)
+    t = request.checked_time_s(error=TofSpecError)
+    if spec.noise:
+        steps.require_generator(request.rng, "noise is on", error=TofSpecError)
+    pose = steps.sensor_poses(sensor_pose_fn, np.array([t]), single_ok=True, error=TofSpecError)[0]
+    cast = _cast_pixels(spec, engine, pose, t, scene, request.max_mirror_bounces)
+    amp = _amplitude(cast, scene)
+    t_hit = cast.path_m
+    valid = t_hit <= np.float32(spec.scan_distance_m)  # a hit within the scanning distance ...
+    threshold = np.float32(spec.amplitude_threshold)
+    valid &= (amp >= threshold) if threshold > 0 else (amp > 0)  # ... bright enough (confidence)
+    range_m, sigma, wraps = _reported_range(spec, t_hit, amp, valid, request.rng)
+    shape = (spec.height_px, spec.width_px)
+    extras = {"sigma_m": sigma.reshape(shape), "wraps": wraps.reshape(shape)}
+    if cast.trace is not None:
+        extras["mirror_object_id"] = cast.trace.first_mirror_id.reshape(shape)
+    return DepthFrame(
+        sensor_model=spec.model,
+        time_s=t,
+        pose_world=pose,
+        rays_sensor=pixel_rays(spec),
+        range_clean_m=t_hit.reshape(shape),
+        range_m=range_m.reshape(shape),
+        valid=valid.reshape(shape),
+        object_id=cast.hits.object_id.reshape(shape),
+        intensity=amp.reshape(shape),
+        max_distance_m=float(spec.scan_distance_m),
+        object_table=scene.object_table,
+        extras=extras,
+    )
 
-    pose = np.asarray(sensor_pose_fn(np.array([t])), dtype=np.float64)
-    if pose.shape == (1, 4, 4):
-        pose = pose[0]
-    if pose.shape != (4, 4):
-        raise TofSpecError(f"sensor_pose_fn(times of shape (1,)) must return shape (1, 4, 4), got {pose.shape}")
-    if not np.all(np.isfinite(pose)):
-        raise TofSpecError("sensor_pose_fn returned a non-finite pose")
 
-    rays = pixel_rays(spec)
-    h, w = spec.height_px, spec.width_px
-    n = h * w
-    # World rays, railcert.harness.frames.transform_directions done in float32 (the engines' precision).
-    # Rows are contiguous, so neighbouring rays are neighbours: scan-line order for the
-    # engine's coherent path.  Every pixel in one cast.
+def _cast_pixels(spec: TofSpec, engine: Engine, pose: np.ndarray, t: float, scene: SceneOptics,
+                 max_bounces: int) -> steps.Cast:
+    """Every pixel's ray in the world frame, cast in one call (rows contiguous: scan-line order)."""
+    n = spec.height_px * spec.width_px
+    # railcert.harness.frames.transform_directions done in float32 (the engines' precision)
     rotation = pose[:3, :3].astype(np.float32)
-    rays_flat = rays.reshape(n, 3)
     if np.array_equal(rotation, np.eye(3, dtype=np.float32)):
-        directions = rays_flat
+        directions = pixel_rays(spec).reshape(n, 3)
     else:
         # without BLAS: a threaded sgemm stalls beside Dr.Jit's threads (railcert.harness.frames.rotate_components_f32)
         directions = rotate_components_f32(rotation, *_ray_components(spec.width_px, spec.height_px, spec.fov_h_deg,
                                                                       spec.fov_v_deg))
     origins = np.repeat(pose[None, :3, 3].astype(np.float32), n, axis=0)
-    mirrors = None
-    if mirror_by_object is not None:
-        mirrors = np.asarray(mirror_by_object)
-        if mirrors.shape != (k,) or mirrors.dtype != np.bool_:
-            raise TofSpecError(f"mirror_by_object must be bool of shape ({k},), got {mirrors.dtype} {mirrors.shape}")
-        mirrors = mirrors if mirrors.any() else None
-    if materials is not None and len(materials) != k:
-        raise TofSpecError(f"materials has {len(materials)} entries, reflectivity_by_object has K = {k}")
-    textured = optics.has_texture(materials)
+    cast = steps.cast_rays(engine, origins, directions, t, mirrors=scene.active_mirrors, max_bounces=max_bounces)
+    steps.check_object_ids(cast.hits.object_id, scene.n_objects, misses=True, error=TofSpecError)
+    return cast
 
-    if mirrors is None:
-        hits = engine.cast(origins, directions, t, check=False, coherent=True)
-        t_hit = hits.t_hit
-        seg_origins, seg_directions = origins, directions
-    else:
-        trace = optics.trace_with_mirrors(engine, origins, directions, t, mirror_by_object=mirrors,
-                                          max_bounces=max_mirror_bounces, coherent=True)
-        hits = trace.hits
-        t_hit = trace.path_length_m.astype(np.float32)
-        seg_origins, seg_directions = trace.final_origins, trace.final_directions
-    obj = hits.object_id
-    if n and int(obj.max()) >= k:
-        bad = int(obj.max())
-        raise TofSpecError(f"the engine reported object id {bad}, outside reflectivity_by_object of length K = {k}")
-    # Everything below works on whole images (no gathers): misses have t = inf, rho = 0, cos = 0.
-    # Amplitude: rho cos(theta) / d^2, cos = -n.d (the engine's normals face the ray).
-    rho = np.take(np.append(reflectivity, np.float32(0.0)), obj, mode="wrap")  # object id -1 (miss) -> 0
-    if textured:
+
+def _amplitude(cast: steps.Cast, scene: SceneOptics) -> np.ndarray:
+    """Amplitude ``rho cos(theta) / d^2`` per pixel (N,) float32; misses have t = inf, rho = 0, cos = 0.
+
+    Works on whole images (no gathers); ``cos = -n.d`` (the engine's normals face the ray).
+    """
+    obj = cast.hits.object_id
+    rho = np.take(np.append(scene.reflectivity_by_object, np.float32(0.0)), obj, mode="wrap")  # id -1 (miss) -> 0
+    if optics.has_texture(scene.materials):
         hit = np.flatnonzero(obj >= 0)
-        points = np.take(seg_origins, hit, axis=0) + np.take(hits.t_hit, hit)[:, None] * np.take(
-            seg_directions, hit, axis=0)
-        rho[hit] = optics.reflectivity_at_hits(np.take(obj, hit), points, materials, table=reflectivity,
-                                               primitive_ids=np.take(hits.primitive_id, hit),
-                                               barycentric_uv=np.take(hits.uv, hit, axis=0), texcoords=texcoords)
-    cos = np.einsum("ij,ij->i", hits.normal, seg_directions)  # n.d row by row (no BLAS, see above)
+        rho[hit] = steps.hit_reflectivity(cast, hit, np.take(obj, hit), scene)
+    cos = np.einsum("ij,ij->i", cast.hits.normal, cast.final_directions)  # n.d row by row (no BLAS, see above)
     np.negative(cos, out=cos)
     np.maximum(cos, np.float32(0.0), out=cos)
     amp = rho * cos
+    t_hit = cast.path_m
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         amp /= t_hit * t_hit
+    return amp
 
-    valid = t_hit <= np.float32(spec.scan_distance_m)  # a hit within the scanning distance ...
-    threshold = np.float32(spec.amplitude_threshold)
-    valid &= (amp >= threshold) if threshold > 0 else (amp > 0)  # ... bright enough (confidence)
 
+def _reported_range(spec: TofSpec, t_hit: np.ndarray, amp: np.ndarray, valid: np.ndarray,
+                    rng: np.random.Generator | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Noise, then back-folding: the reported range (NaN where invalid), the sigma used and the wraps (int16)."""
+    n = len(t_hit)
     invalid = ~valid
     if spec.noise:
         noisy = rng.standard_normal(n, dtype=np.float32)
@@ -869,25 +488,6 @@ def simulate(
             wraps = (reported != noisy).astype(np.float32)
         else:
             reported, wraps = noisy.copy(), np.zeros(n, dtype=np.float32)
-    range_m = reported  # a fresh array in every branch
-    range_m[invalid] = np.nan
+    reported[invalid] = np.nan  # a fresh array in every branch
     wraps[invalid] = 0.0
-    wraps = wraps.astype(np.int16)
-
-    shape = (h, w)
-    return DepthFrame(
-        sensor_model=spec.model,
-        time_s=t,
-        pose_world=pose,
-        rays_sensor=rays,
-        range_clean_m=t_hit.reshape(shape),
-        range_m=range_m.reshape(shape),
-        valid=valid.reshape(shape),
-        object_id=obj.reshape(shape),
-        intensity=amp.reshape(shape),
-        max_distance_m=float(spec.scan_distance_m),
-        object_table=normalise_object_table(object_table),
-        extras={"sigma_m": sigma.reshape(shape), "wraps": wraps.reshape(shape)} if mirrors is None else {
-            "sigma_m": sigma.reshape(shape), "wraps": wraps.reshape(shape),
-            "mirror_object_id": trace.first_mirror_id.reshape(shape)},
-    )
+    return reported, sigma, wraps.astype(np.int16)

@@ -14,13 +14,14 @@ from __future__ import annotations
 
 import enum
 import json
-from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from railcert.harness.frames import transform_points
+# the object table's row belongs to the scene (core); re-exported here, where frames carry it
+from railcert.harness.scene import ObjectEntry, normalise_object_table
 
 __all__ = [
     "POINT_DTYPE",
@@ -96,81 +97,6 @@ POINT_DTYPE = np.dtype(
     }
 )
 POINT_FIELDS: tuple[str, ...] = POINT_DTYPE.names
-
-
-@dataclass(frozen=True)
-class ObjectEntry:
-    """One row of the object table carried with a frame (id -> name, kind, class).
-
-    Attributes
-    ----------
-    object_id : int
-    name : str
-    kind : str
-        What the object is in the world (``"rail"``, ``"person"`` ...); free text.
-    semantic_class : int or str
-    """
-
-    object_id: int
-    name: str = ""
-    kind: str = ""
-    semantic_class: int | str = -1
-
-    def to_json(self) -> dict[str, Any]:
-        return {"object_id": self.object_id, "name": self.name, "kind": self.kind, "semantic_class": self.semantic_class}
-
-
-def normalise_object_table(table) -> tuple[ObjectEntry, ...]:
-    """Bring an object table into one form: a tuple of :class:`ObjectEntry` sorted by id.
-
-    Parameters
-    ----------
-    table : None, sequence of ObjectEntry or dict, or mapping
-        A mapping may map ``object_id -> dict(name=, kind=, semantic_class=)``
-        or ``object_id -> (name, kind, semantic_class)``.
-
-    Returns
-    -------
-    tuple of ObjectEntry
-
-    Raises
-    ------
-    ValueError
-        Duplicate ids or entries of an unknown shape (the message names the entry).
-    """
-    if table is None:
-        return ()
-    entries = []
-    if isinstance(table, Mapping):
-        for key, value in table.items():
-            if isinstance(value, ObjectEntry):
-                entries.append(value)
-            elif isinstance(value, Mapping):
-                unknown = sorted(set(value) - {"name", "kind", "semantic_class", "object_id"})
-                if unknown:
-                    raise ValueError(
-                        f"object_table[{key!r}] has unknown key(s) {unknown}; allowed: ['name', 'kind', 'semantic_class']"
-                    )
-                entries.append(ObjectEntry(int(key), **{k: v for k, v in value.items() if k != "object_id"}))
-            elif isinstance(value, Sequence) and not isinstance(value, str) and len(value) == 3:
-                entries.append(ObjectEntry(int(key), *value))
-            else:
-                raise ValueError(
-                    f"object_table[{key!r}] must be an ObjectEntry, a mapping or a (name, kind, semantic_class) tuple, got {value!r}"
-                )
-    else:
-        for index, value in enumerate(table):
-            if isinstance(value, ObjectEntry):
-                entries.append(value)
-            elif isinstance(value, Mapping):
-                entries.append(ObjectEntry(**value))
-            else:
-                raise ValueError(f"object_table[{index}] must be an ObjectEntry or a mapping, got {value!r}")
-    entries.sort(key=lambda e: e.object_id)
-    ids = [e.object_id for e in entries]
-    if len(set(ids)) != len(ids):
-        raise ValueError(f"object_table has duplicate object ids: {sorted({i for i in ids if ids.count(i) > 1})}")
-    return tuple(entries)
 
 
 @dataclass(frozen=True)

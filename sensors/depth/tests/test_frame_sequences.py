@@ -20,6 +20,7 @@ from railcert.sensors.depth.frame import (
 from railcert.sensors.engines import MeshInstance, available_engines, make_engine
 from railcert.sensors.engines.testing import box_mesh, constant_velocity
 from railcert.sensors.lidar.testing import linear_pose_fn, room_planes
+from railcert.sensors.range import FrameRequest, SceneOptics
 
 ENGINES = available_engines()
 N_FRAMES = 5
@@ -43,10 +44,11 @@ def _sensors(k):
     refl = np.linspace(0.2, 0.9, k)
     tspec = tof.tof_spec(noise_model="amplitude", rate_hz=20.0)
     kspec = kinect.kinect_spec(sigma_disparity_px=0.3)
+    # (simulate, spec, scene, the request's instance fields)
     return [
-        (tof.simulate, tspec, dict(reflectivity_by_object=refl)),
-        (kinect.simulate, kspec, dict(reflectivity_by_object=refl,
-                                      speckle_map=kinect.draw_speckle_map(kspec, np.random.default_rng(7)))),
+        (tof.simulate, tspec, SceneOptics(refl), {}),
+        (kinect.simulate, kspec, SceneOptics(refl),
+         dict(speckle_map=kinect.draw_speckle_map(kspec, np.random.default_rng(7)))),
     ]
 
 
@@ -61,10 +63,11 @@ def _assert_same_sequence(a: DepthSequence, b: DepthSequence):
 @pytest.mark.parametrize("which", [0, 1], ids=["tof", "kinect"])
 def test_frame_slices_merge_into_the_single_pass(name, which):
     engine, k = _scene(name)
-    simulate, spec, kwargs = _sensors(k)[which]
+    simulate, spec, scene, instance = _sensors(k)[which]
     pose = linear_pose_fn(np.eye(4), [0.3, 0.0, 0.0])
-    full = simulate_frames(simulate, spec, engine, pose, start_time_s=0.5, n_frames=N_FRAMES,
-                           rng_for_frame=_rng_for_frame, **kwargs)
+    request = FrameRequest(start_time_s=0.5, **instance)
+    full = simulate_frames(simulate, spec, engine, pose, scene=scene, request=request, n_frames=N_FRAMES,
+                           rng_for_frame=_rng_for_frame)
     assert full.frame_range == (0, N_FRAMES, N_FRAMES) and len(full) == N_FRAMES
     np.testing.assert_array_equal([f.time_s for f in full], 0.5 + np.arange(N_FRAMES) / spec.rate_hz)
     # the scene changes from frame to frame (the box moves, the sensor moves, the noise differs)
@@ -75,23 +78,24 @@ def test_frame_slices_merge_into_the_single_pass(name, which):
         bounds = frame_slice_bounds(N_FRAMES, n_slices)
         shuffled = bounds[:]
         random.Random(n_slices).shuffle(shuffled)
-        parts = [simulate_frames(simulate, spec, engine, pose, start_time_s=0.5, n_frames=N_FRAMES, frames=b,
-                                 rng_for_frame=_rng_for_frame, **kwargs) for b in shuffled]
+        parts = [simulate_frames(simulate, spec, engine, pose, scene=scene, request=request, n_frames=N_FRAMES,
+                                 frames=b, rng_for_frame=_rng_for_frame) for b in shuffled]
         _assert_same_sequence(merge_sequences(parts), full)
     # frame k of the sequence is the single frame at t_k with frame k's stream
-    single = simulate(spec, engine, pose, time_s=float(frame_times_s(0.5, spec.rate_hz, 4)),
-                      rng=_rng_for_frame(4, None), **kwargs)
+    single = simulate(spec, engine, pose, scene=scene, request=FrameRequest(
+        start_time_s=float(frame_times_s(0.5, spec.rate_hz, 4)), rng=_rng_for_frame(4, None), **instance))
     assert same_frame(single, full.frames[4])
 
 
 def test_bad_slices_and_merges_raise():
     engine, k = _scene(ENGINES[0])
-    simulate, spec, kwargs = _sensors(k)[0]
+    simulate, spec, scene, instance = _sensors(k)[0]
     pose = linear_pose_fn(np.eye(4), [0.3, 0.0, 0.0])
 
     def run(frames=None, start=0.5, n=N_FRAMES):
-        return simulate_frames(simulate, spec, engine, pose, start_time_s=start, n_frames=n, frames=frames,
-                               rng_for_frame=_rng_for_frame, **kwargs)
+        return simulate_frames(simulate, spec, engine, pose, scene=scene,
+                               request=FrameRequest(start_time_s=start, **instance), n_frames=n, frames=frames,
+                               rng_for_frame=_rng_for_frame)
 
     a, b, c = (run(s) for s in frame_slice_bounds(N_FRAMES, 3))
     assert [p.frame_range for p in (a, b, c)] == [(0, 1, 5), (1, 3, 5), (3, 5, 5)]

@@ -244,7 +244,7 @@ def test_ibeo_slice_is_the_single_pass_steps_and_bad_slices_raise():
     assert part.points.tobytes() == full.points[sel].tobytes() and part.n_rays == 4 * 200
     n_k = spec.steps_per_scan
     for bad in [(0, 0), (5, 3), (-1, 4), (0, n_k + 1), (0.0, 4), "ab"]:
-        with pytest.raises(LidarSpecError, match=r"steps .*must|steps must"):
+        with pytest.raises(LidarSpecError, match=r"part \(mirror steps\).* must"):
             _ibeo_run(spec, engine, None, steps=bad)
     with pytest.raises(LidarSpecError, match=rf"n_slices must be an int in \[1, {n_k}\] \(the mirror steps\)"):
         ibeo.slice_bounds(spec, n_k + 1)
