@@ -1,6 +1,10 @@
 """Calibration of the rig (issue 19, thesis ch. 2-3), each method scored against railcert's ground truth.
 
 - :mod:`.intrinsics`: intrinsics with OpenCV from chessboard or circle-grid views (§2.1-2.2).
+- :mod:`.extrinsics`: a camera's mount from rail points (§3.1.1, PnP) or from the rails and a pole
+  (§3.1.2, eq. 3.1-3.2).
+- :mod:`.fieldwork`: those field procedures simulated on a case (rendered frames, marker clicks) and their
+  errors against the true mount.
 - :mod:`.common`: the error, the reprojection-error gate, pose errors and the OSDaR23/raillabel file.
 
 Application layer (``docs/ARCHITECTURE.md``, "Layers and what each may import").
