@@ -41,16 +41,17 @@ Definitions (they are what the report's numbers mean):
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from railcert.detectors.api import Detection, DetectorError, DetectorInput
 from railcert.harness import catalog
 from railcert.harness.errors import RailcertError
 from railcert.harness.scenario.model import DEFAULT_MIN_VISIBLE_POINTS
 
 __all__ = ["MATCH_TOLERANCE_M", "ObjectTruth", "CaseScore", "object_truth", "score_step", "requirement_verdicts",
-           "failure_causes", "record_truth"]
+           "failure_causes", "record_truth", "checked_detections"]
 
 #: Growth of a point-less detection's box when matching it to an object's footprint centre.
 MATCH_TOLERANCE_M = 0.5
@@ -71,7 +72,7 @@ class ObjectTruth:
         return self.in_clearance_swept if test == "swept" else self.in_clearance_birdseye
 
 
-def object_truth(world, knowledge, time_s: float) -> list[ObjectTruth]:
+def object_truth(world: Any, knowledge: Any, time_s: float) -> list[ObjectTruth]:
     """Where every scenario object is at ``time_s`` and whether it is in the clearance corridor."""
     truths = []
     names = {obj.name for obj in world.spec.objects}
@@ -85,6 +86,24 @@ def object_truth(world, knowledge, time_s: float) -> list[ObjectTruth]:
         truths.append(ObjectTruth(obj.name, obj.object_id, swept, birdseye, float(s.min()),
                                   tuple(float(v) for v in vertices.mean(axis=0))))
     return truths
+
+
+def checked_detections(run_detector: Callable[[DetectorInput], Any], inp: DetectorInput, *,
+                       detector_name: str | None) -> list[Detection]:
+    """Run a detector on ``inp`` and check that it returned detections.
+
+    Raises
+    ------
+    railcert.detectors.api.DetectorError
+        An item is not a :class:`~railcert.detectors.api.Detection` (names the
+        detector and the type it returned).
+    """
+    found = list(run_detector(inp))
+    for detection in found:
+        if not isinstance(detection, Detection):
+            raise DetectorError(f"detector {detector_name or 'reference'!r} returned {type(detection).__name__}, "
+                                "not a railcert.detectors.api.Detection")
+    return found
 
 
 def _is_alarm(detection) -> bool:
@@ -156,7 +175,7 @@ def record_truth(score: CaseScore, truths: Sequence[ObjectTruth]) -> None:
 
 
 def score_step(score: CaseScore, *, time_s: float, train_s_m: float, truths: Sequence[ObjectTruth],
-               detections: Sequence, frames: Mapping[str, Any], knowledge) -> None:
+               detections: Sequence, frames: Mapping[str, Any], knowledge: Any) -> None:
     """Add one time step's detections to ``score``."""
     score.steps += 1
     record_truth(score, truths)
@@ -203,8 +222,8 @@ def _record_visibility(score: CaseScore, time_s: float, train_s_m: float, obstac
                 return
 
 
-def requirement_verdicts(score: CaseScore, rules, *, braking_point_m: float | None,
-                         track=None, loop=None) -> dict[str, bool | None]:
+def requirement_verdicts(score: CaseScore, rules: Sequence[Any], *, braking_point_m: float | None,
+                         track: Any = None, loop: Any = None) -> dict[str, bool | None]:
     """Pass (True), fail (False) or not applicable (None) per requirement id.
 
     A requirement verified by several rules passes when every applicable rule
@@ -302,8 +321,8 @@ def _rule_cause(score: CaseScore, rule, braking_point_m: float | None) -> str:
     return _detection_cause(score, required)
 
 
-def failure_causes(score: CaseScore, rules, verdicts: Mapping[str, bool | None], *,
-                   braking_point_m: float | None, track=None, loop=None) -> dict[str, str | None]:
+def failure_causes(score: CaseScore, rules: Sequence[Any], verdicts: Mapping[str, bool | None], *,
+                   braking_point_m: float | None, track: Any = None, loop: Any = None) -> dict[str, str | None]:
     """Why each failed requirement failed (None for those that did not fail); see the module docstring.
 
     A requirement verified by several rules takes the cause of its first

@@ -26,13 +26,17 @@ import json
 import math
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 
 from railcert.harness.errors import Issue, Loc, RailcertError, raise_issues
 
-__all__ = ["Case", "CaseSelectionError", "find_case", "canonical_json", "json_safe", "case_id_for", "case_seed", "stream_rng", "combinations", "expand",
+if TYPE_CHECKING:
+    from railcert.harness.scenario import ScenarioSpec
+    from railcert.harness.scenario.model import ExpectRule, WorldSpec
+
+__all__ = ["Case", "ResolvedCase", "resolve_case", "CaseSelectionError", "find_case", "canonical_json", "json_safe", "case_id_for", "case_seed", "stream_rng", "combinations", "expand",
            "covering_array", "CASE_ID_LENGTH", "CaseCount", "count_cases", "case_seeds"]
 
 #: Hex digits of a case id: 48 bits, so a million cases collide with probability below 2e-3;
@@ -62,6 +66,47 @@ class Case:
     def rng(self, stream: str) -> np.random.Generator:
         """The case's random generator for the named stream (e.g. ``"lidar.roof_lidar.noise"``)."""
         return stream_rng(self.seed, stream)
+
+
+@dataclass(frozen=True)
+class ResolvedCase:
+    """A case with its world and expect rules resolved from the scenario's templates, once.
+
+    Everything downstream of expansion (the runner, its drivers, the result
+    row) reads the case through this instead of resolving the templates again.
+    """
+
+    case: Case
+    world: WorldSpec                  #: the case's world, every ``${parameter}`` substituted
+    expect: tuple[ExpectRule, ...]    #: the scenario's expect rules for this case
+
+    @property
+    def case_id(self) -> str:
+        """The case's id (:attr:`Case.case_id`)."""
+        return self.case.case_id
+
+    @property
+    def seed(self) -> int:
+        """The case's seed (:attr:`Case.seed`), root of its named random streams."""
+        return self.case.seed
+
+    @property
+    def requirements(self) -> tuple[str, ...]:
+        """The requirement ids the case's expect rules verify (:attr:`Case.requirements`)."""
+        return self.case.requirements
+
+
+def resolve_case(spec: ScenarioSpec, case: Case) -> ResolvedCase:
+    """Resolve ``case`` of ``spec`` (its axis values in the world and expect templates).
+
+    Raises
+    ------
+    railcert.harness.errors.ScenarioError
+        The case's world or expect rules do not resolve (the issues name the
+        file, line and field).
+    """
+    resolved = spec.resolve(case.axis_indices)
+    return ResolvedCase(case=case, world=resolved.world, expect=tuple(resolved.expect))
 
 
 # --- canonical form, ids and seeds -------------------------------------------
@@ -279,92 +324,114 @@ def covering_array(sizes: Sequence[int], strength: int, constraints: _Constraint
         return [()]
     if strength >= n:
         return [row for row in itertools.product(*(range(s) for s in sizes)) if checks.allowed(row)]
-    order = sorted(range(n), key=lambda axis: (-sizes[axis], axis))
+    return _Ipog(sizes, strength, checks).rows()
 
-    def to_original(row_in_order: list[int | None]) -> list[int | None]:
-        row: list[int | None] = [None] * n
+
+#: A t-tuple to cover: (the t - 1 earlier axes, their values and the new axis's value), axes in IPOG order.
+_Tuple = tuple[tuple[int, ...], tuple[int, ...]]
+
+
+class _Ipog:
+    """IPOG's state (:func:`covering_array`): the rows so far, axes in IPOG order (largest first)."""
+
+    def __init__(self, sizes: Sequence[int], strength: int, checks: _Constraints):
+        self.n, self.strength, self.checks = len(sizes), strength, checks
+        self.order = sorted(range(self.n), key=lambda axis: (-sizes[axis], axis))
+        self.sizes = [sizes[axis] for axis in self.order]
+        self.table: list[list[int | None]] = []
+        for head in itertools.product(*(range(s) for s in self.sizes[:strength])):
+            row = list(head) + [None] * (self.n - strength)
+            if self._ok(row):
+                self.table.append(row)
+
+    def _to_original(self, row_in_order: list[int | None]) -> list[int | None]:
+        row: list[int | None] = [None] * self.n
         for position, value in enumerate(row_in_order):
-            row[order[position]] = value
+            row[self.order[position]] = value
         return row
 
-    def ok(row_in_order: list[int | None]) -> bool:
-        return checks.completable(to_original(row_in_order))
+    def _ok(self, row_in_order: list[int | None]) -> bool:
+        return self.checks.completable(self._to_original(row_in_order))
 
-    sizes_in_order = [sizes[axis] for axis in order]
-    rows: list[list[int | None]] = []
-    for head in itertools.product(*(range(s) for s in sizes_in_order[:strength])):
-        row = list(head) + [None] * (n - strength)
-        if ok(row):
-            rows.append(row)
+    def rows(self) -> list[tuple[int, ...]]:
+        """Add the axes one at a time; the distinct completed rows, axes in the original order."""
+        for k in range(self.strength, self.n):
+            subsets = list(itertools.combinations(range(k), self.strength - 1))
+            uncovered = self._uncovered(k, subsets)
+            self._grow_horizontally(k, subsets, uncovered)
+            self._grow_vertically(k, uncovered)
+        result = []
+        seen = set()
+        for row in self.table:
+            filled = self.checks.fill(self._to_original(row))
+            if filled not in seen:
+                seen.add(filled)
+                result.append(filled)
+        return result
 
-    for k in range(strength, n):
-        subsets = list(itertools.combinations(range(k), strength - 1))
-        uncovered: set[tuple[tuple[int, ...], tuple[int, ...]]] = set()
+    def _uncovered(self, k: int, subsets: list[tuple[int, ...]]) -> set[_Tuple]:
+        """The t-tuples with axis ``k`` that some allowed row can contain."""
+        uncovered: set[_Tuple] = set()
         for subset in subsets:
-            for values in itertools.product(*(range(sizes_in_order[a]) for a in subset)):
-                for v in range(sizes_in_order[k]):
-                    probe: list[int | None] = [None] * n
+            for values in itertools.product(*(range(self.sizes[a]) for a in subset)):
+                for v in range(self.sizes[k]):
+                    probe: list[int | None] = [None] * self.n
                     for a, value in zip(subset, values):
                         probe[a] = value
                     probe[k] = v
-                    if ok(probe):
+                    if self._ok(probe):
                         uncovered.add((subset, tuple(values) + (v,)))
+        return uncovered
 
-        def gains(row: list[int | None], v: int) -> list[tuple[tuple[int, ...], tuple[int, ...]]]:
-            covered = []
-            for subset in subsets:
-                values = tuple(row[a] for a in subset)
-                if None in values:
-                    continue
-                key = (subset, values + (v,))
-                if key in uncovered:
-                    covered.append(key)
-            return covered
-
-        # horizontal growth
-        for row in rows:
+    def _grow_horizontally(self, k: int, subsets: list[tuple[int, ...]], uncovered: set[_Tuple]) -> None:
+        """Give every row the value of axis ``k`` that covers most uncovered tuples (ties: the smallest)."""
+        for row in self.table:
             best_v, best_cover = None, None
-            for v in range(sizes_in_order[k]):
+            for v in range(self.sizes[k]):
                 row[k] = v
-                if not ok(row):
+                if not self._ok(row):
                     continue
-                cover = gains(row, v)
+                cover = self._gains(row, v, subsets, uncovered)
                 if best_cover is None or len(cover) > len(best_cover):
                     best_v, best_cover = v, cover
+            # None: no value keeps this row allowed yet; a don't-care for vertical growth
             row[k] = best_v
             if best_cover:
                 uncovered.difference_update(best_cover)
-            if row[k] is None:
-                # no value keeps this row allowed yet: leave a don't-care for vertical growth
-                pass
 
-        # vertical growth
+    @staticmethod
+    def _gains(row: list[int | None], v: int, subsets: list[tuple[int, ...]],
+               uncovered: set[_Tuple]) -> list[_Tuple]:
+        """The uncovered tuples ``row`` would cover with value ``v`` on the new axis."""
+        covered = []
+        for subset in subsets:
+            values = tuple(row[a] for a in subset)
+            if None in values:
+                continue
+            key = (subset, values + (v,))
+            if key in uncovered:
+                covered.append(key)
+        return covered
+
+    def _grow_vertically(self, k: int, uncovered: set[_Tuple]) -> None:
+        """Place each tuple still uncovered in the first row whose don't-cares allow it, else in a new row."""
         for subset, values in sorted(uncovered):
             axes = subset + (k,)
             placed = False
-            for row in rows:
+            for row in self.table:
                 if all(row[a] is None or row[a] == value for a, value in zip(axes, values)):
                     trial = list(row)
                     for a, value in zip(axes, values):
                         trial[a] = value
-                    if ok(trial):
+                    if self._ok(trial):
                         row[:] = trial
                         placed = True
                         break
             if not placed:
-                row = [None] * n
+                row = [None] * self.n
                 for a, value in zip(axes, values):
                     row[a] = value
-                rows.append(row)
-
-    result = []
-    seen = set()
-    for row in rows:
-        filled = checks.fill(to_original(row))
-        if filled not in seen:
-            seen.add(filled)
-            result.append(filled)
-    return result
+                self.table.append(row)
 
 
 # --- the full product, counted and listed in numpy -------------------------------
@@ -528,7 +595,7 @@ class CaseCount:
         return f"{self.cases} cases"
 
 
-def count_cases(spec) -> CaseCount:
+def count_cases(spec: ScenarioSpec) -> CaseCount:
     """The number of cases :func:`expand` gives, with the same checks, building no :class:`Case`.
 
     A full expansion (and an n-wise one whose strength covers every axis) is
@@ -563,7 +630,7 @@ def count_cases(spec) -> CaseCount:
     return CaseCount(len(rows), len(rows) * spec.repeats, built=True)
 
 
-def combinations(spec) -> list[tuple[int, ...]]:
+def combinations(spec: ScenarioSpec) -> list[tuple[int, ...]]:
     """Distinct axis-value index tuples (axes in file order) of the expansion, before repeats.
 
     Raises
@@ -614,7 +681,7 @@ def combinations(spec) -> list[tuple[int, ...]]:
     return rows
 
 
-def expand(spec) -> list[Case]:
+def expand(spec: ScenarioSpec) -> list[Case]:
     """All cases of a loaded :class:`~railcert.harness.scenario.ScenarioSpec`, in deterministic order."""
     rows = combinations(spec)
     # a million cases are a few million dicts and tuples, none in a reference cycle: the cyclic collector

@@ -8,27 +8,53 @@ clearance, or passes the farthest scenario object when there is none
 (at most :data:`MAX_DEFAULT_DURATION_S`; :data:`STANDSTILL_DURATION_S` for a
 train that does not move).
 
+:func:`run_case` resolves the case once (:class:`~railcert.harness.expand.ResolvedCase`),
+sets it up (:func:`_set_up`: preflight, world, engine, track knowledge,
+detector) and hands it to one of two drivers over the same steps: the open
+loop (:class:`_OpenLoop`, a schedule of :class:`Event` s processed in time
+order) or the closed loop (:func:`_run_closed_loop`,
+:func:`railcert.harness.loop.case.run_loop_case`).
+
 Everything here is a function of the case: the same case gives the same
 result row, whatever process, worker count or order runs it.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import heapq
 import math
+import time
 import traceback
 from dataclasses import dataclass, field
-from typing import Any
+from enum import IntEnum
+from pathlib import Path
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from railcert.detectors.api import Detection, DetectorInput, TrackKnowledge, load_detector
+from railcert.detectors.clearance import lateral_limits_m
+from railcert.detectors.track import TrackDetectorError, load_track_detector
 from railcert.harness import outcomes
 from railcert.harness.errors import RailcertError
+from railcert.harness.evaluate import (CaseScore, ObjectTruth, checked_detections, failure_causes, object_truth,
+                                       record_truth, requirement_verdicts, score_step)
+from railcert.harness.expand import Case, ResolvedCase, resolve_case
 # the result columns are declared, with types and units, in the schema module; these names are the public spelling
 from railcert.harness.results_schema import CONDITION_COLUMNS, LOOP_COLUMNS, TRACK_COLUMNS
+from railcert.harness.scan import scan_case
+from railcert.harness.scenario import ScenarioSpec
 from railcert.harness.scenario.model import DEFAULT_MIN_VISIBLE_POINTS
+from railcert.harness.track_eval import ERROR_DISTANCES_M, TrackDetectionRun
+from railcert.harness.world.world import build_world
+from railcert.sensors.engines import make_engine
+from railcert.sensors.failures import FailurePlan
+from railcert.sensors.rig import LIDAR_MODELS, lidar_spec_for
 
 __all__ = ["MAX_DEFAULT_DURATION_S", "STANDSTILL_DURATION_S", "CaseRun", "case_duration_s", "run_case",
-           "preflight", "result_row", "CONDITION_COLUMNS", "TRACK_COLUMNS", "LOOP_COLUMNS"]
+           "preflight", "result_row", "CONDITION_COLUMNS", "TRACK_COLUMNS", "LOOP_COLUMNS", "EventKind", "Event",
+           "schedule", "birdseye_artefact"]
 
 #: Longest default case (a slow train far from its objects).
 MAX_DEFAULT_DURATION_S = 120.0
@@ -42,8 +68,6 @@ class CaseSetupError(RailcertError):
 
 def preflight(world_spec) -> None:
     """Refuse, with a clear message, what cannot be simulated truthfully."""
-    from railcert.sensors.rig import LIDAR_MODELS
-
     track_camera = world_spec.track_detection.camera if world_spec.track_detection is not None else None
     unsimulated = [f"{s.name} ({s.model})" for s in world_spec.sensors
                    if s.model not in LIDAR_MODELS and s.name != track_camera]
@@ -58,8 +82,6 @@ def preflight(world_spec) -> None:
         raise CaseSetupError("world.sensors has no LiDAR: the obstacle detectors of a campaign need one "
                              f"({', '.join(LIDAR_MODELS)})")
     if world_spec.track_detection is not None:
-        from railcert.detectors.track import TrackDetectorError, load_track_detector
-
         try:
             load_track_detector(world_spec.track_detection.detector)
         except TrackDetectorError as error:
@@ -79,8 +101,20 @@ def preflight(world_spec) -> None:
                                  "release; run them open-loop")
 
 
-def case_duration_s(world, truths) -> float:
-    """Default duration (see module docstring), or the scenario's ``world.duration_s``."""
+def case_duration_s(world: Any, truths: Sequence[ObjectTruth]) -> float:
+    """Default duration (see module docstring), or the scenario's ``world.duration_s``.
+
+    Parameters
+    ----------
+    world : railcert.harness.world.world.World
+    truths : sequence of railcert.harness.evaluate.ObjectTruth
+        Where the scenario objects are at t = 0.
+
+    Returns
+    -------
+    float
+        Seconds of simulation time.
+    """
     spec = world.spec
     if spec.duration_s is not None:
         return float(spec.duration_s)
@@ -116,23 +150,70 @@ class CaseRun:
     detected_track_verdicts: dict | None = None
     sensor_scores: dict | None = None  #: sensor name -> CaseScore of the detector's single-sensor detections
     loop: Any = None                   #: railcert.harness.loop.master.LoopResult of a closed-loop case
+    resolved: ResolvedCase | None = None  #: the case as it ran (world and expect rules resolved once)
 
 
-def _schedule(rates_hz: dict[str, float], duration_s: float, camera_times_s=()):
-    """Events in time order: ``(time, _LIDAR_COMPLETE, sensor, start_time)`` when a LiDAR frame completes,
-    and ``(time, _CAMERA_EXPOSURE, None, time)`` when a track-camera exposure starts (it sorts before a
-    LiDAR frame of the same time, so the detector sees the newest track)."""
-    events = [(float(t), _CAMERA_EXPOSURE, None, float(t)) for t in camera_times_s]
+# --- the schedule of an open-loop case ------------------------------------------------------------------------
+
+class EventKind(IntEnum):
+    """What happens at an :class:`Event`; at equal times the events run in this order."""
+
+    CAMERA_EXPOSURE = 0  #: a track-camera exposure starts (before a LiDAR frame of the same time: newest track)
+    LIDAR_COMPLETE = 1   #: a LiDAR frame completes (simulated; its ground truth is recorded)
+    CAMERA_DELIVERY = 2  #: a camera frame reaches the track detector
+    LIDAR_DELIVERY = 3   #: a LiDAR frame reaches the obstacle detector
+
+
+#: The event kinds that simulate a frame, and the kind of the delivery each one schedules.
+_DELIVERY_OF = {EventKind.CAMERA_EXPOSURE: EventKind.CAMERA_DELIVERY,
+                EventKind.LIDAR_COMPLETE: EventKind.LIDAR_DELIVERY}
+
+
+@dataclass(frozen=True, order=True)
+class Event:
+    """One entry of an open-loop case's schedule, ordered by ``(time_s, kind, sensor, start_s, sequence)``.
+
+    ``sequence`` breaks ties between deliveries of equal time in the order the
+    frames completed (it is 0 for the scheduled events), so the frames
+    themselves are never compared.
+    """
+
+    time_s: float                     #: when it happens, s of simulation time
+    kind: EventKind
+    sensor: str                       #: the LiDAR, or the track camera
+    start_s: float                    #: when the frame's exposure or rotation started, s
+    sequence: int = 0
+    frame: Any = field(default=None, compare=False)  #: the delivered frame (deliveries only; None: lost)
+
+
+def schedule(rates_hz: dict[str, float], duration_s: float, camera_times_s: Sequence[float] = (),
+             camera: str = "") -> list[Event]:
+    """The scheduled events of a case, in time order.
+
+    Parameters
+    ----------
+    rates_hz : dict of str to float
+        LiDAR name -> rotation rate, Hz.  Each completes a frame at
+        ``(k + 1) / rate_hz`` for every frame that ends within the case.
+    duration_s : float
+        Length of the case, s.
+    camera_times_s : sequence of float
+        When the track camera's exposures start, s.
+    camera : str
+        The track camera's name.
+
+    Returns
+    -------
+    list of Event
+        :attr:`EventKind.LIDAR_COMPLETE` and :attr:`EventKind.CAMERA_EXPOSURE`
+        events, sorted.
+    """
+    events = [Event(float(t), EventKind.CAMERA_EXPOSURE, camera, float(t)) for t in camera_times_s]
     for name, rate_hz in rates_hz.items():
         period = 1.0 / rate_hz
         count = int(math.floor(duration_s / period + 1e-9))
-        events.extend(((k + 1) * period, _LIDAR_COMPLETE, name, k * period) for k in range(count))
-    return sorted(events, key=lambda e: (e[0], e[1], e[2] or ""))
-
-
-#: Event kinds of a case, in the order they run at equal times: a camera exposure starts, a LiDAR frame
-#: completes, a camera frame is delivered (track detection), a LiDAR frame is delivered (obstacle detection).
-_CAMERA_EXPOSURE, _LIDAR_COMPLETE, _CAMERA_DELIVERY, _LIDAR_DELIVERY = 0, 1, 2, 3
+        events.extend(Event((k + 1) * period, EventKind.LIDAR_COMPLETE, name, k * period) for k in range(count))
+    return sorted(events)
 
 
 @dataclass(frozen=True)
@@ -143,12 +224,69 @@ class _Delivered:
     frame: Any
 
 
-def _track_rule_distances(rules) -> list[float]:
+def _track_rule_distances(rules: Sequence[Any]) -> list[float]:
     return [float(rule.options["distance_m"]) for rule in rules if rule.rule == "track_error_within_m"]
 
 
-def run_case(spec, case, *, engine_name: str | None = None, detector_name: str | None = None,
-             want_artefact: bool = True, record_dir=None, record_stem: str | None = None) -> CaseRun:
+# --- steps shared by the open and the closed loop --------------------------------------------------------------
+
+@dataclass(frozen=True)
+class _CaseSetup:
+    """A case ready to run: its world, engine, track knowledge, detector and the figures both drivers need."""
+
+    spec: ScenarioSpec
+    resolved: ResolvedCase
+    world: Any                        #: railcert.harness.world.world.World
+    engine: Any
+    knowledge: TrackKnowledge
+    detector: Callable[..., Any]
+    detector_name: str | None
+    braking_point_m: float | None
+    min_visible_points: int
+    truths0: list[ObjectTruth]         #: where the objects are at t = 0
+    duration_s: float                  #: the open-loop duration (case_duration_s)
+
+    @property
+    def case(self) -> Case:
+        return self.resolved.case
+
+    def new_score(self) -> CaseScore:
+        """An empty score of the case's clearance test."""
+        return CaseScore(test=self.knowledge.test, min_visible_points=self.min_visible_points)
+
+    def truths_at(self, time_s: float, *, moving: bool) -> list[ObjectTruth]:
+        """The objects' ground truth at ``time_s`` (the t = 0 truth when nothing moves)."""
+        return object_truth(self.world, self.knowledge, time_s) if moving else self.truths0
+
+    def verdicts_and_causes(self, score: CaseScore, **evidence: Any) -> tuple[dict, dict]:
+        """Requirement verdicts and failure causes of ``score`` (``evidence``: ``track=`` or ``loop=``)."""
+        rules = self.resolved.expect
+        verdicts = requirement_verdicts(score, rules, braking_point_m=self.braking_point_m, **evidence)
+        causes = failure_causes(score, rules, verdicts, braking_point_m=self.braking_point_m, **evidence)
+        return verdicts, causes
+
+
+def _set_up(spec: ScenarioSpec, resolved: ResolvedCase, *, engine_name: str | None,
+            detector_name: str | None) -> _CaseSetup:
+    """Preflight, world (from the case's ``world`` stream), engine, track knowledge and detector of a case."""
+    preflight(resolved.world)
+    world = build_world(resolved.world, rng=resolved.case.rng("world"))
+    engine = make_engine(engine_name, world.to_mesh_instances())
+    knowledge = TrackKnowledge.from_world(world)
+    detector = load_detector(detector_name)
+    speed = world.spec.train.speed_mps
+    braking_point = knowledge.stopping_distance_m(speed) if knowledge.brake is not None else None
+    min_visible = (world.spec.clearance.min_visible_points if world.spec.clearance is not None
+                   else DEFAULT_MIN_VISIBLE_POINTS)
+    truths0 = object_truth(world, knowledge, 0.0)
+    return _CaseSetup(spec=spec, resolved=resolved, world=world, engine=engine, knowledge=knowledge,
+                      detector=detector, detector_name=detector_name, braking_point_m=braking_point,
+                      min_visible_points=min_visible, truths0=truths0, duration_s=case_duration_s(world, truths0))
+
+
+def run_case(spec: ScenarioSpec, case: Case, *, engine_name: str | None = None, detector_name: str | None = None,
+             want_artefact: bool = True, record_dir: str | Path | None = None,
+             record_stem: str | None = None) -> CaseRun:
     """Simulate and score one case.
 
     ``record_dir``: record a closed-loop case (``world.loop.enabled``) to
@@ -160,185 +298,212 @@ def run_case(spec, case, *, engine_name: str | None = None, detector_name: str |
     Raises whatever the world, the sensors or the detector raise; the
     campaign records it as the case's error.
     """
-    import time as _time
-
-    from railcert.detectors.api import TrackKnowledge, load_detector, DetectorInput, DetectorError, Detection
-    from railcert.harness.evaluate import (CaseScore, failure_causes, object_truth, record_truth,
-                                           requirement_verdicts, score_step)
-    from railcert.harness.scan import build_case_world, scan_case
-    from railcert.sensors.engines import make_engine
-    from railcert.sensors.rig import lidar_spec_for
-
-    import dataclasses
-    import heapq
-
-    from railcert.harness.track_eval import ERROR_DISTANCES_M, TrackDetectionRun
-    from railcert.sensors.failures import FailurePlan
-
     timings = {"world_s": 0.0, "simulate_s": 0.0, "detect_s": 0.0, "evaluate_s": 0.0, "camera_s": 0.0, "loop_s": 0.0}
-    clock = _time.perf_counter
-    t0 = clock()
-    resolved = spec.resolve(case.axis_indices)
-    preflight(resolved.world)
-    world = build_case_world(spec, case)
-    engine = make_engine(engine_name, world.to_mesh_instances())
-    knowledge = TrackKnowledge.from_world(world)
-    detector = load_detector(detector_name)
-    timings["world_s"] = clock() - t0
+    t0 = time.perf_counter()
+    setup = _set_up(spec, resolve_case(spec, case), engine_name=engine_name, detector_name=detector_name)
+    timings["world_s"] = time.perf_counter() - t0
+    if setup.resolved.world.loop.enabled:
+        return _run_closed_loop(setup, timings, record_dir=record_dir, record_stem=record_stem)
+    return _OpenLoop(setup, timings, want_artefact=want_artefact).run()
 
-    speed = world.spec.train.speed_mps
-    braking_point = knowledge.stopping_distance_m(speed) if knowledge.brake is not None else None
-    test = knowledge.test
-    min_visible = (world.spec.clearance.min_visible_points if world.spec.clearance is not None
-                   else DEFAULT_MIN_VISIBLE_POINTS)
-    score = CaseScore(test=test, min_visible_points=min_visible)
-    truths0 = object_truth(world, knowledge, 0.0)
-    duration = case_duration_s(world, truths0)
-    if world.spec.loop.enabled:
-        from railcert.harness.loop.case import run_loop_case
 
-        loop_duration = float(world.spec.duration_s) if world.spec.duration_s is not None else \
-            min(2.0 * duration + 10.0, 2.0 * MAX_DEFAULT_DURATION_S)  # braking takes longer than cruising
-        recorder = None
-        if record_dir is not None:
-            from pathlib import Path
+# --- the closed loop ---------------------------------------------------------------------------------------------
 
-            from railcert.harness.loop.record import LoopRecorder
+def _run_closed_loop(setup: _CaseSetup, timings: dict, *, record_dir: str | Path | None,
+                     record_stem: str | None) -> CaseRun:
+    """The case in the closed loop (:mod:`railcert.harness.loop.case`), scored like an open-loop case."""
+    from railcert.harness.loop.case import run_loop_case  # heavy: the loop stack loads python-can and canopen
+    from railcert.harness.loop.record import LoopRecorder  # heavy: loads the loop stack (python-can, canopen)
 
-            recorder = LoopRecorder(Path(record_dir) / f"{record_stem or case.case_id}.mcap")
-        t1 = clock()
-        loop_run = run_loop_case(world, spec, case, knowledge=knowledge, detector=detector, engine=engine,
-                                 truths0=truths0, duration_s=loop_duration, recorder=recorder,
-                                 detector_name=detector_name)
-        timings["loop_s"] = clock() - t1
-        if recorder is not None:
-            timings["record_s"] = recorder.elapsed_s
-        verdicts = requirement_verdicts(loop_run.score, resolved.expect, braking_point_m=braking_point,
-                                        loop=loop_run.result)
-        causes = failure_causes(loop_run.score, resolved.expect, verdicts, braking_point_m=braking_point,
-                                loop=loop_run.result)
-        return CaseRun(score=loop_run.score, verdicts=verdicts, causes=causes, braking_point_m=braking_point,
-                       duration_s=float(loop_run.result.series.time_s[-1]) if len(loop_run.result.series.time_s)
-                       else 0.0, frames=loop_run.frames, timings_s=timings, loop=loop_run.result)
-    track_run = None
-    if world.spec.track_detection is not None:
-        track_run = TrackDetectionRun(world, case,
-                                      distances_m=ERROR_DISTANCES_M + tuple(_track_rule_distances(resolved.expect)))
-    clearance_track = track_run.clearance_track if track_run is not None else "map"
-    # "detected": the detector sees the detected track; "both": also run it on the detected track and compare
-    second = load_detector(detector_name) if clearance_track == "both" else None
-    detected_score = CaseScore(test=test, min_visible_points=min_visible) if second is not None else None
-    rates_hz = {sensor.name: lidar_spec_for(sensor).rate_hz for sensor in world.spec.sensors
-                if track_run is None or sensor.name != track_run.camera}
-    camera_times = track_run.times_s(duration) if track_run is not None else ()
-    latest: dict[str, Any] = {}
-    artefact_step = None
+    world, case = setup.world, setup.case
+    loop_duration = float(world.spec.duration_s) if world.spec.duration_s is not None else \
+        min(2.0 * setup.duration_s + 10.0, 2.0 * MAX_DEFAULT_DURATION_S)  # braking takes longer than cruising
+    recorder = None
+    if record_dir is not None:
+        recorder = LoopRecorder(Path(record_dir) / f"{record_stem or case.case_id}.mcap")
+    t1 = time.perf_counter()
+    loop_run = run_loop_case(world, setup.spec, case, knowledge=setup.knowledge, detector=setup.detector,
+                             engine=setup.engine, truths0=setup.truths0, duration_s=loop_duration,
+                             recorder=recorder, detector_name=setup.detector_name)
+    timings["loop_s"] = time.perf_counter() - t1
+    if recorder is not None:
+        timings["record_s"] = recorder.elapsed_s
+    verdicts, causes = setup.verdicts_and_causes(loop_run.score, loop=loop_run.result)
+    times_s = loop_run.result.series.time_s
+    return CaseRun(score=loop_run.score, verdicts=verdicts, causes=causes, braking_point_m=setup.braking_point_m,
+                   duration_s=float(times_s[-1]) if len(times_s) else 0.0, frames=loop_run.frames,
+                   timings_s=timings, loop=loop_run.result, resolved=setup.resolved)
 
-    def detect(run_detector, track_knowledge, time_s, train_s):
-        inp = DetectorInput(time_s=time_s, frames=dict(latest), train_pose=world.train_pose_at([time_s])[0],
-                            train_s_m=train_s, speed_mps=speed, track=track_knowledge)
-        found = list(run_detector(inp))
-        for detection in found:
-            if not isinstance(detection, Detection):
-                raise DetectorError(f"detector {detector_name or 'reference'!r} returned {type(detection).__name__}, "
-                                    "not a railcert.detectors.api.Detection")
-        return found
 
-    def detected_knowledge():
+# --- the open loop -----------------------------------------------------------------------------------------------
+
+class _OpenLoop:
+    """An open-loop case: the train at its speed, the sensors' frames through their failure plans, the detector.
+
+    Sensor failures (``world.failures``): one plan per sensor; a frame reaches
+    the detector when the plan delivers it (dead, dropped, frozen, late),
+    simulated with the plan's pose and transformed by it.  With
+    ``world.track_detection`` the camera's track detector runs too and the
+    clearance may be drawn around the detected track (``clearance_track``:
+    ``"detected"``; ``"both"`` runs a second detector on it and compares).
+    """
+
+    def __init__(self, setup: _CaseSetup, timings: dict, *, want_artefact: bool):
+        self.setup, self.timings, self.want_artefact = setup, timings, want_artefact
+        world, expect = setup.world, setup.resolved.expect
+        self.track_run = None
+        if world.spec.track_detection is not None:
+            self.track_run = TrackDetectionRun(world, setup.case,
+                                               distances_m=ERROR_DISTANCES_M + tuple(_track_rule_distances(expect)))
+        self.clearance_track = self.track_run.clearance_track if self.track_run is not None else "map"
+        self.second = load_detector(setup.detector_name) if self.clearance_track == "both" else None
+        self.score = setup.new_score()
+        self.detected_score = setup.new_score() if self.second is not None else None
+        self.sensor_scores: dict[str, CaseScore] = {}  # name -> CaseScore of that sensor alone (fusion detectors)
+        self.plans = {sensor.name: FailurePlan.for_sensor(world.spec, sensor.name) for sensor in world.spec.sensors}
+        self.moving = any(o.is_moving for o in world.objects)
+        self.latest: dict[str, Any] = {}
+        self.artefact_step: tuple | None = None
+        self.sequence = 0  # tie-breaker for deliveries of equal time: order of completion, never the frames
+
+    def run(self) -> CaseRun:
+        """Process the schedule in time order and score the case."""
+        setup, track_run = self.setup, self.track_run
+        rates_hz = {sensor.name: lidar_spec_for(sensor).rate_hz for sensor in setup.world.spec.sensors
+                    if track_run is None or sensor.name != track_run.camera}
+        camera_times = track_run.times_s(setup.duration_s) if track_run is not None else ()
+        queue = schedule(rates_hz, setup.duration_s, camera_times, track_run.camera if track_run is not None else "")
+        heapq.heapify(queue)
+        while queue:
+            event = heapq.heappop(queue)
+            t1 = time.perf_counter()
+            if event.kind in _DELIVERY_OF:
+                for delivered in self._simulate(event):
+                    heapq.heappush(queue, delivered)
+                self.timings["camera_s" if event.kind == EventKind.CAMERA_EXPOSURE else "simulate_s"] += \
+                    time.perf_counter() - t1
+            elif event.time_s > setup.duration_s + 1e-9:  # delivered after the case ended (latency): never seen
+                continue
+            elif event.kind == EventKind.CAMERA_DELIVERY:
+                track_run.detect(event.frame)
+                self.timings["camera_s"] += time.perf_counter() - t1
+            else:
+                self._detect_and_score(event, t1)
+        return self._case_run()
+
+    def _simulate(self, event: Event) -> list[Event]:
+        """Simulate the frame ``event`` completes (or starts, for the camera); its deliveries, as events."""
+        setup, camera = self.setup, event.kind == EventKind.CAMERA_EXPOSURE
+        plan = self.plans[event.sensor]
+        frame, rng = None, plan.frame_rng(setup.case.seed, event.start_s)
+        done = event.start_s if camera else event.time_s
+        if plan.needs_simulation(done):
+            pose_wrapper = plan.wrap_pose_fn if plan else None
+            if camera:
+                frame = self.track_run.render(event.start_s, pose_wrapper=pose_wrapper)
+            else:
+                frame = scan_case(setup.spec, setup.case, event.sensor, time_s=event.start_s, engine=setup.engine,
+                                  world=setup.world, pose_wrapper=pose_wrapper)
+            frame = plan.transform(frame, rng) if plan else frame
+        if not camera:  # the truth holds whether or not the frame reaches the detector
+            truths = setup.truths_at(event.time_s, moving=self.moving)
+            for case_score in (self.score, self.detected_score):
+                if case_score is not None:
+                    record_truth(case_score, truths)
+        deliveries = plan.deliver(frame, done, rng) if plan else [_Delivered(done, frame)]
+        events = []
+        for delivery in deliveries:
+            self.sequence += 1
+            events.append(Event(float(delivery.time_s), _DELIVERY_OF[event.kind], event.sensor, event.start_s,
+                                self.sequence, delivery.frame))
+        return events
+
+    def _detections(self, run_detector: Callable[..., Any], track: TrackKnowledge, time_s: float,
+                    train_s: float) -> list[Detection]:
+        world = self.setup.world
+        inp = DetectorInput(time_s=time_s, frames=dict(self.latest), train_pose=world.train_pose_at([time_s])[0],
+                            train_s_m=train_s, speed_mps=world.spec.train.speed_mps, track=track)
+        return checked_detections(run_detector, inp, detector_name=self.setup.detector_name)
+
+    def _detected_knowledge(self) -> TrackKnowledge:
         # before the camera's first detection (and after a lost one) the newest detection, else the map
-        alignment = track_run.alignment()
+        alignment = self.track_run.alignment()
+        knowledge = self.setup.knowledge
         return knowledge if alignment is None else dataclasses.replace(knowledge, alignment=alignment)
 
-    # Sensor failures (world.failures): one plan per sensor; a frame reaches the detector when the plan
-    # delivers it (dead, dropped, frozen, late), simulated with the plan's pose and transformed by it.
-    plans = {sensor.name: FailurePlan.for_sensor(world.spec, sensor.name) for sensor in world.spec.sensors}
-    queue = [(t, kind, name or "", start, 0, None) for t, kind, name, start in _schedule(rates_hz, duration,
-                                                                                          camera_times)]
-    heapq.heapify(queue)
-    moving = any(o.is_moving for o in world.objects)
-    sensor_scores: dict[str, Any] = {}  # name -> CaseScore of that sensor alone (fusion detectors)
-    sequence = 0  # tie-breaker for deliveries of equal time: order of completion, never the frames
-
-    def push(kind, name, start, deliveries):
-        nonlocal sequence
-        for delivery in deliveries:
-            sequence += 1
-            heapq.heappush(queue, (float(delivery.time_s), kind, name, start, sequence, delivery.frame))
-
-    while queue:
-        time_s, kind, sensor_name, start_s, _, delivered = heapq.heappop(queue)
-        t1 = clock()
-        if kind in (_CAMERA_EXPOSURE, _LIDAR_COMPLETE):
-            name = track_run.camera if kind == _CAMERA_EXPOSURE else sensor_name
-            plan = plans[name]
-            frame, rng = None, plan.frame_rng(case.seed, start_s)
-            done = start_s if kind == _CAMERA_EXPOSURE else time_s
-            if plan.needs_simulation(done):
-                if kind == _CAMERA_EXPOSURE:
-                    frame = track_run.render(start_s, pose_wrapper=plan.wrap_pose_fn if plan else None)
-                else:
-                    frame = scan_case(spec, case, name, time_s=start_s, engine=engine, world=world,
-                                      pose_wrapper=plan.wrap_pose_fn if plan else None)
-                frame = plan.transform(frame, rng) if plan else frame
-            if kind == _LIDAR_COMPLETE:  # the truth holds whether or not the frame reaches the detector
-                truths = object_truth(world, knowledge, time_s) if moving else truths0
-                for case_score in (score, detected_score):
-                    if case_score is not None:
-                        record_truth(case_score, truths)
-            deliveries = plan.deliver(frame, done, rng) if plan else [_Delivered(done, frame)]
-            push(_CAMERA_DELIVERY if kind == _CAMERA_EXPOSURE else _LIDAR_DELIVERY, name, start_s, deliveries)
-            timings["camera_s" if kind == _CAMERA_EXPOSURE else "simulate_s"] += clock() - t1
-            continue
-        if time_s > duration + 1e-9:  # delivered after the case ended (latency): never seen
-            continue
-        if kind == _CAMERA_DELIVERY:
-            track_run.detect(delivered)
-            timings["camera_s"] += clock() - t1
-            continue
-        latest[sensor_name] = delivered
-        train_s = float(world.train.s_at([time_s])[0])
-        primary = detected_knowledge() if clearance_track == "detected" else knowledge
-        detections = detect(detector, primary, time_s, train_s)
-        per_sensor = getattr(detector, "per_sensor", None)  # a fusion detector's single-sensor detections
-        second_detections = detect(second, detected_knowledge(), time_s, train_s) if second is not None else None
-        t3 = clock()
-        truths = object_truth(world, knowledge, time_s) if moving else truths0
+    def _detect_and_score(self, event: Event, t1: float) -> None:
+        """A LiDAR frame reached the detector: run it on the newest frames and score what it found."""
+        setup, time_s, knowledge = self.setup, event.time_s, self.setup.knowledge
+        self.latest[event.sensor] = event.frame
+        train_s = float(setup.world.train.s_at([time_s])[0])
+        primary = self._detected_knowledge() if self.clearance_track == "detected" else knowledge
+        detections = self._detections(setup.detector, primary, time_s, train_s)
+        per_sensor = getattr(setup.detector, "per_sensor", None)  # a fusion detector's single-sensor detections
+        second_detections = (self._detections(self.second, self._detected_knowledge(), time_s, train_s)
+                             if self.second is not None else None)
+        t3 = time.perf_counter()
+        truths = setup.truths_at(time_s, moving=self.moving)
+        score = self.score
         before = (score.first_detection_s, score.false_alarms)
-        score_step(score, time_s=time_s, train_s_m=train_s, truths=truths, detections=detections, frames=latest,
+        score_step(score, time_s=time_s, train_s_m=train_s, truths=truths, detections=detections, frames=self.latest,
                    knowledge=knowledge)
-        if detected_score is not None:
-            score_step(detected_score, time_s=time_s, train_s_m=train_s, truths=truths,
-                       detections=second_detections, frames=latest, knowledge=knowledge)
+        if self.detected_score is not None:
+            score_step(self.detected_score, time_s=time_s, train_s_m=train_s, truths=truths,
+                       detections=second_detections, frames=self.latest, knowledge=knowledge)
         if per_sensor is not None:
             for name, found in per_sensor.items():
-                single = sensor_scores.setdefault(name, CaseScore(test=test, min_visible_points=min_visible))
+                single = self.sensor_scores.setdefault(name, setup.new_score())
                 record_truth(single, truths)
                 score_step(single, time_s=time_s, train_s_m=train_s, truths=truths, detections=found,
-                           frames={name: latest[name]}, knowledge=knowledge)
-        if want_artefact and (artefact_step is None or (score.first_detection_s, score.false_alarms) != before):
+                           frames={name: self.latest[name]}, knowledge=knowledge)
+        if self.want_artefact and (self.artefact_step is None
+                                   or (score.first_detection_s, score.false_alarms) != before):
             # keep the step that explains the verdict: the first detection or the latest false alarm
-            artefact_step = (time_s, dict(latest), detections, truths, train_s)
-        timings["detect_s"] += t3 - t1
-        timings["evaluate_s"] += clock() - t3
-    verdicts = requirement_verdicts(score, resolved.expect, braking_point_m=braking_point, track=track_run)
-    causes = failure_causes(score, resolved.expect, verdicts, braking_point_m=braking_point, track=track_run)
-    detected_verdicts = None
-    if detected_score is not None:
-        detected_verdicts = requirement_verdicts(detected_score, resolved.expect, braking_point_m=braking_point,
-                                                 track=track_run)
-    artefact = None
-    if want_artefact and artefact_step is not None:
-        artefact = birdseye_artefact(world, knowledge, case, *artefact_step)
-    return CaseRun(score=score, verdicts=verdicts, causes=causes, braking_point_m=braking_point, duration_s=duration,
-                   frames=score.steps, artefact=artefact, timings_s=timings, track=track_run,
-                   detected_track_score=detected_score, detected_track_verdicts=detected_verdicts,
-                   sensor_scores=sensor_scores or None)
+            self.artefact_step = (time_s, dict(self.latest), detections, truths, train_s)
+        self.timings["detect_s"] += t3 - t1
+        self.timings["evaluate_s"] += time.perf_counter() - t3
+
+    def _case_run(self) -> CaseRun:
+        setup, track_run = self.setup, self.track_run
+        verdicts, causes = setup.verdicts_and_causes(self.score, track=track_run)
+        detected_verdicts = None
+        if self.detected_score is not None:
+            detected_verdicts = requirement_verdicts(self.detected_score, setup.resolved.expect,
+                                                     braking_point_m=setup.braking_point_m, track=track_run)
+        artefact = None
+        if self.want_artefact and self.artefact_step is not None:
+            artefact = birdseye_artefact(setup.world, setup.knowledge, setup.case, *self.artefact_step)
+        return CaseRun(score=self.score, verdicts=verdicts, causes=causes, braking_point_m=setup.braking_point_m,
+                       duration_s=setup.duration_s, frames=self.score.steps, artefact=artefact,
+                       timings_s=self.timings, track=track_run, detected_track_score=self.detected_score,
+                       detected_track_verdicts=detected_verdicts, sensor_scores=self.sensor_scores or None,
+                       resolved=setup.resolved)
 
 
-def birdseye_artefact(world, knowledge, case, time_s, frames, detections, truths, train_s) -> dict:
-    """The picture of one time step for the report: track, clearance, objects, points, detections."""
-    from railcert.detectors.clearance import lateral_limits_m
+def birdseye_artefact(world: Any, knowledge: TrackKnowledge, case: Case, time_s: float, frames: dict[str, Any],
+                      detections: Sequence[Detection], truths: Sequence[ObjectTruth], train_s: float) -> dict:
+    """The picture of one time step for the report: track, clearance, objects, points, detections.
 
+    Parameters
+    ----------
+    world : railcert.harness.world.world.World
+    knowledge : railcert.detectors.api.TrackKnowledge
+    case : railcert.harness.expand.Case
+    time_s : float
+        The step's time, s.
+    frames : dict of str to frame
+        The newest frame of every sensor at the step.
+    detections : sequence of railcert.detectors.api.Detection
+    truths : sequence of railcert.harness.evaluate.ObjectTruth
+    train_s : float
+        P_zero's track position at the step, m.
+
+    Returns
+    -------
+    dict
+        JSON-ready: plan-view (x, y) polylines and points in metres (at most
+        about 4000 points per sensor, every obstacle point kept).
+    """
     s_end = min(train_s + max(knowledge.clearance_length_m(world.spec.train.speed_mps)
                               if knowledge.brake is not None else 120.0, 30.0), world.track.length_m)
     s = np.linspace(max(train_s - 5.0, 0.0), s_end, 200)
@@ -383,47 +548,39 @@ def birdseye_artefact(world, knowledge, case, time_s, frames, detections, truths
     }
 
 
-def result_row(spec, case, run: CaseRun | None, error: BaseException | None, *, replay: str) -> dict:
-    """One row of results.parquet (see README, "Results")."""
+def _resolved_or_none(spec: ScenarioSpec, case: Case) -> ResolvedCase | None:
+    """The resolved case of a crashed run, or None where its world does not resolve (its columns are unknown)."""
+    try:
+        return resolve_case(spec, case)
+    except Exception:  # a case whose world does not resolve crashed; its conditions, loop and track are unknown
+        return None
+
+
+def result_row(spec: ScenarioSpec, case: Case, run: CaseRun | None, error: BaseException | None, *,
+               replay: str) -> dict:
+    """One row of results.parquet (see README, "Results").
+
+    Parameters
+    ----------
+    spec : railcert.harness.scenario.ScenarioSpec
+    case : railcert.harness.expand.Case
+    run : CaseRun or None
+        What :func:`run_case` found; None for a case that crashed.
+    error : BaseException or None
+        Why the case crashed (its traceback goes into ``error``).
+    replay : str
+        The command that replays the case.
+    """
+    resolved = run.resolved if run is not None and run.resolved is not None else _resolved_or_none(spec, case)
     row: dict[str, Any] = {"case_id": case.case_id, "campaign": case.campaign, "scenario": case.scenario,
                            "repeat": case.repeat, "seed": case.seed}
     for name, value in case.params.items():
         row[name] = value
-    requirement_ids = list(spec.requirements)
-    if run is None:
-        row["passed"] = None
-        for req in requirement_ids:
-            row[outcomes.requirement_column(req)] = None
-            row[outcomes.outcome_column(req)] = outcomes.CRASHED
-            row[outcomes.cause_column(req)] = None
-        row.update({"obstacle_in_clearance": None, "obstacle_in_clearance_swept": None,
-                    "obstacle_in_clearance_birdseye": None, "detected": None, "first_detection_m": None,
-                    "first_detection_s": None, "braking_point_m": None, "false_alarms": None,
-                    "known_objects": None, "point_precision": None, "point_recall": None, "frames": None,
-                    "duration_s": None, "first_visible_m": None, "first_visible_s": None})
-        row["error"] = "".join(traceback.format_exception(error)).rstrip() if error is not None else None
-    else:
-        score = run.score
-        applicable = [v for v in run.verdicts.values() if v is not None]
-        row["passed"] = all(applicable)
-        for req in requirement_ids:
-            verdict = run.verdicts.get(req)
-            row[outcomes.requirement_column(req)] = verdict
-            row[outcomes.outcome_column(req)] = outcomes.outcome_of(verdict, crashed=False)
-            row[outcomes.cause_column(req)] = run.causes.get(req) if verdict is False else None
-        row.update({"obstacle_in_clearance": score.obstacle_in_clearance,
-                    "obstacle_in_clearance_swept": bool(score.swept_names),
-                    "obstacle_in_clearance_birdseye": bool(score.birdseye_names), "detected": score.detected,
-                    "first_detection_m": score.first_detection_m, "first_detection_s": score.first_detection_s,
-                    "braking_point_m": run.braking_point_m, "false_alarms": score.false_alarms,
-                    "known_objects": score.known_objects, "point_precision": score.point_precision,
-                    "point_recall": score.point_recall, "frames": run.frames, "duration_s": run.duration_s,
-                    "first_visible_m": score.first_visible_m, "first_visible_s": score.first_visible_s,
-                    "error": None})
-    if _has_track_detection(spec, case):
+    row.update(_crashed_columns(spec, error) if run is None else _run_columns(spec, run))
+    if resolved is not None and resolved.world.track_detection is not None:
         row.update(_track_columns(run))
-    row.update(_condition_columns(spec, case))
-    if _has_loop(spec, case):
+    row.update(_condition_columns(resolved))
+    if resolved is not None and resolved.world.loop.enabled:
         row.update(_loop_columns(run))
     if run is not None and run.sensor_scores:
         for name, single in sorted(run.sensor_scores.items()):
@@ -434,11 +591,46 @@ def result_row(spec, case, run: CaseRun | None, error: BaseException | None, *, 
     return row
 
 
-def _condition_columns(spec, case) -> dict:
-    try:
-        world = spec.resolve(case.axis_indices).world
-    except Exception:  # a case whose world does not resolve crashed; its conditions are unknown
+def _crashed_columns(spec: ScenarioSpec, error: BaseException | None) -> dict:
+    row: dict[str, Any] = {"passed": None}
+    for req in spec.requirements:
+        row[outcomes.requirement_column(req)] = None
+        row[outcomes.outcome_column(req)] = outcomes.CRASHED
+        row[outcomes.cause_column(req)] = None
+    row.update({"obstacle_in_clearance": None, "obstacle_in_clearance_swept": None,
+                "obstacle_in_clearance_birdseye": None, "detected": None, "first_detection_m": None,
+                "first_detection_s": None, "braking_point_m": None, "false_alarms": None,
+                "known_objects": None, "point_precision": None, "point_recall": None, "frames": None,
+                "duration_s": None, "first_visible_m": None, "first_visible_s": None})
+    row["error"] = "".join(traceback.format_exception(error)).rstrip() if error is not None else None
+    return row
+
+
+def _run_columns(spec: ScenarioSpec, run: CaseRun) -> dict:
+    score = run.score
+    applicable = [v for v in run.verdicts.values() if v is not None]
+    row: dict[str, Any] = {"passed": all(applicable)}
+    for req in spec.requirements:
+        verdict = run.verdicts.get(req)
+        row[outcomes.requirement_column(req)] = verdict
+        row[outcomes.outcome_column(req)] = outcomes.outcome_of(verdict, crashed=False)
+        row[outcomes.cause_column(req)] = run.causes.get(req) if verdict is False else None
+    row.update({"obstacle_in_clearance": score.obstacle_in_clearance,
+                "obstacle_in_clearance_swept": bool(score.swept_names),
+                "obstacle_in_clearance_birdseye": bool(score.birdseye_names), "detected": score.detected,
+                "first_detection_m": score.first_detection_m, "first_detection_s": score.first_detection_s,
+                "braking_point_m": run.braking_point_m, "false_alarms": score.false_alarms,
+                "known_objects": score.known_objects, "point_precision": score.point_precision,
+                "point_recall": score.point_recall, "frames": run.frames, "duration_s": run.duration_s,
+                "first_visible_m": score.first_visible_m, "first_visible_s": score.first_visible_s,
+                "error": None})
+    return row
+
+
+def _condition_columns(resolved: ResolvedCase | None) -> dict:
+    if resolved is None:
         return dict.fromkeys(CONDITION_COLUMNS)
+    world = resolved.world
     weather = world.weather
     failures = "; ".join(f"{f.sensor} {f.mode}" + (f" from {f.start_s:g} s" if f.start_s else "")
                          for f in world.failures) or "none"
@@ -449,25 +641,11 @@ def _condition_columns(spec, case) -> dict:
             "failure_modes": failures}
 
 
-def _has_loop(spec, case) -> bool:
-    try:
-        return bool(spec.resolve(case.axis_indices).world.loop.enabled)
-    except Exception:  # a case whose world does not resolve has no loop columns to add
-        return False
-
-
 def _loop_columns(run: CaseRun | None) -> dict:
     if run is None or run.loop is None:
         return dict.fromkeys(LOOP_COLUMNS)
     row = run.loop.row()
     return {key: row[key] for key in LOOP_COLUMNS}
-
-
-def _has_track_detection(spec, case) -> bool:
-    try:
-        return spec.resolve(case.axis_indices).world.track_detection is not None
-    except Exception:  # a case whose world does not resolve has no track columns to add
-        return False
 
 
 def _track_columns(run: CaseRun | None) -> dict:

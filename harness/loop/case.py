@@ -30,13 +30,31 @@ feeds a recording's frames to another detector.
 
 from __future__ import annotations
 
-import math
+import dataclasses
+import os
 from dataclasses import dataclass
-from typing import Any
+from pathlib import Path
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from railcert.detectors.api import DEFAULT_DETECTOR, Detection, DetectorInput, TrackKnowledge
+from railcert.detectors.clearance import brake_model_for
+from railcert.detectors.lidar_obstacle import front_overhang_m
 from railcert.harness.errors import RailcertError
+from railcert.harness.evaluate import CaseScore, ObjectTruth, checked_detections, object_truth, record_truth, score_step
+from railcert.harness.expand import Case
+from railcert.harness.fileio import sha256_file
+from railcert.harness.scan import scan_case
+from railcert.harness.scenario import ScenarioSpec
+from railcert.sensors.rig import LIDAR_MODELS, lidar_spec_for
+
+from .canbus import BusConfig
+from .control_module import ControlLimits
+from .dynamics import TrainParameters, TrainState
+from .master import build_loop, run_loop
+from .policy import PolicyContext, RangeDetection, load_policy
+from .record import LoopRecorder
 
 __all__ = ["LoopCaseError", "LoopCaseRun", "run_loop_case", "loop_policy_context", "range_detections"]
 
@@ -55,7 +73,7 @@ class LoopCaseRun:
     obstacle_s_m: float | None
 
 
-def loop_policy_context(world, knowledge):
+def loop_policy_context(world: Any, knowledge: TrackKnowledge) -> PolicyContext:
     """The :class:`~railcert.harness.loop.policy.PolicyContext` of a closed-loop case (the one its policy gets).
 
     Parameters
@@ -75,9 +93,6 @@ def loop_policy_context(world, knowledge):
     LoopCaseError
         ``world.train.brake`` is not given.
     """
-    from railcert.detectors.clearance import brake_model_for
-    from railcert.harness.loop.policy import PolicyContext
-
     loop = world.spec.loop
     train_spec = world.spec.train
     if train_spec.brake is None:
@@ -88,7 +103,8 @@ def loop_policy_context(world, knowledge):
                          reaction_time_s=knowledge.reaction_time_s)
 
 
-def range_detections(detections, knowledge, front_s_m: float) -> list:
+def range_detections(detections: Sequence[Detection], knowledge: TrackKnowledge,
+                     front_s_m: float) -> list[RangeDetection]:
     """What the policy receives of a frame's detections: distances ahead of the train's front.
 
     Parameters
@@ -111,8 +127,6 @@ def range_detections(detections, knowledge, front_s_m: float) -> list:
     railcert.harness.loop.errors.PolicyError
         A detection whose near end lies behind the train's front.
     """
-    from railcert.harness.loop.policy import RangeDetection
-
     out = []
     for detection in detections:
         s, _, _ = knowledge.to_track(np.asarray([detection.centre_m]))
@@ -123,9 +137,10 @@ def range_detections(detections, knowledge, front_s_m: float) -> list:
     return out
 
 
-def run_loop_case(world, spec, case, *, knowledge, detector, engine, truths0, duration_s: float,
-                  rules=(), recorder=None, detector_name: str | None = None,
-                  fmu_cache_dir=None) -> LoopCaseRun:
+def run_loop_case(world: Any, spec: ScenarioSpec, case: Case, *, knowledge: TrackKnowledge,
+                  detector: Callable[[DetectorInput], Any], engine: Any, truths0: Sequence[ObjectTruth],
+                  duration_s: float, rules: Sequence[Any] = (), recorder: LoopRecorder | str | Path | None = None,
+                  detector_name: str | None = None, fmu_cache_dir: str | Path | None = None) -> LoopCaseRun:
     """Run ``case`` in the closed loop (module docstring).
 
     Parameters
@@ -159,17 +174,6 @@ def run_loop_case(world, spec, case, *, knowledge, detector, engine, truths0, du
     -------
     LoopCaseRun
     """
-    from railcert.detectors.api import Detection, DetectorError, DetectorInput
-    from railcert.detectors.lidar_obstacle import front_overhang_m
-    from railcert.harness.evaluate import CaseScore, object_truth, record_truth, score_step
-    from railcert.harness.loop.canbus import BusConfig
-    from railcert.harness.loop.control_module import ControlLimits
-    from railcert.harness.loop.dynamics import TrainParameters
-    from railcert.harness.loop.master import build_loop, run_loop
-    from railcert.harness.loop.policy import load_policy
-    from railcert.harness.scan import scan_case
-    from railcert.sensors.rig import lidar_spec_for
-
     loop = world.spec.loop
     train_spec = world.spec.train
     if train_spec.brake is None:
@@ -184,63 +188,27 @@ def run_loop_case(world, spec, case, *, knowledge, detector, engine, truths0, du
     policy = load_policy(loop.policy, context)
     obstacles = [t for t in truths0 if t.in_clearance(knowledge.test)]
     obstacle_s = min(t.nearest_s_m for t in obstacles) if obstacles else None
-    lidars = [s for s in world.spec.sensors if s.model in _lidar_models()]
-    rate_hz = min(lidar_spec_for(s).rate_hz for s in lidars)
-    clearance = world.spec.clearance
-    score = CaseScore(test=knowledge.test, min_visible_points=clearance.min_visible_points if clearance is not None
-                      else CaseScore.min_visible_points)
-    moving = any(o.is_moving for o in world.objects)
-    frames_seen = [0]
-
-    def sense(time_s, state):
-        front_s = float(state.position_m)
-        p_zero_s = front_s - overhang
-        speed = float(state.velocity_mps)
-        start = time_s - 1.0 / rate_hz
-
-        def train_pose(times):  # the FMU's pose over the frame, extrapolated with the speed at its end
-            times = np.atleast_1d(np.asarray(times, dtype=np.float64))
-            return world.track.frame_at(p_zero_s + speed * (times - time_s)).reshape(-1, 4, 4)
-
-        frames = {}
-        for sensor in lidars:
-            mount = world.mount_pose(sensor.name)
-            frames[sensor.name] = scan_case(spec, case, sensor.name, time_s=start, engine=engine, world=world,
-                                            pose_wrapper=lambda _pose, m=mount: (lambda t: train_pose(t) @ m))
-        inp = DetectorInput(time_s=time_s, frames=frames, train_pose=train_pose([time_s])[0], train_s_m=p_zero_s,
-                            speed_mps=speed, track=knowledge)
-        detections = list(detector(inp))
-        for detection in detections:
-            if not isinstance(detection, Detection):
-                raise DetectorError(f"detector returned {type(detection).__name__}, not a railcert.detectors.api.Detection")
-        truths = object_truth(world, knowledge, time_s) if moving else truths0
-        record_truth(score, truths)
-        score_step(score, time_s=time_s, train_s_m=p_zero_s, truths=truths, detections=detections, frames=frames,
-                   knowledge=knowledge)
-        out = range_detections(detections, knowledge, front_s)
-        if rec is not None:
-            rec.record_frame(index=frames_seen[0], time_s=time_s, inp=inp, front_s_m=front_s, detections=detections,
-                             range_detections=out, truths=truths, objects=_object_boxes(world, truths, time_s))
-        frames_seen[0] += 1
-        return out
-
+    sensing = _Sensing(world, spec, case, knowledge=knowledge, detector=detector, detector_name=detector_name,
+                       engine=engine, truths0=truths0, overhang_m=overhang)
     bus = {"virtual": BusConfig.virtual, "udp_multicast": BusConfig.udp_multicast}.get(loop.can_interface)
     if bus is None:
         raise LoopCaseError(f"world.loop.can_interface={loop.can_interface!r}: campaigns run on 'virtual' or "
                             "'udp_multicast'; 'socketcan' needs CAN hardware")
     fmu_path = loop.fmu.path if loop.fmu is not None else None
     fmu_variables = dict(loop.fmu.variables) if loop.fmu is not None else None
-    # opened last, so that a set-up error above leaves no file behind; sense() reads it when it runs
-    rec = _open_recorder(recorder, world=world, spec=spec, case=case, knowledge=knowledge, context=context,
-                         detector_name=detector_name, lidars=[s.name for s in lidars], rate_hz=rate_hz,
-                         overhang=overhang, obstacles=obstacles, obstacle_s=obstacle_s, duration_s=duration_s)
+    rate_hz = sensing.rate_hz
+    # opened last, so that a set-up error above leaves no file behind; sensing reads it when it runs
+    rec = sensing.recorder = _open_recorder(
+        recorder, world=world, spec=spec, case=case, knowledge=knowledge, context=context,
+        detector_name=detector_name, lidars=[s.name for s in sensing.lidars], rate_hz=rate_hz, overhang=overhang,
+        obstacles=obstacles, obstacle_s=obstacle_s, duration_s=duration_s)
     try:
         with build_loop(train, limits, initial_speed_mps=train_spec.speed_mps,
                         initial_position_m=train_spec.start_s_m + overhang, bus=bus(),
                         fmu_path=fmu_path, fmu_variables=fmu_variables, fmu_cache_dir=fmu_cache_dir) as setup:
             result = run_loop(train_fmu=setup.train_fmu, control_module=setup.control_module,
                               autonomy=setup.autonomy, policy=policy if rec is None else rec.watch_policy(policy),
-                              sense=sense, duration_s=duration_s, detector_latency_s=loop.detector_latency_s,
+                              sense=sensing, duration_s=duration_s, detector_latency_s=loop.detector_latency_s,
                               step_s=loop.step_s, obstacle_s_m=obstacle_s, sensor_rate_hz=rate_hz,
                               sensor_phase_s=1.0 / rate_hz)
         if rec is not None:
@@ -251,7 +219,62 @@ def run_loop_case(world, spec, case, *, knowledge, detector, engine, truths0, du
         if rec is not None:
             rec.abort()
         raise
-    return LoopCaseRun(result=result, score=score, frames=frames_seen[0], obstacle_s_m=obstacle_s)
+    return LoopCaseRun(result=result, score=sensing.score, frames=sensing.frames_seen, obstacle_s_m=obstacle_s)
+
+
+class _Sensing:
+    """The loop's ``sense`` callback: scan the LiDARs at the FMU's pose, detect, score, record.
+
+    Called at every sensor frame with the time (the frame's end) and the
+    train's state; returns what the policy receives of the detections.
+    """
+
+    def __init__(self, world: Any, spec: ScenarioSpec, case: Case, *, knowledge: TrackKnowledge,
+                 detector: Callable[[DetectorInput], Any], detector_name: str | None, engine: Any,
+                 truths0: Sequence[ObjectTruth], overhang_m: float):
+        self.world, self.spec, self.case, self.knowledge = world, spec, case, knowledge
+        self.detector, self.detector_name, self.engine, self.truths0 = detector, detector_name, engine, truths0
+        self.overhang_m = overhang_m
+        self.lidars = [s for s in world.spec.sensors if s.model in LIDAR_MODELS]
+        self.rate_hz = min(lidar_spec_for(s).rate_hz for s in self.lidars)
+        clearance = world.spec.clearance
+        self.score = CaseScore(test=knowledge.test, min_visible_points=clearance.min_visible_points
+                               if clearance is not None else CaseScore.min_visible_points)
+        self.moving = any(o.is_moving for o in world.objects)
+        self.frames_seen = 0
+        self.recorder: LoopRecorder | None = None
+
+    def __call__(self, time_s: float, state: TrainState) -> list[RangeDetection]:
+        world, knowledge = self.world, self.knowledge
+        front_s = float(state.position_m)
+        p_zero_s = front_s - self.overhang_m
+        speed = float(state.velocity_mps)
+        start = time_s - 1.0 / self.rate_hz
+
+        def train_pose(times: Any) -> np.ndarray:  # the FMU's pose over the frame, extrapolated with its end speed
+            times = np.atleast_1d(np.asarray(times, dtype=np.float64))
+            return world.track.frame_at(p_zero_s + speed * (times - time_s)).reshape(-1, 4, 4)
+
+        frames = {}
+        for sensor in self.lidars:
+            mount = world.mount_pose(sensor.name)
+            frames[sensor.name] = scan_case(self.spec, self.case, sensor.name, time_s=start, engine=self.engine,
+                                            world=world,
+                                            pose_wrapper=lambda _pose, m=mount: (lambda t: train_pose(t) @ m))
+        inp = DetectorInput(time_s=time_s, frames=frames, train_pose=train_pose([time_s])[0], train_s_m=p_zero_s,
+                            speed_mps=speed, track=knowledge)
+        detections = checked_detections(self.detector, inp, detector_name=self.detector_name)
+        truths = object_truth(world, knowledge, time_s) if self.moving else self.truths0
+        record_truth(self.score, truths)
+        score_step(self.score, time_s=time_s, train_s_m=p_zero_s, truths=truths, detections=detections,
+                   frames=frames, knowledge=knowledge)
+        out = range_detections(detections, knowledge, front_s)
+        if self.recorder is not None:
+            self.recorder.record_frame(index=self.frames_seen, time_s=time_s, inp=inp, front_s_m=front_s,
+                                       detections=detections, range_detections=out, truths=truths,
+                                       objects=_object_boxes(world, truths, time_s))
+        self.frames_seen += 1
+        return out
 
 
 def _open_recorder(recorder, *, world, spec, case, knowledge, context, detector_name, lidars, rate_hz, overhang,
@@ -259,13 +282,6 @@ def _open_recorder(recorder, *, world, spec, case, knowledge, context, detector_
     """``recorder`` (a LoopRecorder, a path or None) started with the case's description, or None."""
     if recorder is None:
         return None
-    import dataclasses
-    import os
-
-    from railcert.detectors.api import DEFAULT_DETECTOR
-    from railcert.harness.fileio import sha256_file
-    from railcert.harness.loop.record import LoopRecorder
-
     rec = recorder if isinstance(recorder, LoopRecorder) else LoopRecorder(recorder)
     loop = world.spec.loop
     brake = context.brake
@@ -291,9 +307,3 @@ def _object_boxes(world, truths, time_s):
     """``(name, kind, vertices)`` of the scenario objects of ``truths`` at ``time_s`` (for the recording)."""
     names = {t.name for t in truths}
     return [(obj.name, obj.kind, obj.vertices_at(time_s)) for obj in world.objects if obj.name in names]
-
-
-def _lidar_models():
-    from railcert.sensors.rig import LIDAR_MODELS
-
-    return LIDAR_MODELS
