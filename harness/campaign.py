@@ -18,7 +18,10 @@ Rerunning the same command on the same DIR after a crash or a kill runs only
 the cases without a valid record: nothing is lost or duplicated.  A record
 whose seal does not match (truncated, edited) is reported, kept as
 ``<id>.json.rejected`` and its case run again.  Cases always run in worker
-processes (:mod:`railcert.harness.executor`), so the driver survives any
+processes, of the local process pool (:mod:`railcert.harness.executor`, the
+default) or of another executor such as a Ray cluster
+(:mod:`railcert.harness.executors`); workers return each case's record and
+artefacts and the driver alone writes the directory.  The driver survives any
 plug-in: a case whose detector raises -- anything, ``SystemExit`` and
 ``KeyboardInterrupt`` included -- is crashed (``crash: case``) with its
 traceback and replay command; a worker that dies is replaced and its case
@@ -37,8 +40,6 @@ import json
 import math
 import os
 import platform
-import shlex
-import signal
 import sys
 import time
 from dataclasses import dataclass
@@ -46,26 +47,37 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any, Sequence, TextIO
 
-from railcert.detectors.api import load_detector
+from railcert.detectors.api import DEFAULT_DETECTOR, load_detector
 from railcert.harness import outcomes
+from railcert.harness.caserun import (CRASH_CASE, CRASH_INFRASTRUCTURE, compute_case, infrastructure_record,
+                                      read_case_record, replay_command, run_one, store_case, write_case_record)
+from railcert.harness.caserun import init_worker as _init_worker  # the name harness/tests/test_determinism uses
 from railcert.harness.errors import RailcertError
-from railcert.harness.executor import Executor, Outcome, Task, describe_exit
-from railcert.harness.expand import json_safe
+from railcert.harness.executor import Resources, Task, describe_exit
+from railcert.harness.executors import DEFAULT_EXECUTOR, EXECUTORS, open_executor
+from railcert.harness.expand import Case, expand, find_case, json_safe
 from railcert.harness.fileio import sha256_file
-from railcert.harness.determinism import determinism_info, pin_portable_target
+from railcert.harness.determinism import determinism_info
 from railcert.harness.identity import distribution_of_module, document_id, run_identity
 from railcert.harness.junit import junit_xml
 from railcert.harness.labels import case_label
 from railcert.harness.rundir import (CaseRecordError, RunDirectoryError, RunLock, RunWriteError, make_run_dir,
-                                     open_record, seal_record, write_file, writing)
+                                     write_file, writing)
 from railcert.harness.results_schema import cases_schema, result_schema, table_from_rows, timings_schema
-from railcert.harness.runner import MAX_DEFAULT_DURATION_S, STANDSTILL_DURATION_S, result_row
+from railcert.harness.runner import MAX_DEFAULT_DURATION_S, STANDSTILL_DURATION_S, preflight
+from railcert.harness.scenario import DEFAULT_MAX_CASES, ScenarioSpec, load_scenario
+from railcert.harness.scenario.model import WorldSpec
+from railcert.sensors.engines import default_engine_name, make_engine
+from railcert.sensors.engines.mitsuba_engine import mitsuba_status
 from railcert.sensors.rig import LIDAR_MODELS, calibration_file_of, lidar_spec_for
 
+# run_one, replay_command, read_case_record, write_case_record and the CRASH_ kinds live in
+# railcert.harness.caserun; they stay importable from here, where the pytest plugin, the bundle and the tests
+# import them
 __all__ = ["EXIT_OK", "EXIT_FAILED", "EXIT_INVALID", "EXIT_CRASHED", "CampaignSummary", "run_campaign",
            "select_cases", "RunDirectoryError", "RunWriteError", "prepare_run", "finish_run", "run_one",
            "replay_command", "default_case_timeout_s", "check_case_timeout_s", "read_case_record", "CRASH_CASE",
-           "CRASH_INFRASTRUCTURE"]
+           "CRASH_INFRASTRUCTURE", "write_case_record", "CASE_MEMORY_BYTES"]
 
 EXIT_OK, EXIT_FAILED, EXIT_INVALID, EXIT_CRASHED = (outcomes.EXIT_OK, outcomes.EXIT_FAILED, outcomes.EXIT_INVALID,
                                                     outcomes.EXIT_CRASHED)
@@ -95,11 +107,10 @@ class CampaignSummary:
         return self.exit_status
 
 
-def select_cases(cases, *, case_ids: Sequence[str] | None = None, repeats: int | None = None,
-                 limit: int | None = None):
+def select_cases(cases: Sequence[Case], *, case_ids: Sequence[str] | None = None, repeats: int | None = None,
+                 limit: int | None = None) -> list:
     """The subset of ``cases`` a run asks for (ids or unique prefixes, first repeats, first N)."""
-    from railcert.harness.expand import find_case
-
+    cases = list(cases)
     if case_ids:
         wanted = {find_case(cases, selector).case_id for selector in case_ids}
         cases = [case for case in cases if case.case_id in wanted]
@@ -120,96 +131,6 @@ def _versions() -> dict[str, str]:
     return versions
 
 
-def replay_command(scenario: str, case_id: str, engine: str, detector: str) -> str:
-    """The one command that replays a case (into its own directory)."""
-    return (f"railcert run {shlex.quote(scenario)} --cases {case_id} --engine {engine} "
-            f"--detector {shlex.quote(detector)} --workers 1 --out {shlex.quote(f'runs/replay-{case_id}')}")
-
-
-# --- the work of one case (runs in a worker process) ----------------------------
-
-_WORKER_SPECS: dict[str, Any] = {}
-
-
-def _init_worker(threads: int | None) -> None:
-    os.environ.setdefault("DRJIT_LIBLLVM_PATH", "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1")
-    pin_portable_target()  # before the worker's first kernel (railcert.harness.determinism)
-    if threads:
-        try:
-            import drjit
-
-            drjit.set_thread_count(threads)
-        except Exception:  # an engine without Dr.Jit: nothing to limit
-            pass
-
-
-def _spec_and_cases(path: str, max_cases: int, scenario_root: str | None = None):
-    from railcert.harness.expand import expand
-    from railcert.harness.scenario import load_scenario
-
-    key = (path, max_cases, scenario_root)
-    if key not in _WORKER_SPECS:
-        spec = load_scenario(path, max_cases=max_cases, scenario_root=scenario_root)
-        _WORKER_SPECS[key] = (spec, {case.case_id: case for case in expand(spec)})
-    return _WORKER_SPECS[key]
-
-
-def run_one(path: str, max_cases: int, case_id: str, engine: str, detector: str, out_dir: str,
-            record: bool = False, scenario_root: str | None = None) -> dict:
-    """Run a case and write its sealed record ``cases/<case_id>.json``; returns the record.
-
-    Never raises for the case's own errors: whatever the world, the engine or
-    the detector plug-in raise -- ``SystemExit`` and ``KeyboardInterrupt``
-    included -- is the case's crash (``"crash": "case"``, the row's ``error``
-    holds the traceback).  The one exception: a ``KeyboardInterrupt`` in a
-    process where Ctrl-C raises it (in-process use, e.g. the pytest plugin)
-    goes on, since it may be the user's; campaign workers ignore SIGINT, so
-    there it is always the plug-in's.
-
-    Raises
-    ------
-    RunWriteError
-        The disk is full (the record could not be written).
-
-    ``record``: record a closed-loop case to ``artefacts/<case_id>/loop.mcap`` and ``loop.asc``.
-    """
-    from railcert.harness.runner import result_row, run_case
-
-    spec, cases = _spec_and_cases(path, max_cases, scenario_root)
-    case = cases[case_id]
-    replay = replay_command(case.scenario, case_id, engine, detector)
-    started = time.perf_counter()
-    run, error = None, None
-    try:
-        run = run_case(spec, case, engine_name=engine, detector_name=detector,
-                       record_dir=Path(out_dir) / "artefacts" / case_id if record else None, record_stem="loop")
-    except KeyboardInterrupt as exc:
-        if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
-            raise
-        error = exc
-    except BaseException as exc:  # plug-in code may raise anything; the case crashed, the campaign goes on
-        error = exc
-    row = result_row(spec, case, run, error, replay=replay)
-    timings = {"case_id": case_id, "total_s": time.perf_counter() - started}
-    if run is not None:
-        timings.update(run.timings_s)
-    artefact = None
-    if run is not None and run.artefact is not None and row["passed"] is False:
-        artefact_path = Path(out_dir) / "artefacts" / case_id / "birdseye.json"
-        write_file(artefact_path, json.dumps(run.artefact, separators=(",", ":")).encode())
-        artefact = str(artefact_path.relative_to(out_dir))
-    record = {"row": row, "timings": timings, "artefact": artefact,
-              "crash": CRASH_CASE if error is not None else None}
-    write_case_record(Path(out_dir), case_id, record)
-    return record
-
-
-#: ``"crash"`` of a case record: the case's own code raised (a resume keeps it: it would raise again) ...
-CRASH_CASE = "case"
-#: ... or the harness around it failed -- its worker died, it timed out, the worker's harness code raised
-#: (a resume runs it again).
-CRASH_INFRASTRUCTURE = "infrastructure"
-
 #: The default case timeout (``--case-timeout-s``) is CASE_TIMEOUT_BASE_S (starting a worker, loading the
 #: engine, building the world, Dr.Jit's first compilation) plus CASE_TIMEOUT_PER_LIDAR_FRAME_S for every LiDAR
 #: frame and CASE_TIMEOUT_PER_CAMERA_FRAME_S for every camera frame the case can simulate; both per-frame
@@ -219,7 +140,7 @@ CASE_TIMEOUT_PER_LIDAR_FRAME_S = 10.0
 CASE_TIMEOUT_PER_CAMERA_FRAME_S = 60.0
 
 
-def longest_case_duration_s(world) -> float:
+def longest_case_duration_s(world: WorldSpec) -> float:
     """The longest a case of ``world`` (a resolved world spec) can last, without building it.
 
     ``world.duration_s`` when given; else the runner's bound of its default
@@ -236,7 +157,7 @@ def longest_case_duration_s(world) -> float:
     return cruise
 
 
-def default_case_timeout_s(spec, case) -> float:
+def default_case_timeout_s(spec: ScenarioSpec, case: Case) -> float:
     """The default timeout of ``case``, in seconds (see :data:`CASE_TIMEOUT_BASE_S`).
 
     ``BASE + PER_LIDAR_FRAME * sum(floor(T * rate_hz) + 1 over the LiDARs)
@@ -255,88 +176,8 @@ def default_case_timeout_s(spec, case) -> float:
             + CASE_TIMEOUT_PER_CAMERA_FRAME_S * camera_frames)
 
 
-class CaseTimeoutError(RailcertError):
-    """A case ran past its timeout; its worker was killed."""
-
-
 class TimeoutSettingError(RailcertError):
     """``case_timeout_s`` is not a positive number of seconds."""
-
-
-class WorkerLostError(RailcertError):
-    """The worker process running a case died (on the first try and on the retry in a fresh worker)."""
-
-
-class WorkerHarnessError(RailcertError):
-    """The harness code around a case raised in its worker (not the case: the run is at fault)."""
-
-
-def infrastructure_record(spec, case, outcome: Outcome, *, engine: str, detector: str) -> dict:
-    """The record of a case whose worker died, timed out or failed outside the case (``"crash": "infrastructure"``)."""
-    replay = replay_command(case.scenario, case.case_id, engine, detector)
-    if outcome.status == "timeout":
-        error = CaseTimeoutError(
-            f"case {case.case_id}: timed out after {outcome.timeout_s:g} s (case_timeout_s={outcome.timeout_s:g}); "
-            "its worker was killed and replaced. A detector or engine that hangs is a crash; one that is only slow "
-            "needs a larger --case-timeout-s (the default grows with the case's duration and sensor frames)")
-    elif outcome.status == "lost":
-        error = WorkerLostError(
-            f"case {case.case_id}: the worker process running it died ({describe_exit(outcome.exitcode)}), "
-            f"{outcome.attempts} times, the last in a fresh worker; something in the case ends the process "
-            "(os._exit in a plug-in, a crash in native code, the out-of-memory killer). The other cases ran; "
-            f"replay this one with: {replay}")
-    else:
-        where = outcome.traceback or f"{type(outcome.error).__name__}: {outcome.error}"
-        error = WorkerHarnessError(f"case {case.case_id}: the harness failed in the worker, outside the case:\n"
-                                   f"{where.rstrip()}")
-    row = result_row(spec, case, None, error, replay=replay)
-    return {"row": row, "timings": {"case_id": case.case_id}, "artefact": None, "crash": CRASH_INFRASTRUCTURE}
-
-
-def write_case_record(out: Path, case_id: str, record: dict) -> Path:
-    """Write ``cases/<case_id>.json`` atomically, sealed with the SHA-256 of its content (``RunWriteError`` on a
-    full disk)."""
-    content = json.loads(json.dumps(_tag_nonfinite(record), allow_nan=False, default=_json_default))
-    return write_file(out / "cases" / f"{case_id}.json", seal_record(content))
-
-
-def _json_default(value):
-    import numpy as np
-
-    if isinstance(value, np.generic):
-        return _tag_nonfinite(value.item())
-    raise TypeError(f"not JSON-serialisable: {value!r}")
-
-
-_NONFINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
-
-
-def _tag_nonfinite(value):
-    """Non-finite floats (a straight's ``radius_m: .inf``) as ``{"float": "inf"}``: strict JSON that round-trips."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return {"float": "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")}
-    if isinstance(value, dict):
-        return {key: _tag_nonfinite(item) for key, item in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_tag_nonfinite(item) for item in value]
-    return value
-
-
-def _untag_nonfinite(mapping: dict):
-    if len(mapping) == 1 and mapping.get("float") in _NONFINITE:
-        return _NONFINITE[mapping["float"]]
-    return mapping
-
-
-def read_case_record(path) -> dict:
-    """A case file written by :func:`run_one` (non-finite floats restored), its checksum verified.
-
-    Raises
-    ------
-    railcert.harness.rundir.CaseRecordError
-        The file is empty, truncated, has no checksum or was edited.
-    """
-    return open_record(path, object_hook=_untag_nonfinite)
 
 
 # --- the campaign ------------------------------------------------------------
@@ -434,7 +275,7 @@ def _check_run_dir(out_dir: Path, identity: dict) -> None:
         write_file(path, (json.dumps(identity, indent=1, sort_keys=True) + "\n").encode())
 
 
-def check_case_timeout_s(case_timeout_s) -> None:
+def check_case_timeout_s(case_timeout_s: float | None) -> None:
     """Refuse a ``case_timeout_s`` that is not a finite number of seconds above 0 (``None``: the default)."""
     if case_timeout_s is not None and not (isinstance(case_timeout_s, (int, float)) and math.isfinite(case_timeout_s)
                                            and case_timeout_s > 0):
@@ -442,13 +283,51 @@ def check_case_timeout_s(case_timeout_s) -> None:
                                   "(--case-timeout-s S); leave it out for each case's default_case_timeout_s")
 
 
-def _run_cases(spec, out: Path, cases, *, max_cases: int, engine: str, detector: str, workers: int | None,
+@dataclass(frozen=True)
+class ExecutorChoice:
+    """Where the cases run: an executor of :data:`railcert.harness.executors.EXECUTORS`, its worker count
+    (None: all it has) and its ``address`` (a cluster; None: the executor's default)."""
+
+    name: str = DEFAULT_EXECUTOR
+    workers: int | None = None
+    address: str | None = None
+
+
+#: The memory hint of one case for executors that schedule by memory (Ray): a worker running a case of
+#: person_on_track.yaml peaks at 0.38 GiB resident with open3d, 0.39 GiB with Mitsuba (interpreter, engine,
+#: world, frames; measured 2026-12-23); 1 GiB leaves room for camera frames and rigs of several sensors.
+CASE_MEMORY_BYTES = 1024 ** 3
+
+
+def _case_resources(engine: str, threads: int) -> Resources:
+    """The resources one case of ``engine`` takes: its Dr.Jit threads, :data:`CASE_MEMORY_BYTES`, and a GPU
+    where Mitsuba runs on one here (the driver's choice of variant is the workers' too)."""
+    gpus = 0.0
+    if engine == "mitsuba":
+        gpus = 1.0 if (mitsuba_status()[0] or "").startswith("cuda") else 0.0
+    return Resources(cpus=threads, memory_bytes=CASE_MEMORY_BYTES, gpus=gpus)
+
+
+def _case_tasks(spec: ScenarioSpec, todo: list, *, max_cases: int, engine: str, detector: str, record: bool,
+                case_timeout_s: float | None, resources: Resources) -> list[Task]:
+    """One task per case, the longest first (the default time-out grows with the frames a case simulates), so
+    that no long case starts last and leaves the other workers idle; results do not depend on the order
+    (records by case id)."""
+    expected = {case.case_id: default_case_timeout_s(spec, case) for case in todo}
+    ordered = sorted(todo, key=lambda case: -expected[case.case_id])
+    return [Task(case.case_id, (spec.path, max_cases, case.case_id, engine, detector, record, spec.scenario_root),
+                 float(case_timeout_s) if case_timeout_s is not None else expected[case.case_id], resources)
+            for case in ordered]
+
+
+def _run_cases(spec, out: Path, cases, *, max_cases: int, engine: str, detector: str, executor: ExecutorChoice,
                record: bool, case_timeout_s: float | None, bar: _Progress) -> tuple[dict[str, dict], list]:
     """Run the cases of ``cases`` without an intact record; returns (record by case id, the cases run).
 
     Call with the run directory locked (:class:`railcert.harness.rundir.RunLock`).  Cases always run in
     worker processes, also with one worker: a plug-in that ends its process (``os._exit``, a native crash)
-    or never returns costs its own case, never the run.
+    or never returns costs its own case, never the run.  Each record is written here, in the driver, the
+    moment its case finishes.
 
     Raises
     ------
@@ -466,29 +345,27 @@ def _run_cases(spec, out: Path, cases, *, max_cases: int, engine: str, detector:
         bar.crashed += kept["row"]["error"] is not None
     if not todo:
         return done, todo
-    workers = max(1, min(workers or os.cpu_count() or 1, len(todo)))
-    threads = max(1, (os.cpu_count() or 1) // workers)
+    # Dr.Jit threads per case: this machine's cores over the cases that run at once (a cluster's nodes are
+    # taken to be alike)
+    at_once = max(1, min(executor.workers or os.cpu_count() or 1, len(todo)))
+    threads = max(1, (os.cpu_count() or 1) // at_once)
     by_id = {case.case_id: case for case in todo}
-    # longest cases first (the default time-out grows with the frames a case simulates), so that no long case
-    # starts last and leaves the other workers idle; results do not depend on the order (records by case id)
-    expected = {case.case_id: default_case_timeout_s(spec, case) for case in todo}
-    ordered = sorted(todo, key=lambda case: -expected[case.case_id])
-    tasks = [Task(case.case_id, (spec.path, max_cases, case.case_id, engine, detector, str(out), record,
-                                 spec.scenario_root),
-                  float(case_timeout_s) if case_timeout_s is not None else expected[case.case_id])
-             for case in ordered]
+    tasks = _case_tasks(spec, todo, max_cases=max_cases, engine=engine, detector=detector, record=record,
+                        case_timeout_s=case_timeout_s, resources=_case_resources(engine, threads))
 
     def retrying(case_id: str, exitcode: int | None) -> None:
-        bar.note(f"case {case_id}: its worker died ({describe_exit(exitcode)}); running it again in a fresh worker")
+        died = describe_exit(exitcode) if exitcode is not None else "lost"
+        bar.note(f"case {case_id}: its worker died ({died}); running it again in a fresh worker")
 
-    with Executor(run_one, workers=workers, initializer=_init_worker, initargs=(threads,),
-                  on_retry=retrying) as pool:
+    with open_executor(executor.name, compute_case, workers=executor.workers, initializer=_init_worker,
+                       initargs=(threads,), on_retry=retrying, address=executor.address) as pool:
         for outcome in pool.map(tasks):
             case = by_id[outcome.key]
             if outcome.status == "done":
-                result = outcome.value
+                result = outcome.value.record
+                store_case(out, case.case_id, outcome.value)
             elif outcome.status == "raised" and isinstance(outcome.error, RunWriteError):
-                raise outcome.error  # a full disk stops the run: no further case could be recorded
+                raise outcome.error  # a full worker disk stops the run: no further case could be recorded
             else:
                 result = infrastructure_record(spec, case, outcome, engine=engine, detector=detector)
                 write_case_record(out, case.case_id, result)
@@ -517,9 +394,15 @@ def run_campaign(path: str, *, out_dir: str | os.PathLike | None = None, workers
                  command: str | None = None, progress: TextIO | None = sys.stderr,
                  write_report: bool = True, record: bool = False, junit_path: str | os.PathLike | None = None,
                  pdf: bool = False, case_timeout_s: float | None = None,
-                 scenario_root: str | os.PathLike | None = None,
-                 max_texture_mpixel: float | None = None) -> CampaignSummary:
+                 scenario_root: str | os.PathLike | None = None, max_texture_mpixel: float | None = None,
+                 executor: str = DEFAULT_EXECUTOR, address: str | None = None) -> CampaignSummary:
     """Run (or resume) a campaign and write its directory.
+
+    ``executor``: where the cases run, a name of :data:`railcert.harness.executors.EXECUTORS`
+    (``"process"``: the local process pool, ``workers`` processes; ``"ray"``: Ray tasks on the cluster at
+    ``address``, ``"auto"`` or ``ray://host:port``, at most ``workers`` at once; without an address
+    ``RAY_ADDRESS``, the cluster ``ray start`` started on this machine, else a Ray instance of its own for
+    the run).  Results are the same whatever runs the cases.
 
     ``case_timeout_s``: a case still running after this many seconds is
     crashed ("timed out after N s") and its worker killed; None: each case's
@@ -534,15 +417,9 @@ def run_campaign(path: str, *, out_dir: str | os.PathLike | None = None, workers
     ScenarioError
         The scenario file is invalid (nothing runs).
     RailcertError
-        A setting cannot run (unknown engine or detector, unsimulated sensor,
-        a directory of another run).
+        A setting cannot run (unknown engine, detector or executor, unsimulated
+        sensor, a directory of another run, a cluster that cannot be reached).
     """
-    from railcert.detectors.api import DEFAULT_DETECTOR, load_detector
-    from railcert.harness.expand import expand
-    from railcert.harness.runner import preflight
-    from railcert.harness.scenario import DEFAULT_MAX_CASES, load_scenario
-    from railcert.sensors.engines import default_engine_name, make_engine
-
     recording = bool(record)
     max_cases = max_cases or DEFAULT_MAX_CASES
     spec = load_scenario(path, max_cases=max_cases, scenario_root=scenario_root,
@@ -553,6 +430,7 @@ def run_campaign(path: str, *, out_dir: str | os.PathLike | None = None, workers
     make_engine(engine, [])  # fails now, not in every case, when the engine cannot run here
     detector = detector or DEFAULT_DETECTOR
     load_detector(detector)
+    EXECUTORS.get(executor)  # an unknown executor fails now, before the run directory is touched
     preflight(spec.resolve({}).world)
     out = Path(out_dir if out_dir is not None else Path("runs") / spec.campaign)
     make_run_dir(out)  # a file, a read-only or full folder: refused (exit 2) before any case runs
@@ -562,7 +440,8 @@ def run_campaign(path: str, *, out_dir: str | os.PathLike | None = None, workers
     with RunLock(out, notice=bar.note):
         prepare_run(spec, out, engine=engine, detector=detector, all_cases=cases)
         done, todo = _run_cases(spec, out, cases, max_cases=max_cases, engine=engine, detector=detector,
-                                workers=workers, record=recording, case_timeout_s=case_timeout_s, bar=bar)
+                                executor=ExecutorChoice(executor, workers, address), record=recording,
+                                case_timeout_s=case_timeout_s, bar=bar)
         finished = finish_run(spec, out, cases, engine=engine, detector=detector, command=command,
                               write_report=write_report, junit_path=junit_path, pdf=pdf,
                               case_timeout_s=case_timeout_s)
@@ -577,7 +456,7 @@ def run_campaign(path: str, *, out_dir: str | os.PathLike | None = None, workers
                            verdict=finished.verdict, exit_status=finished.exit_code)
 
 
-def prepare_run(spec, out: Path, *, engine: str, detector: str, all_cases) -> None:
+def prepare_run(spec: ScenarioSpec, out: Path, *, engine: str, detector: str, all_cases: Sequence[Case]) -> None:
     """Check or claim the run directory and write the expanded cases."""
     make_run_dir(out)
     identity = {"campaign": spec.campaign, "scenario": spec.path, "scenario_root": spec.scenario_root,
@@ -620,14 +499,14 @@ def _rows_by_case(out: Path, cases) -> dict:
     return rows
 
 
-def run_tallies(spec, cases, rows_by_case: dict) -> tuple:
+def run_tallies(spec: ScenarioSpec, cases: Sequence[Case], rows_by_case: dict) -> tuple:
     """The outcome tallies of a run (:mod:`railcert.harness.outcomes`): every verdict railcert states comes
     from these."""
     return outcomes.tally_run(list(spec.requirements), rows_by_case,
                               {case.case_id: case.requirements for case in cases})
 
 
-def finish_run(spec, out: Path, cases, *, engine: str, detector: str, command: str | None,
+def finish_run(spec: ScenarioSpec, out: Path, cases: Sequence[Case], *, engine: str, detector: str, command: str | None,
                write_report: bool = True, junit_path: str | os.PathLike | None = None, pdf: bool = False,
                case_timeout_s: float | None = None) -> RunFinish:
     """Gather the case files of ``cases`` into results, timings, JUnit, manifest and report.
@@ -769,7 +648,7 @@ def _fmu_identity(spec, out: Path, cases) -> dict | None:
         except Exception:  # a case whose world does not resolve crashed; it ran no loop
             continue
         if loop.enabled:
-            from railcert.harness.loop.fmu_build import fmu_identity  # the loop stack: only for loop runs
+            from railcert.harness.loop.fmu_build import fmu_identity  # heavy: the loop stack (fmpy), only for loop runs
 
             identity = dict(fmu_identity())
             # the run keeps the very binary it simulated with (the audit bundle carries it); the cache path

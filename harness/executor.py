@@ -18,6 +18,10 @@ the moment it happens, and it replaces the worker:
 Workers are spawned (Dr.Jit and Embree threads do not survive ``fork``),
 ignore SIGINT (Ctrl-C is the driver's: a ``KeyboardInterrupt`` inside a worker
 is then always the task's own), and exit when the driver process dies.
+
+This is the built-in executor ``process`` of :data:`railcert.harness.executors.EXECUTORS`; :class:`Task`,
+:class:`Resources` and :class:`Outcome` are the terms every executor speaks (docs/ARCHITECTURE.md, "Recipe:
+add an executor").
 """
 
 from __future__ import annotations
@@ -36,7 +40,8 @@ from typing import Any, Callable, Iterable, Iterator
 
 from railcert.harness.errors import RailcertError
 
-__all__ = ["Task", "Outcome", "Executor", "WorkerStartError", "describe_exit"]
+__all__ = ["Task", "Resources", "Outcome", "Executor", "WorkerStartError", "ExecutorSettingError", "describe_exit",
+           "call_contained"]
 
 #: Workers that die before they are ready, in a row, before the pool gives up (a broken initializer).
 MAX_START_FAILURES = 3
@@ -48,6 +53,24 @@ class WorkerStartError(RailcertError):
     """Worker processes die before they can run anything (their initializer or the interpreter fails)."""
 
 
+class ExecutorSettingError(RailcertError):
+    """An executor setting that this executor cannot honour (``--address`` for the process pool)."""
+
+
+@dataclass(frozen=True)
+class Resources:
+    """What one task needs, for executors that schedule tasks onto machines (Ray); the process pool's workers
+    are its own and it ignores them.
+
+    ``cpus``: cores the task uses (its Dr.Jit threads); ``memory_bytes``: its peak resident memory, None: no
+    hint; ``gpus``: GPUs it uses (1 where the engine runs on a GPU).
+    """
+
+    cpus: int = 1
+    memory_bytes: int | None = None
+    gpus: float = 0.0
+
+
 @dataclass(frozen=True)
 class Task:
     """One call of the pool's function: ``key`` names it in the outcome; ``timeout_s`` None: no limit."""
@@ -55,6 +78,7 @@ class Task:
     key: str
     args: tuple
     timeout_s: float | None = None
+    resources: Resources = Resources()
 
 
 @dataclass(frozen=True)
@@ -63,8 +87,9 @@ class Outcome:
 
     ``status``: ``"done"`` (``value`` holds the result), ``"raised"`` (``error``
     and ``traceback`` from the worker), ``"lost"`` (the worker died on every
-    attempt; ``exitcode`` of the last), ``"timeout"`` (killed after
-    ``timeout_s``).  ``attempts``: how many workers ran it.
+    attempt; ``exitcode`` of the last, ``reason`` what the executor knows
+    beyond an exit code), ``"timeout"`` (killed after ``timeout_s``).
+    ``attempts``: how many workers ran it.
     """
 
     key: str
@@ -75,6 +100,11 @@ class Outcome:
     exitcode: int | None = None
     attempts: int = 1
     timeout_s: float | None = None
+    reason: str | None = None
+
+    def lost_because(self) -> str:
+        """Why the worker of a ``"lost"`` task died, in words: ``reason``, else :func:`describe_exit`."""
+        return self.reason or describe_exit(self.exitcode)
 
 
 def describe_exit(exitcode: int | None) -> str:
@@ -112,6 +142,18 @@ def _picklable(exc: BaseException) -> BaseException | None:
     return exc
 
 
+def call_contained(fn: Callable[..., Any], args: tuple) -> tuple[str, Any, str | None]:
+    """``fn(*args)`` in a worker, as ``("done", value, None)`` or ``("raised", exception, traceback)``.
+
+    Everything the call raises, ``SystemExit`` included, is its outcome, not the worker's end; an exception
+    that does not pickle travels as None beside its traceback.
+    """
+    try:
+        return "done", fn(*args), None
+    except BaseException as exc:  # everything the task raises, SystemExit included, is the task's outcome
+        return "raised", _picklable(exc), traceback.format_exc()
+
+
 def _worker_main(conn, fn: Callable, initializer: Callable | None, initargs: tuple) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _exit_with_parent()
@@ -126,10 +168,8 @@ def _worker_main(conn, fn: Callable, initializer: Callable | None, initargs: tup
         if message is None:
             return
         number, args = message
-        try:
-            reply = ("done", number, fn(*args), None)
-        except BaseException as exc:  # everything the task raises, SystemExit included, is the task's outcome
-            reply = ("raised", number, _picklable(exc), traceback.format_exc())
+        status, payload, text = call_contained(fn, args)
+        reply = (status, number, payload, text)
         try:
             conn.send(reply)
         except Exception:  # the result itself cannot be pickled: say so instead of dying
@@ -182,12 +222,19 @@ class Executor:
     worker died runs, each time in a fresh worker.  ``start_timeout_s``: a
     worker not ready (interpreter, imports, initializer) after this long is
     killed and counts as one that failed to start.  Leaving the ``map`` loop
-    early (an exception, Ctrl-C) kills the workers.
+    early (an exception, Ctrl-C) kills the workers.  ``workers`` None: one per
+    core.  ``address`` is another executor's setting (a cluster to connect to):
+    given here, it is refused.
     """
 
-    def __init__(self, fn: Callable, *, workers: int, initializer: Callable | None = None,
+    def __init__(self, fn: Callable[..., Any], *, workers: int | None, initializer: Callable[..., Any] | None = None,
                  initargs: tuple = (), retries: int = 1, context: str = "spawn",
-                 on_retry: Callable[[str, int | None], None] | None = None, start_timeout_s: float = 600.0):
+                 on_retry: Callable[[str, int | None], None] | None = None, start_timeout_s: float = 600.0,
+                 address: str | None = None):
+        if address is not None:
+            raise ExecutorSettingError(f"address={address!r}: the process pool runs on this machine and connects "
+                                       "to no cluster; leave --address out, or choose --executor ray")
+        workers = (os.cpu_count() or 1) if workers is None else workers
         if workers < 1:
             raise ValueError(f"workers={workers}: must be at least 1")
         self.fn, self.workers, self.initializer, self.initargs = fn, workers, initializer, tuple(initargs)
@@ -316,6 +363,6 @@ class Executor:
     def __enter__(self) -> "Executor":
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 

@@ -46,6 +46,7 @@ LAYERS = {
     "railcert.harness.determinism": APPLICATION, "railcert.harness.evaluate": APPLICATION, "railcert.harness.runner": APPLICATION,
     "railcert.harness.campaign": APPLICATION, "railcert.harness.executor": APPLICATION,
     "railcert.harness.executors": APPLICATION, "railcert.harness.ray_executor": APPLICATION,
+    "railcert.harness.caserun": APPLICATION,
     "railcert.harness.rundir": APPLICATION, "railcert.harness.loop": APPLICATION,
     "railcert.harness.scan": APPLICATION, "railcert.harness.track_eval": APPLICATION,
     "railcert.harness.junit": APPLICATION, "railcert.harness.labels": APPLICATION,

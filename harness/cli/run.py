@@ -26,23 +26,42 @@ decisions, train state and CAN frames at simulation time; opens in Foxglove
 Studio; see railcert replay) and loop.asc (the CAN traffic, Vector ASC).
 Results are the same with and without it.
 
+With --executor ray the cases run as Ray tasks (pip install 'railcert[ray]'):
+--address auto joins the running cluster (ray start --head ...), ray://HOST:PORT
+goes through Ray Client; without --address Ray joins the cluster RAY_ADDRESS
+names or the one `ray start` last started on this machine, else it starts an
+instance of its own for the run. The driver writes DIR as cases finish; resume, retries,
+timeouts, exit status and results are those of the process pool.
+
 examples:
   railcert run scenarios/person_on_track.yaml --repeats 1
   railcert run scenarios/person_on_track.yaml --all --workers 2 --out runs/nightly
   railcert run scenarios/person_on_track.yaml --cases 1054e3f8e1e5 --workers 1
   railcert run scenarios/stop_before_person.yaml --record --out runs/loop
+  railcert run scenarios/person_on_track.yaml --all --executor ray --address auto
 """
 
 
-def register(commands) -> None:
-    from railcert.harness.scenario import DEFAULT_MAX_CASES
+def register(commands: argparse._SubParsersAction) -> None:
+    """Add ``railcert run`` to the command parser."""
+    from railcert.harness.executors import DEFAULT_EXECUTOR  # lazy: only this command loads it
+    from railcert.harness.scenario import DEFAULT_MAX_CASES  # lazy: only this command loads it
 
     run = commands.add_parser("run", help="run a campaign and write its results and report", epilog=_RUN_EPILOG,
                               formatter_class=argparse.RawDescriptionHelpFormatter,
                               description="Run the cases of a campaign.")
     run.add_argument("file", metavar="FILE", help="scenario file (YAML)")
     run.add_argument("--out", default=None, metavar="DIR", help="run directory (default runs/<campaign>)")
-    run.add_argument("--workers", type=int, default=None, metavar="N", help="worker processes (default: all cores)")
+    run.add_argument("--workers", type=int, default=None, metavar="N",
+                     help="worker processes (default: all cores; with --executor ray: cases at once, default the "
+                          "cluster's CPUs)")
+    run.add_argument("--executor", default=DEFAULT_EXECUTOR, metavar="NAME",
+                     help="where the cases run: process (the local process pool, the default), ray (Ray tasks; "
+                          "see --address), or a registered executor (entry-point group railcert.executors)")
+    run.add_argument("--address", default=None, metavar="ADDR",
+                     help="with --executor ray: the cluster, auto (the running one), HOST:PORT of its head or "
+                          "ray://HOST:PORT (Ray Client); default: RAY_ADDRESS, a cluster `ray start` started "
+                          "on this machine, else a Ray instance of its own for the run")
     run.add_argument("--engine", choices=("mitsuba", "open3d"), default=None,
                      help="ray engine (default: mitsuba, or open3d where libLLVM 19 is missing)")
     run.add_argument("--detector", default=None, metavar="NAME",
@@ -65,8 +84,8 @@ def register(commands) -> None:
     run.set_defaults(handler=_run)
 
 
-def _run(args) -> int:
-    from railcert.harness.campaign import run_campaign
+def _run(args: argparse.Namespace) -> int:
+    from railcert.harness.campaign import run_campaign  # lazy: only this command loads it
 
     for name in ("workers", "repeats", "limit"):
         value = getattr(args, name)
@@ -78,7 +97,8 @@ def _run(args) -> int:
                            repeats=None if args.all else args.repeats, limit=None if args.all else args.limit,
                            max_cases=args.max_cases, command=command, record=args.record, junit_path=args.junit,
                            pdf=args.pdf, case_timeout_s=args.case_timeout_s, scenario_root=args.scenario_root,
-                           max_texture_mpixel=args.max_texture_mpixel)
+                           max_texture_mpixel=args.max_texture_mpixel, executor=args.executor,
+                           address=args.address)
     resumed = f", {summary.resumed} from an earlier run" if summary.resumed else ""
     print(f"{summary.total} cases{resumed}: {summary.passed} passed, {summary.failed} failed, "
           f"{summary.not_applicable} not applicable, {summary.crashed} crashed; verdict {summary.verdict}")

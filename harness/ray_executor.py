@@ -1,0 +1,243 @@
+"""The executor ``ray``: cases as Ray tasks on a cluster, with the process pool's retries, timeouts and outcomes.
+
+``railcert run FILE --executor ray --address auto`` (a running cluster;
+``ray://host:port`` through Ray Client; ``host:port`` of its head) or without
+``--address`` (``ray.init()``'s choice: the cluster ``RAY_ADDRESS`` names, or
+the one ``ray start`` last started on this machine, else an instance of its
+own for the run, stopped at its end).  Ray is an optional, heavy
+dependency: it is imported only here, when a run asks for it, so a local run
+never needs it installed or started.
+
+Each task runs :func:`railcert.harness.executor.call_contained` around the
+campaign's case function in a Ray worker, after the campaign's initializer
+(once per worker process: it pins the portable target, so results are
+bit-identical to the process pool's).  The driver keeps at most ``workers``
+tasks in flight (default: the cluster's CPUs over the CPUs a case asks for),
+so a task starts when it is submitted and its ``timeout_s`` counts from then.
+
+* A task whose worker dies (``WorkerCrashedError``, a node lost, Ray's
+  out-of-memory killer) runs once more, in a fresh worker process (a
+  runtime environment of its own) spread to another node where there is
+  one; dying again, it is ``"lost"`` with Ray's reason.
+* A task past its ``timeout_s`` is cancelled (``ray.cancel(force=True)``
+  kills its worker) and reported ``"timeout"``.
+* What the task function raises is ``"raised"``, as in the process pool.
+
+The workers get the driver's ``PYTHONPATH`` (plug-ins on it are found as in
+the driver; Ray itself adds the driver's working directory),
+``DRJIT_LIBLLVM_PATH`` and ``NPY_DISABLE_CPU_FEATURES`` (numpy reads it when
+it is imported, before any initializer runs: railcert.harness.determinism).
+railcert and the plug-ins a run names are installed on every node, as on
+the driver.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import time
+import warnings
+from dataclasses import dataclass
+from typing import Any, Callable, Iterable, Iterator
+
+from railcert.harness.executor import (MAX_START_FAILURES, ExecutorSettingError, Outcome, Task, WorkerStartError,
+                                       call_contained)
+
+__all__ = ["RayExecutor", "ray_task"]
+
+#: The environment variables a worker needs from the driver before its interpreter starts.
+_FORWARDED_ENV = ("PYTHONPATH", "NPY_DISABLE_CPU_FEATURES", "DRJIT_LIBLLVM_PATH")
+#: (initializer, initargs) already run in this worker process.
+_INITIALIZED: set[tuple[Any, tuple]] = set()
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")
+
+
+def ray_task(fn: Callable[..., Any], initializer: Callable[..., Any] | None, initargs: tuple,
+             args: tuple) -> tuple[str, Any, str | None]:
+    """The body of every Ray task: the initializer once per worker process, then ``fn(*args)`` contained.
+
+    Returns ``("start-failed", None, traceback)`` when the initializer raises, else
+    :func:`railcert.harness.executor.call_contained`'s ``(status, value or exception, traceback)``.
+    """
+    key = (initializer, tuple(initargs))
+    if initializer is not None and key not in _INITIALIZED:
+        status, _, text = call_contained(initializer, tuple(initargs))
+        if status != "done":
+            return "start-failed", None, text
+        _INITIALIZED.add(key)
+    return call_contained(fn, args)
+
+
+@dataclass
+class _Running:
+    task: Task
+    attempts: int
+    deadline: float | None
+
+
+def _ray() -> Any:
+    """Ray, imported on first use."""
+    try:
+        import ray  # heavy, optional: Ray (about 2 s to import) is needed only for --executor ray
+    except ImportError as exc:
+        raise ExecutorSettingError(f"executor='ray' needs Ray, which is not installed here ({exc}); install it with "
+                               "`pip install 'railcert[ray]'` (or `pip install ray`), or run with --executor "
+                               "process") from None
+    return ray
+
+
+def _reason(error: BaseException) -> str:
+    """Ray's account of a lost worker on one line: its exception type, first sentence and exit detail."""
+    text = _ANSI.sub("", str(error))
+    first = text.strip().splitlines()[0] if text.strip() else ""
+    detail = re.search(r"Worker exit type: \S+(?: Worker exit detail: [^.]*)?", text)
+    return f"{type(error).__name__}: {first}" + (f" ({detail.group(0)})" if detail else "")
+
+
+class RayExecutor:
+    """``RayExecutor(fn, workers=N, initializer=f, initargs=(...), address="auto")``; ``map`` as the process
+    pool's (:class:`railcert.harness.executor.Executor`).
+
+    ``workers``: tasks in flight at most (None: the cluster's CPUs over a task's CPUs).  ``retries`` (default
+    1): how many more times a task whose worker died runs, each in a fresh worker process.  ``address``:
+    passed to ``ray.init`` (None: ``RAY_ADDRESS``, the cluster ``ray start`` last started here, else an
+    instance of its own).
+    """
+
+    def __init__(self, fn: Callable[..., Any], *, workers: int | None = None,
+                 initializer: Callable[..., Any] | None = None, initargs: tuple = (), retries: int = 1,
+                 on_retry: Callable[[str, int | None], None] | None = None, address: str | None = None):
+        if workers is not None and workers < 1:
+            raise ValueError(f"workers={workers}: must be at least 1")
+        self.fn, self.workers, self.initializer, self.initargs = fn, workers, initializer, tuple(initargs)
+        self.retries, self.on_retry, self.address = retries, on_retry, address
+        self._running: dict[Any, _Running] = {}
+        self._connected_here = False
+        self._remote: Any = None
+
+    def _connect(self) -> Any:
+        ray = _ray()
+        if not ray.is_initialized():
+            env = {name: os.environ[name] for name in _FORWARDED_ENV if name in os.environ}
+            with warnings.catch_warnings():  # Ray's notice about a future default of accelerator variables
+                warnings.simplefilter("ignore", FutureWarning)
+                ray.init(address=self.address, include_dashboard=False, log_to_driver=False,
+                         logging_level="warning", runtime_env={"env_vars": env})
+            self._connected_here = True
+        self._remote = ray.remote(ray_task)
+        return ray
+
+    def _slots(self, ray: Any, task: Task) -> int:
+        if self.workers is not None:
+            return self.workers
+        capacity = ray.cluster_resources()
+        slots = int(capacity.get("CPU", 1) // max(task.resources.cpus, 1))
+        if task.resources.gpus:
+            slots = min(slots, int(capacity.get("GPU", 0) // task.resources.gpus))
+        if slots < 1:
+            raise ExecutorSettingError(f"the Ray cluster has {capacity.get('CPU', 0):g} CPUs and "
+                                   f"{capacity.get('GPU', 0):g} GPUs; a case needs {task.resources.cpus} CPUs and "
+                                   f"{task.resources.gpus:g} GPUs; add nodes, or run with --executor process")
+        return slots
+
+    def _submit(self, task: Task, attempts: int) -> None:
+        options: dict[str, Any] = {"num_cpus": task.resources.cpus, "num_gpus": task.resources.gpus,
+                                   "max_retries": 0, "retry_exceptions": False, "name": f"railcert:{task.key}"}
+        if task.resources.memory_bytes is not None:
+            options["memory"] = task.resources.memory_bytes
+        if attempts > 0:
+            # a runtime environment of its own: Ray starts a fresh worker process for it (never one whose
+            # earlier task may have provoked the crash), on another node where one has room
+            env = {name: os.environ[name] for name in _FORWARDED_ENV if name in os.environ}
+            options["runtime_env"] = {"env_vars": {**env, "RAILCERT_RETRY_OF": task.key}}
+            options["scheduling_strategy"] = "SPREAD"
+        ref = self._remote.options(**options).remote(self.fn, self.initializer, self.initargs, task.args)
+        deadline = time.monotonic() + task.timeout_s if task.timeout_s is not None else None
+        self._running[ref] = _Running(task, attempts + 1, deadline)
+
+    def map(self, tasks: Iterable[Task]) -> Iterator[Outcome]:
+        """Run ``tasks`` on the cluster; yields one :class:`~railcert.harness.executor.Outcome` per task, in the
+        order they finish."""
+        queue = list(tasks)
+        queue.reverse()  # pop() from the end takes them in their given order
+        if not queue:
+            return
+        ray = self._connect()
+        slots = self._slots(ray, queue[-1])
+        start_failures = 0
+        try:
+            while queue or self._running:
+                while queue and len(self._running) < slots:
+                    self._submit(queue.pop(), 0)
+                for ref in self._ready(ray):
+                    outcome, start_failures = self._finish(ray, ref, start_failures)
+                    if outcome is not None:
+                        yield outcome
+                yield from self._cancel_overdue(ray)
+        finally:
+            self.close()
+
+    def _ready(self, ray: Any) -> list:
+        refs = list(self._running)
+        deadlines = [r.deadline for r in self._running.values() if r.deadline is not None]
+        wait_s = max(0.0, min(deadlines) - time.monotonic()) if deadlines else None
+        ready, _ = ray.wait(refs, num_returns=1, timeout=wait_s)
+        if ready:  # and every other one finished by now
+            ready, _ = ray.wait(refs, num_returns=len(refs), timeout=0)
+        return ready
+
+    def _finish(self, ray: Any, ref: Any, start_failures: int) -> tuple[Outcome | None, int]:
+        running = self._running.pop(ref)
+        key = running.task.key
+        try:
+            status, payload, text = ray.get(ref)
+        except ray.exceptions.RayTaskError as exc:  # the harness around the call raised (unpickling fn, args)
+            return Outcome(key, "raised", error=exc.cause, traceback=str(exc), attempts=running.attempts), 0
+        except ray.exceptions.TaskCancelledError:  # cancelled by close(): nothing to report
+            return None, start_failures
+        except ray.exceptions.RayError as exc:  # the worker or its node died, or Ray's memory monitor killed it
+            if running.attempts <= self.retries:
+                if self.on_retry is not None:
+                    self.on_retry(key, None)
+                self._submit(running.task, running.attempts)
+                return None, start_failures
+            return Outcome(key, "lost", attempts=running.attempts, reason=_reason(exc)), start_failures
+        if status == "start-failed":
+            start_failures += 1
+            if start_failures >= MAX_START_FAILURES:
+                raise WorkerStartError(
+                    f"Ray workers fail in the initializer before they run anything ({start_failures} in a row); "
+                    f"the last:\n{text.rstrip()}\nfix it and run the same command again")
+            self._submit(running.task, running.attempts - 1)  # not an attempt: the case never ran
+            return None, start_failures
+        if status == "done":
+            return Outcome(key, "done", value=payload, attempts=running.attempts), 0
+        return Outcome(key, "raised", error=payload, traceback=text, attempts=running.attempts), 0
+
+    def _cancel_overdue(self, ray: Any) -> Iterator[Outcome]:
+        now = time.monotonic()
+        for ref, running in list(self._running.items()):
+            if running.deadline is not None and now >= running.deadline:
+                del self._running[ref]
+                ray.cancel(ref, force=True)  # kills the worker process: a hung plug-in cannot hold its core
+                yield Outcome(running.task.key, "timeout", attempts=running.attempts,
+                              timeout_s=running.task.timeout_s)
+
+    def close(self) -> None:
+        """Cancel every task still running (killing its worker) and leave a Ray instance this executor
+        started or joined."""
+        running, self._running = self._running, {}
+        if running or self._connected_here:
+            ray = _ray()
+            for ref in running:
+                ray.cancel(ref, force=True)
+            if self._connected_here:
+                ray.shutdown()
+                self._connected_here = False
+
+    def __enter__(self) -> RayExecutor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
