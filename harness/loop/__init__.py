@@ -14,13 +14,14 @@
 from .autonomy import Autonomy, ReportedState, StartUpReport
 from .canbus import BusConfig, CanFrame, CanStatistics, LoopBus
 from .control_module import AppliedCommand, ControlLimits, ControlModule, Rejection
-from .dynamics import (FmuTrain, ReferenceTrain, TrainParameters, TrainState, closed_form_stopping_distance_m,
-                       reference_dynamics, validate_model_description)
+from .dynamics import TrainParameters, TrainState
 from .errors import CanConfigError, FmuBuildError, FmuError, LoopError, PolicyError
 from .fmu_build import build_fmu, fmu_identity
+from .fmu_train import FmuTrain, validate_model_description
 from .master import LoopResult, LoopSeries, LoopSetup, build_loop, run_loop
 from .policy import (Decision, DetectionEvent, PolicyContext, PolicyInput, RangeDetection, ReferencePolicy,
                      load_policy, policy_names, register_policy)
+from .reference_train import ReferenceTrain, closed_form_stopping_distance_m, reference_dynamics
 
 __all__ = [
     "Autonomy", "ReportedState", "StartUpReport", "BusConfig", "CanFrame", "CanStatistics", "LoopBus",

@@ -128,7 +128,7 @@ class _LoopRemoteNode(canopen.RemoteNode):
         self._link = link  # before RemoteNode.__init__, which opens the default SDO channel
         super().__init__(node_id, object_dictionary)
 
-    def add_sdo(self, rx_cobid, tx_cobid):
+    def add_sdo(self, rx_cobid: int, tx_cobid: int) -> LoopSdoClient:
         client = LoopSdoClient(rx_cobid, tx_cobid, self.object_dictionary, self._link)
         self.sdo_channels.append(client)
         if self.has_network():

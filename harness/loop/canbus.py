@@ -55,7 +55,7 @@ import threading
 import time
 from collections import Counter
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 import can
 import canopen
@@ -270,13 +270,13 @@ class SimNetwork(canopen.Network):
         self.sent = 0
         self.received = 0
 
-    def connect(self, *args, **kwargs) -> "SimNetwork":
+    def connect(self, *args: object, **kwargs: object) -> "SimNetwork":
         """Ready to send and to be pumped; unlike canopen's ``connect`` no ``Notifier`` thread is started."""
         if self.bus is None:
             raise LoopError(f"SimNetwork {self.name!r}: connect() without a bus; networks come from LoopBus.network()")
         return self
 
-    def send_message(self, can_id: int, data, remote: bool = False) -> None:
+    def send_message(self, can_id: int, data: bytes | bytearray, remote: bool = False) -> None:
         """Send a frame (as :meth:`canopen.Network.send_message`), logged with the simulation time."""
         if not self.bus:
             raise RuntimeError("Not connected to CAN bus")
@@ -288,7 +288,7 @@ class SimNetwork(canopen.Network):
             self.link._sent_one(self, CanFrame(now, can_id, payload, self.name))
             self.bus.send(msg)
 
-    def send_periodic(self, can_id: int, data, period: float, remote: bool = False):
+    def send_periodic(self, can_id: int, data: bytes | bytearray, period: float, remote: bool = False) -> None:
         """Refused: canopen's periodic tasks are python-can threads timed by the wall clock.
 
         Raises
@@ -400,7 +400,7 @@ class LoopBus:
                         progress = True
         return delivered
 
-    def wait_until(self, condition, *, timeout_s: float) -> bool:
+    def wait_until(self, condition: Callable[[], bool], *, timeout_s: float) -> bool:
         """Deliver frames until ``condition()`` is true; whether it became true.
 
         Parameters

@@ -192,7 +192,7 @@ class ControlLimits:
 
     @classmethod
     def for_train(cls, train: TrainParameters, *, max_jerk_mps3: float, max_acceleration_mps2: float | None = None,
-                  max_speed_mps: float | None = None, **options) -> "ControlLimits":
+                  max_speed_mps: float | None = None, **options: float | str) -> "ControlLimits":
         """Limits from the train's parameters (speed, comfort acceleration, service and emergency brake).
 
         ``max_jerk_mps3`` has no default: railcert cannot cite a value for a
@@ -298,7 +298,7 @@ class SimTimeNmtSlave(NmtSlave):
     def update_heartbeat(self) -> None:
         """The next heartbeat carries the current state; nothing to update."""
 
-    def on_command(self, can_id, data, timestamp):
+    def on_command(self, can_id: int, data: bytes | bytearray, timestamp: float) -> None:
         if len(data) != 2:
             self._local_node._reject("NMT", can_id, None, None, None, None,
                                      f"NMT command of {len(data)} bytes (CiA 301: 2) ignored")
@@ -327,7 +327,7 @@ class SimTimeNmtSlave(NmtSlave):
 class _CheckedSdoServer(SdoServer):
     """canopen's SDO server that drops requests that are not 8 bytes (and logs them)."""
 
-    def on_request(self, can_id, data, timestamp):
+    def on_request(self, can_id: int, data: bytes | bytearray, timestamp: float) -> None:
         if len(data) != 8:
             self._node._reject("SDO", can_id, None, None, None, None,
                                f"SDO request of {len(data)} bytes (CiA 301: 8) ignored")
@@ -659,28 +659,15 @@ class ControlModule(canopen.LocalNode):
             raise LoopError(f"dt={dt!r}: must be a finite step > 0 in seconds")
         if not (math.isfinite(velocity_mps) and velocity_mps >= 0):
             raise LoopError(f"velocity_mps={velocity_mps!r}: must be finite and >= 0")
-        lim, train = self.limits, self.train
+        lim = self.limits
         with self._lock:
             self.now_s = float(time_s)
             v = float(velocity_mps)
             self._velocity, self._acceleration = v, float(acceleration_mps2)
             standstill = v <= lim.standstill_mps
             operational = self.nmt.state == "OPERATIONAL"
-            consumer = self.consumer_heartbeat_s
             monitored = self._last_heartbeat_s is not None
-            if (monitored and not self._watchdog_tripped and consumer > 0
-                    and time_s - self._last_heartbeat_s > consumer + 1e-9):
-                self._watchdog_tripped = True
-                self.watchdog_trips += 1
-                self._reject("heartbeat", 0x700 + self.autonomy_node_id, None, None, EMCY.HEARTBEAT, "EMCY",
-                             f"no heartbeat from node {self.autonomy_node_id} for "
-                             f"{time_s - self._last_heartbeat_s:.3f} s (consumer time {consumer:g} s)")
-                self._emcy(EMCY.HEARTBEAT)
-            if self._watchdog_tripped and standstill and time_s - self._last_heartbeat_s <= consumer + 1e-9:
-                self._watchdog_tripped = False
-                self._target_raw = 0
-                self.data_store.pop(OD.TARGET_VELOCITY, None)
-                self.emcy.reset()
+            self._watch_heartbeat(time_s, standstill=standstill, monitored=monitored)
             autonomy_ok = (operational and monitored and not self._watchdog_tripped and self._autonomy_state == 5)
             target = self._target_raw / 100.0 / 3.6 if autonomy_ok else 0.0
             if self._eb_latched and standstill and not self._eb_request:
@@ -700,54 +687,83 @@ class ControlModule(canopen.LocalNode):
                 else:
                     wanted = lim.speed_gain_per_s * (target - v)
                     reason = "speed control" if autonomy_ok else f"holding: commands not accepted ({self._why_not(operational, monitored)})"
-                wanted = min(max(wanted, -lim.service_deceleration_mps2), lim.max_acceleration_mps2)
-                previous = max(self._accel_demand, -lim.service_deceleration_mps2)  # after an emergency brake
-                step_limit = lim.max_jerk_mps3 * dt
-                demand = min(max(wanted, previous - step_limit), previous + step_limit)
-                limited = demand != wanted
-                self._accel_demand = demand
-                if standstill and target == 0.0:
-                    traction = 0.0
-                    brake = lim.service_deceleration_mps2 / lim.emergency_deceleration_mps2
-                    self._accel_demand = 0.0
-                    reason = reason if self._watchdog_tripped else "holding at standstill"
-                else:
-                    m_eff = train.effective_mass_kg
-                    force = m_eff * demand + (train.resistance_n(v) if v > 0 else 0.0)
-                    if force >= 0:
-                        f_max = train.max_traction_force_at(v)
-                        traction = min(1.0, force / f_max) if f_max > 0 else 0.0
-                        brake = 0.0
-                    else:
-                        traction = 0.0
-                        brake = min(lim.service_deceleration_mps2, -force / m_eff) / lim.emergency_deceleration_mps2
+                traction, brake, reason, limited = self._service_demands(wanted, reason, dt, v, target=target,
+                                                                         standstill=standstill)
             if emergency and not self._was_emergency:
                 self.emergency_brake_applications += 1
             self._was_emergency = emergency
-            status = 0
-            if autonomy_ok:
-                status |= STATUS.COMMANDS_ACCEPTED
-            if emergency:
-                status |= STATUS.EMERGENCY_BRAKE
-            elif brake > 0:
-                status |= STATUS.SERVICE_BRAKE
-            if traction > 0:
-                status |= STATUS.TRACTION
-            if self._watchdog_tripped:
-                status |= STATUS.WATCHDOG_TRIPPED
-            if horn:
-                status |= STATUS.HORN
-            if standstill:
-                status |= STATUS.STANDSTILL
-            if limited:
-                status |= STATUS.LIMITED
-            if self._eb_latched:
-                status |= STATUS.EMERGENCY_LATCHED
+            status = self._status_word(autonomy_ok=autonomy_ok, emergency=emergency, brake=brake, traction=traction,
+                                       horn=horn, standstill=standstill, limited=limited)
             self._status = status
             self._applied = AppliedCommand(float(time_s), float(traction), float(brake), bool(emergency), bool(horn),
                                            float(target), float(self._accel_demand), self._watchdog_tripped, status,
                                            reason)
             return self._applied
+
+    def _watch_heartbeat(self, time_s: float, *, standstill: bool, monitored: bool) -> None:
+        """Trip the watchdog when the autonomy's heartbeat is overdue (EMCY); reset it at standstill once it is back."""
+        consumer = self.consumer_heartbeat_s
+        if (monitored and not self._watchdog_tripped and consumer > 0
+                and time_s - self._last_heartbeat_s > consumer + 1e-9):
+            self._watchdog_tripped = True
+            self.watchdog_trips += 1
+            self._reject("heartbeat", 0x700 + self.autonomy_node_id, None, None, EMCY.HEARTBEAT, "EMCY",
+                         f"no heartbeat from node {self.autonomy_node_id} for "
+                         f"{time_s - self._last_heartbeat_s:.3f} s (consumer time {consumer:g} s)")
+            self._emcy(EMCY.HEARTBEAT)
+        if self._watchdog_tripped and standstill and time_s - self._last_heartbeat_s <= consumer + 1e-9:
+            self._watchdog_tripped = False
+            self._target_raw = 0
+            self.data_store.pop(OD.TARGET_VELOCITY, None)
+            self.emcy.reset()
+
+    def _service_demands(self, wanted: float, reason: str, dt: float, v: float, *, target: float,
+                         standstill: bool) -> tuple[float, float, str, bool]:
+        """Traction and brake for a wanted acceleration (m/s^2) within the service limits and the jerk limit.
+
+        Returns ``(traction, brake, reason, limited)``; ``limited``: the jerk limit cut the demand.
+        """
+        lim, train = self.limits, self.train
+        wanted = min(max(wanted, -lim.service_deceleration_mps2), lim.max_acceleration_mps2)
+        previous = max(self._accel_demand, -lim.service_deceleration_mps2)  # after an emergency brake
+        step_limit = lim.max_jerk_mps3 * dt
+        demand = min(max(wanted, previous - step_limit), previous + step_limit)
+        limited = demand != wanted
+        self._accel_demand = demand
+        if standstill and target == 0.0:
+            self._accel_demand = 0.0
+            return (0.0, lim.service_deceleration_mps2 / lim.emergency_deceleration_mps2,
+                    reason if self._watchdog_tripped else "holding at standstill", limited)
+        m_eff = train.effective_mass_kg
+        force = m_eff * demand + (train.resistance_n(v) if v > 0 else 0.0)
+        if force >= 0:
+            f_max = train.max_traction_force_at(v)
+            return (min(1.0, force / f_max) if f_max > 0 else 0.0), 0.0, reason, limited
+        return 0.0, min(lim.service_deceleration_mps2, -force / m_eff) / lim.emergency_deceleration_mps2, reason, limited
+
+    def _status_word(self, *, autonomy_ok: bool, emergency: bool, brake: float, traction: float, horn: bool,
+                     standstill: bool, limited: bool) -> int:
+        """The status word of TPDO1 (:class:`STATUS` bits)."""
+        status = 0
+        if autonomy_ok:
+            status |= STATUS.COMMANDS_ACCEPTED
+        if emergency:
+            status |= STATUS.EMERGENCY_BRAKE
+        elif brake > 0:
+            status |= STATUS.SERVICE_BRAKE
+        if traction > 0:
+            status |= STATUS.TRACTION
+        if self._watchdog_tripped:
+            status |= STATUS.WATCHDOG_TRIPPED
+        if horn:
+            status |= STATUS.HORN
+        if standstill:
+            status |= STATUS.STANDSTILL
+        if limited:
+            status |= STATUS.LIMITED
+        if self._eb_latched:
+            status |= STATUS.EMERGENCY_LATCHED
+        return status
 
     def _why_not(self, operational: bool, monitored: bool) -> str:
         if not operational:

@@ -39,12 +39,14 @@ import numpy as np
 
 from .autonomy import Autonomy
 from .canbus import BusConfig, CanStatistics, LoopBus
-from .control_module import ControlLimits, ControlModule
-from .dynamics import FmuTrain, ReferenceTrain, TrainParameters, TrainState, builtin_fmu
+from .control_module import AppliedCommand, ControlLimits, ControlModule
+from .dynamics import TrainParameters, TrainState
+from .fmu_train import FmuTrain, builtin_fmu
 from .errors import LoopError, PolicyError
-from .policy import Decision, DetectionEvent, PolicyInput, RangeDetection
+from .policy import Decision, DetectionEvent, PolicyContext, PolicyInput, RangeDetection
+from .reference_train import ReferenceTrain
 
-__all__ = ["LoopSeries", "DecisionRecord", "LoopResult", "LoopSetup", "build_loop", "run_loop"]
+__all__ = ["LoopSeries", "DecisionRecord", "DecisionLog", "LoopResult", "LoopSetup", "build_loop", "run_loop"]
 
 _STOP_MPS = 1e-9
 
@@ -199,7 +201,7 @@ def build_loop(train: TrainParameters, limits: ControlLimits, *, initial_speed_m
     fmu_start_values : mapping or None, keyword-only
         Parameters for a user's FMU (by variable name).
     use_reference_dynamics : bool, keyword-only
-        Run :class:`~railcert.harness.loop.dynamics.ReferenceTrain` instead of an FMU (tests, no compiler).
+        Run :class:`~railcert.harness.loop.reference_train.ReferenceTrain` instead of an FMU (tests, no compiler).
     heartbeat_consumer_ms : int, keyword-only
     autonomy_options : mapping or None, keyword-only
         Keywords for :class:`~railcert.harness.loop.autonomy.Autonomy`.
@@ -246,12 +248,13 @@ def _detections(value, time_s: float) -> list[RangeDetection]:
     return items
 
 
-def run_loop(*, train_fmu, control_module: ControlModule, autonomy: Autonomy, policy: Callable,
+def run_loop(*, train_fmu: FmuTrain | ReferenceTrain, control_module: ControlModule, autonomy: Autonomy, policy: Callable,
              sense: Callable[[float, TrainState], Sequence[RangeDetection]], duration_s: float,
              detector_latency_s: float, step_s: float = 0.01, obstacle_s_m: float | None = None,
-             sensor_rate_hz: float = 10.0, sensor_phase_s: float = 0.0, gradient=0.0,
+             sensor_rate_hz: float = 10.0, sensor_phase_s: float = 0.0,
+             gradient: float | Callable[[float], float] = 0.0,
              stop_at_standstill: bool = True, match_tolerance_m: float = 5.0, bus: LoopBus | None = None,
-             context=None, record: bool = True) -> LoopResult:
+             context: PolicyContext | None = None, record: bool = True) -> LoopResult:
     """Run one closed-loop case (order of a step: module docstring).
 
     Parameters
@@ -294,48 +297,19 @@ def run_loop(*, train_fmu, control_module: ControlModule, autonomy: Autonomy, po
     -------
     LoopResult
     """
-    for name, value in (("step_s", step_s), ("sensor_rate_hz", sensor_rate_hz)):
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-            raise LoopError(f"{name}={value!r}: must be a finite number > 0")
-    for name, value in (("duration_s", duration_s), ("detector_latency_s", detector_latency_s),
-                        ("sensor_phase_s", sensor_phase_s), ("match_tolerance_m", match_tolerance_m)):
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-            raise LoopError(f"{name}={value!r}: must be a finite number >= 0")
-    link = bus if bus is not None else getattr(control_module.network, "link", None)
-    if not isinstance(link, LoopBus):
-        raise LoopError("run_loop: the control module is not attached to a LoopBus network; pass bus=")
+    _check_numbers(step_s=step_s, sensor_rate_hz=sensor_rate_hz, duration_s=duration_s,
+                   detector_latency_s=detector_latency_s, sensor_phase_s=sensor_phase_s,
+                   match_tolerance_m=match_tolerance_m)
+    t0 = float(train_fmu.state.time_s)
+    link, frames_start = _start_up(bus, control_module, autonomy, t0)
     context = context if context is not None else getattr(policy, "context", None)
     grade = gradient if callable(gradient) else (lambda _s, g=float(gradient): g)
-    t0 = float(train_fmu.state.time_s)
-    link.time_s = t0
-    control_module.now_s = t0
-    if not autonomy.booted:
-        control_module.boot()
-        link.settle()
-    if not autonomy.started:
-        autonomy.start_up(time_s=t0)
-        link.settle()
-    frames_start = len(link.frames)
-
-    n_steps = int(math.floor(duration_s / step_s + 1e-9))
-    latency_steps = int(math.ceil(detector_latency_s / step_s - 1e-9))
-    frame_steps = set()
-    n = 0
-    while True:
-        k = int(round((sensor_phase_s + n / sensor_rate_hz) / step_s))
-        if k > n_steps:
-            break
-        frame_steps.add(k)
-        n += 1
-
+    n_steps, latency_steps, frame_steps = _step_grid(duration_s, detector_latency_s, sensor_phase_s=sensor_phase_s,
+                                                     sensor_rate_hz=sensor_rate_hz, step_s=step_s)
     rows = []
     pending: dict[int, list[DetectionEvent]] = {}
-    decisions: list[DecisionRecord] = []
-    last_decision: Decision | None = None
-    stopping = False
-    unnecessary = 0
-    first_detection = None
-    collision_time = impact_kmh = standstill_time = None
+    log = DecisionLog(obstacle_s_m=obstacle_s_m, match_tolerance_m=match_tolerance_m)
+    first_detection = collision = standstill_time = None
     state = train_fmu.state
     moved = state.velocity_mps > _STOP_MPS
     end_time = t0
@@ -346,61 +320,154 @@ def run_loop(*, train_fmu, control_module: ControlModule, autonomy: Autonomy, po
         # the policy reads the TPDOs just sent: deliver them now, not whenever a thread would
         link.settle()
         if k in frame_steps:
-            for detection in _detections(sense(t, state), t):
-                event = DetectionEvent(detection, t, state.position_m, t0 + (k + latency_steps) * step_s)
-                pending.setdefault(k + latency_steps, []).append(event)
-                if detection.in_clearance and first_detection is None:
-                    first_detection = t
-        new_events = tuple(pending.pop(k, ()))
-        reported = autonomy.reported.velocity_mps
-        speed = reported if reported is not None else state.velocity_mps
-        decision = policy(PolicyInput(t, state.position_m, speed, new_events, context))
-        if not isinstance(decision, Decision):
-            raise PolicyError(f"policy returned {decision!r} at t={t!r}: expected a Decision")
-        if decision != last_decision:
-            wants_stop = decision.emergency_brake or decision.target_speed_mps == 0.0
-            false_alarm = False
-            if wants_stop and not stopping:
-                est = decision.obstacle_s_m
-                false_alarm = (obstacle_s_m is None or est is None or abs(est - obstacle_s_m) > match_tolerance_m)
-                unnecessary += int(false_alarm)
-            stopping = wants_stop
-            decisions.append(DecisionRecord(t, decision, false_alarm))
-            last_decision = decision
-        autonomy.command(target_speed_mps=decision.target_speed_mps, horn=decision.horn,
-                         emergency_brake=decision.emergency_brake)
-        autonomy.tick(t)
-        link.settle()
-        applied = control_module.step(t, step_s, velocity_mps=state.velocity_mps,
-                                      acceleration_mps2=state.acceleration_mps2)
-        train_fmu.set_inputs(traction_command=applied.traction_command, brake_command=applied.brake_command,
-                             gradient=float(grade(state.position_m)))
+            events = [DetectionEvent(detection, t, state.position_m, t0 + (k + latency_steps) * step_s)
+                      for detection in _detections(sense(t, state), t)]
+            pending.setdefault(k + latency_steps, []).extend(events)
+            if first_detection is None and any(event.detection.in_clearance for event in events):
+                first_detection = t
+        decision = _decide(policy, autonomy, state, t, tuple(pending.pop(k, ())), context)
+        log.note(t, decision)
+        applied = _actuate(decision, autonomy, link, control_module, train_fmu, state, t, step_s, gradient=grade)
         if record:
             rows.append((t, state, applied))
         new = train_fmu.step(step_s)
         end_time = t0 + (k + 1) * step_s
-        if obstacle_s_m is not None and state.position_m < obstacle_s_m <= new.position_m:
-            dx = new.position_m - state.position_m
-            frac = (obstacle_s_m - state.position_m) / dx if dx > 0 else 1.0
-            v2 = state.velocity_mps ** 2 + (new.velocity_mps ** 2 - state.velocity_mps ** 2) * frac
-            impact_kmh = math.sqrt(max(v2, 0.0)) * 3.6
-            collision_time = t + frac * step_s
-            state = new
+        collision = _collision(state, new, obstacle_s_m, t, step_s)
+        came_to_rest = moved and state.velocity_mps > _STOP_MPS >= new.velocity_mps
+        moved = moved or new.velocity_mps > _STOP_MPS
+        state = new
+        if collision is not None:
             break
-        if new.velocity_mps > _STOP_MPS:
-            moved = True
-        elif moved and state.velocity_mps > _STOP_MPS:
+        if came_to_rest:
             standstill_time = end_time
-            state = new
             if stop_at_standstill:
                 break
-            continue
-        state = new
+    return _result(link, control_module, log, state=state, rows=rows, record=record,
+                   frames_start=frames_start, t0=t0, end_time=end_time, step_s=step_s, moved=moved,
+                   collision=collision, standstill_time=standstill_time, first_detection=first_detection,
+                   obstacle_s_m=obstacle_s_m)
+
+
+def _decide(policy: Callable, autonomy: Autonomy, state: TrainState, t: float,
+            new_events: tuple[DetectionEvent, ...], context: object) -> Decision:
+    """The policy's decision at ``t``, on the speed the autonomy reports (the train's own before the first TPDO)."""
+    reported = autonomy.reported.velocity_mps
+    speed = reported if reported is not None else state.velocity_mps
+    decision = policy(PolicyInput(t, state.position_m, speed, new_events, context))
+    if not isinstance(decision, Decision):
+        raise PolicyError(f"policy returned {decision!r} at t={t!r}: expected a Decision")
+    return decision
+
+
+def _check_numbers(**values: float) -> None:
+    """``step_s`` and ``sensor_rate_hz`` finite and > 0, the other values finite and >= 0 (LoopError)."""
+    for name, value in values.items():
+        positive = name in ("step_s", "sensor_rate_hz")
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and (value > 0 if positive else value >= 0)):
+            raise LoopError(f"{name}={value!r}: must be a finite number {'>' if positive else '>='} 0")
+
+
+def _start_up(bus: LoopBus | None, control_module: ControlModule, autonomy: Autonomy,
+              t0: float) -> tuple[LoopBus, int]:
+    """The loop's bus, with the control module booted and the autonomy started up (NMT) at ``t0`` if not yet,
+    and the length of its frame log then (the loop's own frames follow)."""
+    link = bus if bus is not None else getattr(control_module.network, "link", None)
+    if not isinstance(link, LoopBus):
+        raise LoopError("run_loop: the control module is not attached to a LoopBus network; pass bus=")
+    link.time_s = t0
+    control_module.now_s = t0
+    if not autonomy.booted:
+        control_module.boot()
+        link.settle()
+    if not autonomy.started:
+        autonomy.start_up(time_s=t0)
+        link.settle()
+    return link, len(link.frames)
+
+
+def _actuate(decision: Decision, autonomy: Autonomy, link: LoopBus, control_module: ControlModule, train_fmu: object,
+             state: TrainState, t: float, step_s: float, *, gradient: Callable[[float], float]) -> AppliedCommand:
+    """Send the decision over CANopen, let the control module apply it and set the FMU's inputs for the step."""
+    autonomy.command(target_speed_mps=decision.target_speed_mps, horn=decision.horn,
+                     emergency_brake=decision.emergency_brake)
+    autonomy.tick(t)
+    link.settle()
+    applied = control_module.step(t, step_s, velocity_mps=state.velocity_mps, acceleration_mps2=state.acceleration_mps2)
+    train_fmu.set_inputs(traction_command=applied.traction_command, brake_command=applied.brake_command,
+                         gradient=float(gradient(state.position_m)))
+    return applied
+
+
+def _step_grid(duration_s: float, detector_latency_s: float, *, sensor_phase_s: float, sensor_rate_hz: float,
+               step_s: float) -> tuple[int, int, set[int]]:
+    """Steps of the run, steps of the detector's latency, and the steps with a sensor frame (module docstring)."""
+    n_steps = int(math.floor(duration_s / step_s + 1e-9))
+    latency_steps = int(math.ceil(detector_latency_s / step_s - 1e-9))
+    frame_steps = set()
+    n = 0
+    while True:
+        k = int(round((sensor_phase_s + n / sensor_rate_hz) / step_s))
+        if k > n_steps:
+            return n_steps, latency_steps, frame_steps
+        frame_steps.add(k)
+        n += 1
+
+
+class DecisionLog:
+    """The policy's decisions as they change, and the stop decisions the case's obstacle does not explain.
+
+    A stop decision (emergency brake or target 0) that starts a stop is a false alarm when the case has
+    no obstacle, the decision names none, or it is farther than ``match_tolerance_m`` from it.
+    """
+
+    def __init__(self, *, obstacle_s_m: float | None, match_tolerance_m: float):
+        self.obstacle_s_m, self.match_tolerance_m = obstacle_s_m, match_tolerance_m
+        self.decisions: list[DecisionRecord] = []
+        self.last: Decision | None = None
+        self.stopping = False
+        self.unnecessary = 0
+
+    def note(self, t: float, decision: Decision) -> None:
+        """Record ``decision``, taken at ``t`` (s), if it differs from the previous one."""
+        if decision == self.last:
+            return
+        wants_stop = decision.emergency_brake or decision.target_speed_mps == 0.0
+        false_alarm = False
+        if wants_stop and not self.stopping:
+            est, obstacle = decision.obstacle_s_m, self.obstacle_s_m
+            false_alarm = (obstacle is None or est is None or abs(est - obstacle) > self.match_tolerance_m)
+            self.unnecessary += int(false_alarm)
+        self.stopping = wants_stop
+        self.decisions.append(DecisionRecord(t, decision, false_alarm))
+        self.last = decision
+
+
+def _collision(state: TrainState, new: TrainState, obstacle_s_m: float | None, t: float,
+               step_s: float) -> tuple[float, float] | None:
+    """``(impact_kmh, collision_time_s)`` when the front crosses the obstacle in the step, else None.
+
+    The speed at impact is interpolated as for constant acceleration (``v^2`` linear in position).
+    """
+    if obstacle_s_m is None or not state.position_m < obstacle_s_m <= new.position_m:
+        return None
+    dx = new.position_m - state.position_m
+    frac = (obstacle_s_m - state.position_m) / dx if dx > 0 else 1.0
+    v2 = state.velocity_mps ** 2 + (new.velocity_mps ** 2 - state.velocity_mps ** 2) * frac
+    return math.sqrt(max(v2, 0.0)) * 3.6, t + frac * step_s
+
+
+def _result(link: LoopBus, control_module: ControlModule, log: DecisionLog, *, state: TrainState, rows: list,
+            record: bool, frames_start: int, t0: float, end_time: float, step_s: float, moved: bool,
+            collision: tuple[float, float] | None, standstill_time: float | None, first_detection: float | None,
+            obstacle_s_m: float | None) -> LoopResult:
+    """The :class:`LoopResult` of a finished run: the end state recorded, the bus settled at ``end_time``."""
     if record:
         rows.append((end_time, state, control_module.applied))
-    collided = collision_time is not None
+    link.time_s = end_time
+    link.settle()
+    impact_kmh, collision_time = collision if collision is not None else (None, None)
     at_rest = state.velocity_mps <= _STOP_MPS
-    if collided:
+    if collision is not None:
         outcome, stopped = "collision", False
     elif at_rest and (standstill_time is not None or not moved):
         outcome, stopped = "stopped", True
@@ -411,15 +478,12 @@ def run_loop(*, train_fmu, control_module: ControlModule, autonomy: Autonomy, po
         margin = obstacle_s_m - state.position_m
     to_standstill = (standstill_time - first_detection
                      if standstill_time is not None and first_detection is not None else None)
-    link.time_s = end_time
-    link.settle()
     frames = tuple(link.frames[frames_start:])
     stats = CanStatistics.from_frames(frames, duration_s=end_time - t0, bitrate=link.config.bitrate)
-    series = _series(rows) if record else _series([])
     return LoopResult(outcome, stopped, margin, impact_kmh, collision_time, standstill_time, first_detection,
-                      to_standstill, control_module.emergency_brake_applications, unnecessary,
-                      control_module.watchdog_trips, stats, tuple(control_module.rejections), tuple(decisions), series,
-                      frames if record else (), float(step_s), float(end_time))
+                      to_standstill, control_module.emergency_brake_applications, log.unnecessary,
+                      control_module.watchdog_trips, stats, tuple(control_module.rejections), tuple(log.decisions),
+                      _series(rows if record else []), frames if record else (), float(step_s), float(end_time))
 
 
 def _series(rows) -> LoopSeries:

@@ -33,6 +33,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
+from railcert.detectors.clearance import stopping_distance_m
 from railcert.harness.registry import Registry
 
 from .errors import PolicyError
@@ -184,7 +185,7 @@ class Decision:
 POLICIES: Registry[Callable] = Registry("policy", ENTRY_POINT_GROUP, error=PolicyError)
 
 
-def register_policy(name: str, policy: Callable | None = None):
+def register_policy(name: str, policy: Callable | None = None) -> Callable:
     """Register ``policy`` under ``name`` (usable as a decorator).
 
     Raises
@@ -243,8 +244,6 @@ class ReferencePolicy:
 
     def stopping_distance_m(self, speed_mps: float) -> float:
         """EN 14531-1 stopping distance at ``speed_mps`` with the context's reaction time."""
-        from railcert.detectors.clearance import stopping_distance_m
-
         c = self.context
         return float(stopping_distance_m(speed_mps, c.brake, reaction_time_s=c.reaction_time_s, gradient=c.gradient))
 

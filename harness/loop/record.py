@@ -99,12 +99,24 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from .errors import LoopError
+from railcert.harness import __version__
+from railcert.harness.frames import quaternion_from_rotation
 
+from .can_log import write_can_asc
+from .recording_format import (CHUNK_SIZE, FORMAT, FORMAT_VERSION, JSON_SCHEMAS, RECORDING_METADATA, RESULT_METADATA,
+                               SIMULATION_EPOCH, TOPIC_CAN, TOPIC_CAN_STARTUP, TOPIC_DECISIONS, TOPIC_DETECTIONS,
+                               TOPIC_DETECTIONS_SCENE, TOPIC_DETECTOR_INPUT, TOPIC_GROUND_TRUTH,
+                               TOPIC_GROUND_TRUTH_SCENE, TOPIC_RESULT, TOPIC_TF, TOPIC_TRAIN_STATE, RecordingError,
+                               can_json, decision_json, detection_json, float_or_none, frame_topic, json_bytes,
+                               json_value, load_json, points_topic, range_json, temporary_path, time_ns)
+from .recording_points import (frame_info_json, lidar_frame_from_record, numeric_types, point_cloud_layout,
+                               point_cloud_record)
+
+# the recording's format lives in recording_format, recording_points and can_log; this module is its public face
 __all__ = [
     "FORMAT", "FORMAT_VERSION", "RECORDING_METADATA", "RESULT_METADATA", "TOPIC_TF", "TOPIC_DETECTOR_INPUT",
     "TOPIC_GROUND_TRUTH", "TOPIC_GROUND_TRUTH_SCENE", "TOPIC_DETECTIONS", "TOPIC_DETECTIONS_SCENE",
@@ -113,334 +125,6 @@ __all__ = [
     "point_cloud_layout", "point_cloud_record", "lidar_frame_from_record", "frame_info_json", "SIMULATION_EPOCH",
     "write_can_asc", "load_json", "JSON_SCHEMAS", "CHUNK_SIZE",
 ]
-
-#: ``format`` entry of the ``railcert.recording`` metadata.
-FORMAT = "railcert.loop-recording"
-#: Raised when the layout of the messages changes incompatibly.
-FORMAT_VERSION = 1
-#: Name of the metadata record describing the case.
-RECORDING_METADATA = "railcert.recording"
-#: Name of the metadata record with the loop's result row.
-RESULT_METADATA = "railcert.result"
-
-TOPIC_TF = "/tf"
-TOPIC_DETECTOR_INPUT = "/detector/input"
-TOPIC_GROUND_TRUTH = "/ground_truth"
-TOPIC_GROUND_TRUTH_SCENE = "/ground_truth/scene"
-TOPIC_DETECTIONS = "/detections"
-TOPIC_DETECTIONS_SCENE = "/detections/scene"
-TOPIC_TRAIN_STATE = "/train/state"
-TOPIC_DECISIONS = "/policy/decisions"
-TOPIC_CAN_STARTUP = "/can/startup"
-TOPIC_CAN = "/can"
-TOPIC_RESULT = "/loop/result"
-
-#: What the ASC log's ``date`` and ``Begin Triggerblock`` lines say: simulation time zero, not a wall-clock date.
-SIMULATION_EPOCH = "Thu Jan 01 00:00:00.000 1970"
-#: Chunk size of the MCAP writer (a few LiDAR frames per chunk).
-CHUNK_SIZE = 4 * 1024 * 1024
-
-
-def points_topic(sensor: str) -> str:
-    """Topic of a LiDAR's point clouds."""
-    return f"/lidar/{sensor}/points"
-
-
-def frame_topic(sensor: str) -> str:
-    """Topic of a LiDAR's frame records (everything of the frame but the points)."""
-    return f"/lidar/{sensor}/frame"
-
-
-class RecordingError(LoopError):
-    """A recording cannot be written or read (the message says what is missing or wrong)."""
-
-
-def time_ns(time_s: float) -> int:
-    """Simulation time in integer nanoseconds, the MCAP ``log_time``.
-
-    Raises
-    ------
-    RecordingError
-        A negative or non-finite time (MCAP times are unsigned).
-    """
-    t = float(time_s)
-    if not math.isfinite(t) or t < 0:
-        raise RecordingError(f"time {time_s!r} s: recordings hold simulation times >= 0")
-    return int(round(t * 1e9))
-
-
-# --- JSON -------------------------------------------------------------------
-
-def _json_value(value):
-    """JSON-ready copy: numpy scalars and arrays as Python values, non-finite floats as ``{"float": "inf"}``."""
-    if isinstance(value, np.ndarray):
-        return _json_value(value.tolist())
-    if isinstance(value, np.generic):
-        return _json_value(value.item())
-    if isinstance(value, float):
-        if math.isfinite(value):
-            return value
-        return {"float": "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")}
-    if isinstance(value, Mapping):
-        return {str(key): _json_value(item) for key, item in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_value(item) for item in value]
-    if isinstance(value, bytes):
-        return list(value)
-    return value
-
-
-def _json_bytes(value) -> bytes:
-    """Compact, key-sorted JSON (the same value gives the same bytes)."""
-    return json.dumps(_json_value(value), sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
-
-
-_NONFINITE = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf}
-
-
-def _untag(mapping: dict):
-    if len(mapping) == 1 and mapping.get("float") in _NONFINITE:
-        return _NONFINITE[mapping["float"]]
-    return mapping
-
-
-def load_json(data: bytes):
-    """A message written by this module (non-finite floats restored)."""
-    return json.loads(data, object_hook=_untag)
-
-
-def _array_json(array) -> dict:
-    a = np.asarray(array)
-    return {"dtype": a.dtype.str, "shape": list(a.shape), "data": a.ravel().tolist()}
-
-
-def _array_from_json(item: Mapping) -> np.ndarray:
-    values = [math.nan if v is None else v for v in item["data"]]
-    return np.asarray(values, dtype=np.dtype(item["dtype"])).reshape(item["shape"])
-
-
-def _float_or_none(value):
-    if value is None:
-        return None
-    value = float(value)
-    return value if math.isfinite(value) else None
-
-
-# --- point clouds -----------------------------------------------------------
-
-def _numeric_types():
-    from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
-
-    t = PackedElementField.NumericType
-    return {"u1": t.UINT8, "i1": t.INT8, "<u2": t.UINT16, "<i2": t.INT16, "<u4": t.UINT32, "<i4": t.INT32,
-            "<f4": t.FLOAT32, "<f8": t.FLOAT64}
-
-
-def point_cloud_layout(with_mirror: bool = False) -> list[tuple[str, str, int, str]]:
-    """Fields of a recorded point cloud: ``(foxglove name, source field, byte offset, dtype)``.
-
-    The first 64 bytes of a point are the :data:`railcert.sensors.lidar.POINT_DTYPE`
-    record as it is; the noisy coordinates are named ``x, y, z`` (what Foxglove
-    draws), every other field keeps its railcert name.  ``block_index``
-    (int32) follows at byte 64, ``mirror_object_id`` (int32) at 68 when the
-    frame has one.
-    """
-    from railcert.sensors.lidar.frame import POINT_DTYPE
-
-    rename = {"x_noisy_m": "x", "y_noisy_m": "y", "z_noisy_m": "z"}
-    fields = []
-    for name in POINT_DTYPE.names:
-        dtype, offset = POINT_DTYPE.fields[name][:2]
-        fields.append((rename.get(name, name), name, int(offset), dtype.str if dtype.itemsize > 1 else dtype.str[1:]))
-    fields.sort(key=lambda f: f[2])
-    fields.append(("block_index", "block_index", 64, "<i4"))
-    if with_mirror:
-        fields.append(("mirror_object_id", "mirror_object_id", 68, "<i4"))
-    return fields
-
-
-def point_cloud_record(frame) -> tuple[bytes, int]:
-    """A frame's points as the bytes of a recorded point cloud (:func:`point_cloud_layout`).
-
-    Returns
-    -------
-    data : bytes
-    stride : int
-        68, or 72 with ``mirror_object_id``.
-    """
-    from railcert.sensors.lidar.frame import POINT_DTYPE
-
-    points = np.ascontiguousarray(frame.points)
-    if points.dtype != POINT_DTYPE:
-        raise RecordingError(f"frame points of dtype {points.dtype}: expected railcert.sensors.lidar.POINT_DTYPE")
-    mirror = getattr(frame, "mirror_object_id", None)
-    stride = 72 if mirror is not None else 68
-    n = len(points)
-    out = np.zeros((n, stride), dtype=np.uint8)
-    out[:, :64] = points.view(np.uint8).reshape(n, 64)
-    out[:, 64:68] = np.ascontiguousarray(frame.block_index, dtype="<i4").view(np.uint8).reshape(n, 4)
-    if mirror is not None:
-        out[:, 68:72] = np.ascontiguousarray(mirror, dtype="<i4").view(np.uint8).reshape(n, 4)
-    return out.tobytes(), stride
-
-
-def frame_info_json(frame, *, sensor: str, time_s: float, index: int) -> dict:
-    """Everything of a :class:`~railcert.sensors.lidar.LidarFrame` but its per-point arrays (``/lidar/<name>/frame``)."""
-    return {
-        "sensor": sensor, "time_s": float(time_s), "frame_index": int(index), "n_points": int(len(frame.points)),
-        "sensor_model": frame.sensor_model, "start_time_s": float(frame.start_time_s),
-        "rotation_period_s": float(frame.rotation_period_s), "n_rays": int(frame.n_rays),
-        "n_no_hit": int(frame.n_no_hit), "n_below_threshold": int(frame.n_below_threshold),
-        "laser_bias_m": _array_json(frame.laser_bias_m), "block_pose_world": _array_json(frame.block_pose_world),
-        "block_start_time_s": _array_json(frame.block_start_time_s),
-        "block_pose_time_s": _array_json(frame.block_pose_time_s),
-        "object_table": [entry.to_json() for entry in frame.object_table],
-        "has_mirror_object_id": frame.mirror_object_id is not None,
-        "sequence_range": None if frame.sequence_range is None else [int(v) for v in frame.sequence_range],
-    }
-
-
-def lidar_frame_from_record(data: bytes, stride: int, fields: Sequence[tuple[str, int]], info: Mapping):
-    """Rebuild the :class:`~railcert.sensors.lidar.LidarFrame` of a recorded point cloud and its frame record.
-
-    Parameters
-    ----------
-    data : bytes
-        The point cloud's ``data``.
-    stride : int
-        Its ``point_stride``.
-    fields : sequence of (str, int)
-        Its fields as ``(name, offset)``; checked against :func:`point_cloud_layout`.
-    info : mapping
-        The frame record (:func:`frame_info_json`).
-
-    Returns
-    -------
-    railcert.sensors.lidar.LidarFrame
-        Bit for bit the recorded frame.
-
-    Raises
-    ------
-    RecordingError
-        A layout other than this module writes.
-    """
-    from railcert.sensors.lidar.frame import POINT_DTYPE, LidarFrame, ObjectEntry
-
-    with_mirror = bool(info["has_mirror_object_id"])
-    expected = [(name, offset) for name, _, offset, _ in point_cloud_layout(with_mirror)]
-    if [tuple(f) for f in fields] != expected or stride != (72 if with_mirror else 68):
-        raise RecordingError(f"point cloud of {info.get('sensor')!r} at t = {info.get('time_s')} s: layout "
-                             f"{list(fields)} (stride {stride}) is not railcert's {expected} "
-                             f"(stride {72 if with_mirror else 68})")
-    n = int(info["n_points"])
-    if len(data) != n * stride:
-        raise RecordingError(f"point cloud of {info.get('sensor')!r} at t = {info.get('time_s')} s: {len(data)} "
-                             f"bytes, expected {n} points x {stride}")
-    raw = np.frombuffer(data, dtype=np.uint8).reshape(n, stride)
-    points = np.ascontiguousarray(raw[:, :64]).view(POINT_DTYPE).reshape(n)
-    block_index = np.ascontiguousarray(raw[:, 64:68]).view("<i4").reshape(n).astype(np.int32)
-    mirror = np.ascontiguousarray(raw[:, 68:72]).view("<i4").reshape(n).astype(np.int32) if with_mirror else None
-    sequence = info.get("sequence_range")
-    return LidarFrame(
-        points=points, block_index=block_index, block_pose_world=_array_from_json(info["block_pose_world"]),
-        block_start_time_s=_array_from_json(info["block_start_time_s"]),
-        block_pose_time_s=_array_from_json(info["block_pose_time_s"]), start_time_s=float(info["start_time_s"]),
-        rotation_period_s=float(info["rotation_period_s"]), sensor_model=info["sensor_model"],
-        n_rays=int(info["n_rays"]), n_no_hit=int(info["n_no_hit"]), n_below_threshold=int(info["n_below_threshold"]),
-        laser_bias_m=_array_from_json(info["laser_bias_m"]),
-        object_table=tuple(ObjectEntry(**entry) for entry in info["object_table"]), mirror_object_id=mirror,
-        sequence_range=None if sequence is None else tuple(int(v) for v in sequence))
-
-
-# --- JSON messages ----------------------------------------------------------
-
-def detection_json(detection) -> dict:
-    """A :class:`~railcert.detectors.api.Detection` as recorded (``/detections``); ``alarm``: in the clearance, not known."""
-    return {"centre_m": [float(v) for v in detection.centre_m], "size_m": [float(v) for v in detection.size_m],
-            "yaw_rad": float(detection.yaw_rad), "label": str(detection.label),
-            "confidence": float(detection.confidence), "in_clearance": bool(detection.in_clearance),
-            "alarm": bool(detection.in_clearance) and detection.label != "known_object",
-            "points": {str(name): [int(i) for i in np.asarray(idx).ravel()]
-                       for name, idx in sorted(detection.points.items())}}
-
-
-def _range_json(item) -> dict:
-    return {"distance_m": float(item.distance_m), "in_clearance": bool(item.in_clearance), "label": str(item.label),
-            "confidence": float(item.confidence)}
-
-
-def _decision_json(record) -> dict:
-    d = record.decision
-    return {"time_s": float(record.time_s), "target_speed_mps": float(d.target_speed_mps),
-            "emergency_brake": bool(d.emergency_brake), "horn": bool(d.horn), "reason": d.reason,
-            "obstacle_s_m": _float_or_none(d.obstacle_s_m), "false_alarm": bool(record.false_alarm)}
-
-
-def _can_json(frame) -> dict:
-    data = bytes(frame.data)
-    return {"time_s": float(frame.time_s), "cob_id": int(frame.cob_id), "cob_id_hex": f"0x{frame.cob_id:03X}",
-            "dlc": len(data), "data": list(data), "data_hex": data.hex(" ").upper(), "sender": frame.sender}
-
-
-def _obj(title: str, description: str, properties: dict, required=None) -> dict:
-    return {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": title, "description": description,
-            "type": "object", "properties": properties, "required": sorted(required or properties)}
-
-
-_NUM = {"type": "number"}
-_NUM_OR_NULL = {"type": ["number", "null"]}
-_INT = {"type": "integer"}
-_BOOL = {"type": "boolean"}
-_STR = {"type": "string"}
-_VEC3 = {"type": "array", "items": _NUM, "minItems": 3, "maxItems": 3}
-_ARRAY = {"type": "object", "description": "numpy array: dtype (numpy str), shape, data (row-major)",
-          "properties": {"dtype": _STR, "shape": {"type": "array", "items": _INT}, "data": {"type": "array"}}}
-_DETECTION = _obj("railcert.Detection", "railcert.detectors.api.Detection", {
-    "centre_m": _VEC3, "size_m": _VEC3, "yaw_rad": _NUM, "label": _STR, "confidence": _NUM, "in_clearance": _BOOL,
-    "alarm": _BOOL, "points": {"type": "object", "description": "sensor -> indices into that frame's points",
-                               "additionalProperties": {"type": "array", "items": _INT}}})
-_RANGE = _obj("railcert.RangeDetection", "railcert.harness.loop.policy.RangeDetection: what the policy gets", {
-    "distance_m": _NUM, "in_clearance": _BOOL, "label": _STR, "confidence": _NUM})
-_CAN = _obj("railcert.CanFrame", "One CAN frame as a network of the loop sent it (simulation time)", {
-    "time_s": _NUM, "cob_id": _INT, "cob_id_hex": _STR, "dlc": _INT,
-    "data": {"type": "array", "items": {"type": "integer", "minimum": 0, "maximum": 255}}, "data_hex": _STR,
-    "sender": _STR})
-
-#: JSON Schemas of railcert's own messages, by schema name.
-JSON_SCHEMAS: dict[str, dict] = {
-    "railcert.LidarFrameInfo": _obj("railcert.LidarFrameInfo", "railcert.sensors.lidar.LidarFrame without the per-point "
-                                    "arrays (those are in the point cloud of the same time)", {
-        "sensor": _STR, "time_s": _NUM, "frame_index": _INT, "n_points": _INT, "sensor_model": _STR,
-        "start_time_s": _NUM, "rotation_period_s": _NUM, "n_rays": _INT, "n_no_hit": _INT,
-        "n_below_threshold": _INT, "laser_bias_m": _ARRAY, "block_pose_world": _ARRAY,
-        "block_start_time_s": _ARRAY, "block_pose_time_s": _ARRAY, "object_table": {"type": "array"},
-        "has_mirror_object_id": _BOOL, "sequence_range": {"type": ["array", "null"]}}),
-    "railcert.DetectorInput": _obj("railcert.DetectorInput", "railcert.detectors.api.DetectorInput without frames and track", {
-        "time_s": _NUM, "frame_index": _INT, "train_pose": {"type": "array", "items": _NUM,
-                                                             "description": "T_world_train, 4x4 row-major"},
-        "train_s_m": _NUM, "front_s_m": _NUM, "speed_mps": _NUM, "sensors": {"type": "array", "items": _STR}}),
-    "railcert.GroundTruth": _obj("railcert.GroundTruth", "The scenario objects at the frame's time", {
-        "time_s": _NUM, "frame_index": _INT, "front_s_m": _NUM, "clearance_test": _STR,
-        "obstacle_s_m": _NUM_OR_NULL, "obstacle_distance_m": _NUM_OR_NULL,
-        "objects": {"type": "array", "items": _obj("railcert.ObjectTruth", "railcert.harness.evaluate.ObjectTruth", {
-            "name": _STR, "kind": _STR, "object_id": _INT, "in_clearance": _BOOL, "in_clearance_swept": _BOOL,
-            "in_clearance_birdseye": _BOOL, "nearest_s_m": _NUM, "centre_m": _VEC3})}}),
-    "railcert.Detections": _obj("railcert.Detections", "The detector's output for one frame", {
-        "time_s": _NUM, "frame_index": _INT, "detections": {"type": "array", "items": _DETECTION},
-        "range_detections": {"type": "array", "items": _RANGE}, "alarms": _INT,
-        "nearest_alarm_m": _NUM_OR_NULL}),
-    "railcert.TrainState": _obj("railcert.TrainState", "The train and the control module at the start of a loop "
-                                "step (the last row: the end of the run)", {
-        "time_s": _NUM, "step": _INT, "position_m": _NUM, "velocity_mps": _NUM, "acceleration_mps2": _NUM,
-        "brake_level": _NUM_OR_NULL, "target_speed_mps": _NUM, "traction_command": _NUM, "brake_command": _NUM,
-        "emergency": _BOOL, "horn": _BOOL, "policy_speed_mps": _NUM_OR_NULL}),
-    "railcert.Decision": _obj("railcert.Decision", "A change of the policy's decision", {
-        "time_s": _NUM, "target_speed_mps": _NUM, "emergency_brake": _BOOL, "horn": _BOOL, "reason": _STR,
-        "obstacle_s_m": _NUM_OR_NULL, "false_alarm": _BOOL}),
-    "railcert.CanFrame": _CAN,
-    "railcert.LoopResult": _obj("railcert.LoopResult", "railcert.harness.loop.master.LoopResult (its row and times)", {
-        "outcome": _STR, "stopped": _BOOL}, required=["outcome", "stopped"]),
-}
 
 
 # --- the files ----------------------------------------------------------------
@@ -465,73 +149,8 @@ class RecordedFiles:
     frames: int
 
 
-def _tmp(path: Path) -> Path:
-    return path.with_name(f".{path.name}.tmp-{os.getpid()}")
-
-
-class _AscWriter:
-    """python-can's ASCWriter with simulation-time stamps and no wall-clock date (see :func:`write_can_asc`)."""
-
-    @staticmethod
-    def make(path):
-        import can
-
-        class SimulationTimeASCWriter(can.ASCWriter):
-            def _format_header_datetime(self, dt):  # the date lines: the simulation epoch, never the wall clock
-                return SIMULATION_EPOCH
-
-            def log_event(self, message, timestamp=None):
-                if not self.header_written:  # the measurement starts at simulation time 0, not at the first frame
-                    self.file.write(f"Begin Triggerblock {SIMULATION_EPOCH}\n")
-                    self.header_written = True
-                    self.started = self.last_timestamp = 0.0
-                    super().log_event("Start of measurement", 0.0)
-                super().log_event(message, timestamp)
-
-        return SimulationTimeASCWriter(path, channel=1)
-
-
-def write_can_asc(path, frames) -> Path:
-    """Write CAN frames as a Vector ASC log with python-can (:class:`can.ASCWriter`).
-
-    Parameters
-    ----------
-    path : path-like
-    frames : sequence of railcert.harness.loop.canbus.CanFrame
-        In bus order.
-
-    Returns
-    -------
-    Path
-
-    Notes
-    -----
-    Timestamps are simulation time in seconds (microsecond resolution, the
-    ASC format's), from the simulation's t = 0 (``can.LogReader`` reads them
-    back unchanged with its default relative timestamps).  The ``date`` and
-    ``Begin Triggerblock`` lines name the simulation epoch
-    (:data:`SIMULATION_EPOCH`), not the wall clock, so the file is a function
-    of the frames.  All frames are on channel 1 as received (``Rx``); the
-    sending node is only in the MCAP ``/can`` topic.
-    """
-    import can
-
-    path = Path(path)
-    tmp = _tmp(path)
-    writer = _AscWriter.make(tmp)
-    try:
-        for frame in frames:
-            writer.on_message_received(can.Message(timestamp=float(frame.time_s), arbitration_id=int(frame.cob_id),
-                                                   is_extended_id=int(frame.cob_id) > 0x7FF, data=bytes(frame.data),
-                                                   is_rx=True))
-    finally:
-        writer.stop()
-    os.replace(tmp, path)
-    return path
-
-
-def _proto():
-    try:
+def _proto() -> dict[str, Any]:
+    try:  # optional: only recordings need the Foxglove schemas
         from foxglove_schemas_protobuf import (Color_pb2, CubePrimitive_pb2, FrameTransform_pb2,
                                                FrameTransforms_pb2, PackedElementField_pb2, PointCloud_pb2,
                                                Pose_pb2, Quaternion_pb2, SceneEntity_pb2, SceneUpdate_pb2,
@@ -551,7 +170,7 @@ def _proto():
 
 def _descriptor_set(message_class) -> bytes:
     """The ``FileDescriptorSet`` of a protobuf message class, dependencies first (MCAP ``protobuf`` schema)."""
-    from google.protobuf.descriptor_pb2 import FileDescriptorSet
+    from google.protobuf.descriptor_pb2 import FileDescriptorSet  # optional: only recordings need protobuf
 
     out = FileDescriptorSet()
     seen: set[str] = set()
@@ -568,9 +187,7 @@ def _descriptor_set(message_class) -> bytes:
 
 
 def _library() -> str:
-    import mcap
-
-    from railcert.harness import __version__
+    import mcap  # optional: only recordings need the mcap package
 
     return f"railcert {__version__} (mcap-python {mcap.__version__})"
 
@@ -643,14 +260,14 @@ class LoopRecorder:
             raise RecordingError(f"LoopRecorder.begin: info lacks {', '.join(missing)}")
         started = time.perf_counter()
         try:
-            from mcap.writer import CompressionType, Writer
+            from mcap.writer import CompressionType, Writer  # optional: only recordings need mcap
         except ImportError as exc:
             raise RecordingError("recording closed-loop cases needs the package mcap (pip install mcap==1.6.0)") \
                 from exc
         self._pb = _proto()
         self.info = dict(info)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._stream = open(_tmp(self.path), "wb")
+        self._stream = open(temporary_path(self.path), "wb")
         try:
             self._start(Writer, CompressionType)
         except BaseException:
@@ -670,7 +287,7 @@ class LoopRecorder:
             cls = pb[name.split(".")[1]]
             schema_ids[name] = writer.register_schema(name=name, encoding="protobuf", data=_descriptor_set(cls))
         for name, schema in JSON_SCHEMAS.items():
-            schema_ids[name] = writer.register_schema(name=name, encoding="jsonschema", data=_json_bytes(schema))
+            schema_ids[name] = writer.register_schema(name=name, encoding="jsonschema", data=json_bytes(schema))
         topics = [(TOPIC_TF, "foxglove.FrameTransforms")]
         for sensor in self.info["lidars"]:
             topics += [(points_topic(sensor), "foxglove.PointCloud"), (frame_topic(sensor), "railcert.LidarFrameInfo")]
@@ -686,7 +303,7 @@ class LoopRecorder:
             self._sequence[topic] = 0
             self._counts[topic] = 0
         # every value is JSON text; the three format entries are plain strings and cannot be overridden
-        meta = {key: json.dumps(_json_value(value), sort_keys=True, separators=(",", ":"), allow_nan=False)
+        meta = {key: json.dumps(json_value(value), sort_keys=True, separators=(",", ":"), allow_nan=False)
                 for key, value in sorted(self.info.items())}
         meta.update({"format": FORMAT, "format_version": str(FORMAT_VERSION),
                      "time": "simulation time; log_time in ns from t = 0 of the case"})
@@ -705,8 +322,6 @@ class LoopRecorder:
         return self._pb["Timestamp"](seconds=ns // 1_000_000_000, nanos=ns % 1_000_000_000)
 
     def _pose(self, matrix=None, *, position=None, yaw_rad: float | None = None):
-        from railcert.harness.frames import quaternion_from_rotation
-
         pb = self._pb
         if matrix is not None:
             m = np.asarray(matrix, dtype=np.float64)
@@ -720,8 +335,9 @@ class LoopRecorder:
 
     # -- during the loop -------------------------------------------------------
 
-    def record_frame(self, *, index: int, time_s: float, inp, front_s_m: float, detections, range_detections,
-                     truths, objects=()) -> None:
+    def record_frame(self, *, index: int, time_s: float, inp: Any, front_s_m: float, detections: Sequence[Any],
+                     range_detections: Sequence[Any], truths: Sequence[Any],
+                     objects: Sequence[tuple[str, str, np.ndarray]] = ()) -> None:
         """Write one sensor frame: transforms, point clouds, detector input, ground truth, detections.
 
         Parameters
@@ -759,7 +375,7 @@ class LoopRecorder:
             transforms.append(pb["FrameTransform"](timestamp=stamp, parent_frame_id="world", child_frame_id=sensor,
                                                    translation=pose.position, rotation=pose.orientation))
         self._write(TOPIC_TF, time_s, pb["FrameTransforms"](transforms=transforms).SerializeToString(deterministic=True))
-        types = _numeric_types()
+        types = numeric_types()
         for sensor, frame in inp.frames.items():
             data, stride = point_cloud_record(frame)
             fields = [pb["PackedElementField"](name=name, offset=offset, type=types[dtype])
@@ -768,8 +384,8 @@ class LoopRecorder:
                                      point_stride=stride, fields=fields, data=data)
             self._write(points_topic(sensor), time_s, cloud.SerializeToString(deterministic=True))
             self._write(frame_topic(sensor), time_s,
-                        _json_bytes(frame_info_json(frame, sensor=sensor, time_s=time_s, index=index)))
-        self._write(TOPIC_DETECTOR_INPUT, time_s, _json_bytes({
+                        json_bytes(frame_info_json(frame, sensor=sensor, time_s=time_s, index=index)))
+        self._write(TOPIC_DETECTOR_INPUT, time_s, json_bytes({
             "time_s": float(inp.time_s), "frame_index": int(index),
             "train_pose": np.asarray(inp.train_pose, dtype=np.float64).ravel().tolist(),
             "train_s_m": float(inp.train_s_m), "front_s_m": float(front_s_m), "speed_mps": float(inp.speed_mps),
@@ -777,9 +393,9 @@ class LoopRecorder:
         test = info.get("clearance_test", "swept")
         kinds = {name: kind for name, kind, _ in objects}
         obstacle = info.get("obstacle_s_m")
-        self._write(TOPIC_GROUND_TRUTH, time_s, _json_bytes({
+        self._write(TOPIC_GROUND_TRUTH, time_s, json_bytes({
             "time_s": float(time_s), "frame_index": int(index), "front_s_m": float(front_s_m),
-            "clearance_test": test, "obstacle_s_m": _float_or_none(obstacle),
+            "clearance_test": test, "obstacle_s_m": float_or_none(obstacle),
             "obstacle_distance_m": None if obstacle is None else float(obstacle) - float(front_s_m),
             "objects": [{"name": t.name, "kind": kinds.get(t.name, ""), "object_id": int(t.object_id),
                          "in_clearance": bool(t.in_clearance(test)), "in_clearance_swept": bool(t.in_clearance_swept),
@@ -802,9 +418,9 @@ class LoopRecorder:
                     pb["SceneUpdate"](entities=entities).SerializeToString(deterministic=True))
         recorded = [detection_json(d) for d in detections]
         alarms = [r.distance_m for r in range_detections if r.in_clearance]
-        self._write(TOPIC_DETECTIONS, time_s, _json_bytes({
+        self._write(TOPIC_DETECTIONS, time_s, json_bytes({
             "time_s": float(time_s), "frame_index": int(index), "detections": recorded,
-            "range_detections": [_range_json(r) for r in range_detections], "alarms": len(alarms),
+            "range_detections": [range_json(r) for r in range_detections], "alarms": len(alarms),
             "nearest_alarm_m": float(min(alarms)) if alarms else None}))
         entities = []
         for k, d in enumerate(recorded):
@@ -820,7 +436,7 @@ class LoopRecorder:
         self._frames += 1
         self.elapsed_s += time.perf_counter() - started
 
-    def watch_policy(self, policy):
+    def watch_policy(self, policy: Callable[..., Any]) -> Callable[..., Any]:
         """The loop's policy, wrapped so that the speed it is given at every step is recorded.
 
         The wrapper returns the policy's decisions unchanged and exposes its
@@ -840,7 +456,7 @@ class LoopRecorder:
 
     # -- the end -----------------------------------------------------------------
 
-    def finish(self, result, *, startup_frames: Sequence = ()) -> RecordedFiles:
+    def finish(self, result: Any, *, startup_frames: Sequence = ()) -> RecordedFiles:
         """Write the loop's per-step topics and the result, close the files and move them into place.
 
         Parameters
@@ -871,30 +487,30 @@ class LoopRecorder:
             payload = {"time_s": float(row["time_s"]), "step": int(round((float(row["time_s"]) - t0) / step_s)),
                        "position_m": float(row["position_m"]), "velocity_mps": float(row["velocity_mps"]),
                        "acceleration_mps2": float(row["acceleration_mps2"]),
-                       "brake_level": _float_or_none(row["brake_level"]),
+                       "brake_level": float_or_none(row["brake_level"]),
                        "target_speed_mps": float(row["target_speed_mps"]),
                        "traction_command": float(row["traction_command"]), "brake_command": float(row["brake_command"]),
                        "emergency": bool(row["emergency"]), "horn": bool(row["horn"]),
                        "policy_speed_mps": self._policy_speeds[i] if i < len(self._policy_speeds) else None}
             events.append((payload["time_s"], 0, i, TOPIC_TRAIN_STATE, payload))
         for i, frame in enumerate(startup_frames):
-            events.append((float(frame.time_s), 1, i, TOPIC_CAN_STARTUP, _can_json(frame)))
+            events.append((float(frame.time_s), 1, i, TOPIC_CAN_STARTUP, can_json(frame)))
         for i, frame in enumerate(result.can_frames):
-            events.append((float(frame.time_s), 2, i, TOPIC_CAN, _can_json(frame)))
+            events.append((float(frame.time_s), 2, i, TOPIC_CAN, can_json(frame)))
         for i, record in enumerate(result.decisions):
-            events.append((float(record.time_s), 3, i, TOPIC_DECISIONS, _decision_json(record)))
+            events.append((float(record.time_s), 3, i, TOPIC_DECISIONS, decision_json(record)))
         summary = _result_json(result)
         events.append((float(result.end_time_s), 4, 0, TOPIC_RESULT, summary))
         events.sort(key=lambda e: (time_ns(e[0]), e[1], e[2]))
         for time_s, _, _, topic, payload in events:
-            self._write(topic, time_s, _json_bytes(payload))
-        self._writer.add_metadata(RESULT_METADATA, {key: json.dumps(_json_value(value), sort_keys=True,
+            self._write(topic, time_s, json_bytes(payload))
+        self._writer.add_metadata(RESULT_METADATA, {key: json.dumps(json_value(value), sort_keys=True,
                                                                     separators=(",", ":"), allow_nan=False)
                                                     for key, value in sorted(summary.items())})
         self._writer.finish()
         self._stream.close()
         self._writer = None
-        os.replace(_tmp(self.path), self.path)
+        os.replace(temporary_path(self.path), self.path)
         asc = None
         if self.asc_path is not None:
             asc = write_can_asc(self.asc_path, list(startup_frames) + list(result.can_frames))
@@ -910,7 +526,7 @@ class LoopRecorder:
         for path in (self.path, self.asc_path):
             if path is not None:
                 try:
-                    os.remove(_tmp(path))
+                    os.remove(temporary_path(path))
                 except FileNotFoundError:
                     pass
 
@@ -919,8 +535,8 @@ def _result_json(result) -> dict:
     row = result.row()
     out = {key: value for key, value in row.items() if key != "can_abort_codes"}
     out["can_abort_codes"] = {f"0x{int(code):08X}": int(count) for code, count in row["can_abort_codes"].items()}
-    out.update({"collision_time_s": _float_or_none(result.collision_time_s),
-                "standstill_time_s": _float_or_none(result.standstill_time_s),
+    out.update({"collision_time_s": float_or_none(result.collision_time_s),
+                "standstill_time_s": float_or_none(result.standstill_time_s),
                 "watchdog_trips": int(result.watchdog_trips), "end_time_s": float(result.end_time_s),
                 "step_s": float(result.step_s), "decisions": len(result.decisions),
                 "rejections": [{"time_s": float(r.time_s), "service": r.service, "cob_id": int(r.cob_id),
@@ -928,5 +544,5 @@ def _result_json(result) -> dict:
                                 "reason": r.reason} for r in result.rejections],
                 "can_bus_load": float(result.can.bus_load)})
     for key in ("stop_margin_m", "impact_speed_kmh", "first_detection_s", "detection_to_standstill_s"):
-        out[key] = _float_or_none(out.get(key))
+        out[key] = float_or_none(out.get(key))
     return out

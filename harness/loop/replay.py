@@ -49,13 +49,24 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Mapping, Sequence
+from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 
-from .record import (FORMAT, FORMAT_VERSION, RECORDING_METADATA, TOPIC_DECISIONS, TOPIC_DETECTIONS,
-                     TOPIC_DETECTOR_INPUT, TOPIC_RESULT, TOPIC_TRAIN_STATE, RecordingError, detection_json,
-                     frame_topic, lidar_frame_from_record, load_json, points_topic)
+from railcert.detectors.api import DetectorInput, TrackKnowledge, load_detector
+from railcert.harness.evaluate import checked_detections
+from railcert.harness.expand import expand, find_case
+from railcert.harness.fileio import sha256_file
+from railcert.harness.scan import build_case_world
+from railcert.harness.scenario import load_scenario
+
+from .case import loop_policy_context, range_detections
+from .master import DecisionLog
+from .policy import Decision, DetectionEvent, PolicyError, PolicyInput, RangeDetection, load_policy
+from .recording_format import (FORMAT, FORMAT_VERSION, RECORDING_METADATA, TOPIC_DECISIONS, TOPIC_DETECTIONS,
+                               TOPIC_DETECTOR_INPUT, TOPIC_RESULT, TOPIC_TRAIN_STATE, RecordingError, detection_json,
+                               frame_topic, load_json, points_topic)
+from .recording_points import lidar_frame_from_record
 
 __all__ = ["ReplayError", "RecordedFrame", "Recording", "FrameComparison", "ReplayReport", "open_recording",
            "iter_recorded_frames", "replay_policy", "replay", "ALARM_TOLERANCE_M", "DECISION_TOLERANCE"]
@@ -136,13 +147,13 @@ class Recording:
 
 def _reader(stream):
     try:
-        from mcap.reader import make_reader
+        from mcap.reader import make_reader  # optional: only replay needs mcap
     except ImportError as exc:
         raise ReplayError("replay needs the package mcap (pip install mcap==1.6.0)") from exc
     return make_reader(stream)
 
 
-def open_recording(path) -> Recording:
+def open_recording(path: str | Path) -> Recording:
     """Read a recording's metadata, train state, decisions and result.
 
     Raises
@@ -150,7 +161,7 @@ def open_recording(path) -> Recording:
     ReplayError
         Not an MCAP file, or not one written by :mod:`railcert.harness.loop.record`.
     """
-    from mcap.exceptions import McapError
+    from mcap.exceptions import McapError  # optional: only replay needs mcap
 
     path = Path(path)
     if not path.is_file():
@@ -186,7 +197,7 @@ def iter_recorded_frames(recording: Recording) -> Iterator[RecordedFrame]:
 
     Reads the file frame by frame (a recording may hold gigabytes of points).
     """
-    from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
+    from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud  # optional: only replay needs the schemas
 
     sensors = list(recording.info["lidars"])
     topics = [TOPIC_DETECTOR_INPUT, TOPIC_DETECTIONS] + [t for s in sensors for t in (points_topic(s), frame_topic(s))]
@@ -238,7 +249,7 @@ def _decision_json(time_s: float, decision, false_alarm: bool) -> dict:
             "false_alarm": bool(false_alarm)}
 
 
-def replay_policy(policy, states: Sequence[Mapping], frames: Sequence[tuple], *, step_s: float,
+def replay_policy(policy: Callable[..., Any], states: Sequence[Mapping], frames: Sequence[tuple], *, step_s: float,
                   detector_latency_s: float, obstacle_s_m: float | None, match_tolerance_m: float = 5.0) -> list:
     """Run a policy over recorded loop steps with the given detections (what the master does, without physics).
 
@@ -264,8 +275,6 @@ def replay_policy(policy, states: Sequence[Mapping], frames: Sequence[tuple], *,
     list of dict
         Every change of decision, as in ``/policy/decisions``.
     """
-    from .policy import Decision, DetectionEvent, PolicyError, PolicyInput
-
     steps = [row for row in states if row.get("policy_speed_mps") is not None]
     if not steps:
         return []
@@ -278,7 +287,7 @@ def replay_policy(policy, states: Sequence[Mapping], frames: Sequence[tuple], *,
             pending.setdefault(k + latency_steps, []).append(
                 DetectionEvent(detection, time_s, front_s, t0 + (k + latency_steps) * step_s))
     context = getattr(policy, "context", None)
-    out, last, stopping = [], None, False
+    log = DecisionLog(obstacle_s_m=obstacle_s_m, match_tolerance_m=match_tolerance_m)
     for row in steps:
         t = float(row["time_s"])
         k = int(row["step"])
@@ -286,16 +295,8 @@ def replay_policy(policy, states: Sequence[Mapping], frames: Sequence[tuple], *,
                                       tuple(pending.pop(k, ())), context))
         if not isinstance(decision, Decision):
             raise PolicyError(f"policy returned {decision!r} at t={t!r}: expected a Decision")
-        if decision != last:
-            wants_stop = decision.emergency_brake or decision.target_speed_mps == 0.0
-            false_alarm = False
-            if wants_stop and not stopping:
-                est = decision.obstacle_s_m
-                false_alarm = obstacle_s_m is None or est is None or abs(est - obstacle_s_m) > match_tolerance_m
-            stopping = wants_stop
-            out.append(_decision_json(t, decision, false_alarm))
-            last = decision
-    return out
+        log.note(t, decision)
+    return [_decision_json(record.time_s, record.decision, record.false_alarm) for record in log.decisions]
 
 
 def _same_decision(a: Mapping, b: Mapping) -> bool:
@@ -486,14 +487,6 @@ _PHYSICS_NOTE = ("The train state is the recorded one: it followed from the reco
 
 def _case_knowledge(recording: Recording, scenario):
     """World knowledge and policy context of the recorded case, rebuilt from its scenario file."""
-    from railcert.detectors.api import TrackKnowledge
-    from railcert.harness.expand import expand, find_case
-    from railcert.harness.fileio import sha256_file
-    from railcert.harness.scan import build_case_world
-    from railcert.harness.scenario import load_scenario
-
-    from .case import loop_policy_context
-
     info = recording.info
     path = scenario if scenario is not None else info.get("scenario")
     if path is None or not Path(path).is_file():
@@ -512,7 +505,8 @@ def _case_knowledge(recording: Recording, scenario):
     return world, knowledge, loop_policy_context(world, knowledge)
 
 
-def replay(path, detector: str, *, scenario=None, policy: str | None = None) -> ReplayReport:
+def replay(path: str | Path, detector: str, *, scenario: str | Path | None = None,
+           policy: str | None = None) -> ReplayReport:
     """Feed a recording's frames to ``detector`` and compare its alarms and the policy's decisions.
 
     Parameters
@@ -537,11 +531,6 @@ def replay(path, detector: str, *, scenario=None, policy: str | None = None) -> 
     railcert.detectors.api.DetectorError
         Unknown detector, or it returns something that is not a Detection.
     """
-    from railcert.detectors.api import Detection, DetectorError, DetectorInput, load_detector
-
-    from .case import range_detections
-    from .policy import RangeDetection, load_policy
-
     recording = open_recording(path)
     info = recording.info
     run_detector = load_detector(detector)
@@ -551,11 +540,7 @@ def replay(path, detector: str, *, scenario=None, policy: str | None = None) -> 
     for frame in iter_recorded_frames(recording):
         inp = DetectorInput(time_s=frame.time_s, frames=frame.frames, train_pose=frame.train_pose,
                             train_s_m=frame.train_s_m, speed_mps=frame.speed_mps, track=knowledge)
-        found = list(run_detector(inp))
-        for item in found:
-            if not isinstance(item, Detection):
-                raise DetectorError(f"detector {detector!r} returned {type(item).__name__}, not a "
-                                    "railcert.detectors.api.Detection")
+        found = checked_detections(run_detector, inp, detector_name=detector)
         new = [detection_json(d) for d in found]
         new_ranges = range_detections(found, knowledge, frame.front_s_m)
         new_range_json = [{"distance_m": r.distance_m, "in_clearance": r.in_clearance} for r in new_ranges]

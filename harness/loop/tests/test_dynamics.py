@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from railcert.detectors.clearance import brake_model, etcs_passenger_brake_model, stopping_distance_m
-from railcert.harness.loop.dynamics import (FmuTrain, ReferenceTrain, TrainParameters, closed_form_stopping_distance_m,
-                                   reference_dynamics, validate_model_description)
+from railcert.harness.loop.dynamics import TrainParameters
+from railcert.harness.loop.fmu_train import FmuTrain, validate_model_description
+from railcert.harness.loop.reference_train import ReferenceTrain, closed_form_stopping_distance_m, reference_dynamics
 from railcert.harness.loop.errors import FmuError
 from railcert.harness.loop.fmu_build import FMU_SOURCE_DIR, build_fmu, source_hash
 from railcert.harness.scenario.model import BrakeSpec

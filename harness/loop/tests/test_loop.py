@@ -35,7 +35,7 @@ import numpy as np
 import pytest
 
 from railcert.detectors.clearance import brake_model
-from railcert.harness.loop.dynamics import closed_form_stopping_distance_m
+from railcert.harness.loop.reference_train import closed_form_stopping_distance_m
 from railcert.harness.loop.master import build_loop, run_loop
 from railcert.harness.loop.policy import (Decision, PolicyContext, RangeDetection, load_policy, policy_names,
                                  register_policy)

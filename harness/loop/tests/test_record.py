@@ -22,6 +22,7 @@ import can  # noqa: E402
 from railcert.detectors.api import DetectorError, register_detector  # noqa: E402
 from railcert.harness.cli import main  # noqa: E402
 from railcert.harness.loop import record as rec  # noqa: E402
+from railcert.harness.loop.recording_format import json_bytes  # noqa: E402
 from railcert.harness.loop.replay import ReplayError, open_recording, replay  # noqa: E402
 
 SCENARIO = textwrap.dedent("""
@@ -284,7 +285,7 @@ def test_a_lidar_frame_survives_the_point_cloud_and_frame_record_exactly():
                        object_table=(ObjectEntry(3, "person", "person", 7), ObjectEntry(5, "mast", "mast", "pole")),
                        mirror_object_id=rng.integers(-1, 9, size=n).astype(np.int32), sequence_range=(0, 10, 10))
     data, stride = rec.point_cloud_record(frame)
-    info = rec.load_json(rec._json_bytes(rec.frame_info_json(frame, sensor="lidar", time_s=0.2, index=1)))
+    info = rec.load_json(json_bytes(rec.frame_info_json(frame, sensor="lidar", time_s=0.2, index=1)))
     fields = [(name, offset) for name, _, offset, _ in rec.point_cloud_layout(True)]
     back = rec.lidar_frame_from_record(data, stride, fields, info)
     assert stride == 72 and back.points.tobytes() == frame.points.tobytes()
