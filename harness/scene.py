@@ -16,6 +16,13 @@ camera) read their hits in :class:`SceneOptics`, the per-object optical table
 beside the engine's meshes (reflectivity, semantic class, colour, mirrors,
 materials, texture coordinates and the :class:`ObjectEntry` rows carried with
 every frame); :mod:`railcert.harness.scan` builds it once per world.
+
+The ray engines (:mod:`railcert.sensors.engines`) take the scene's meshes as
+:class:`MeshInstance` objects (vertices, faces and the pose over time of each
+object id, :meth:`Scene.to_mesh_instances`).  The type is core so that a world
+builder hands meshes to an engine without importing the sensors;
+:mod:`railcert.sensors.engines` re-exports it with the input errors it raises
+(:class:`EngineError`, :class:`RayInputError`).
 """
 
 from __future__ import annotations
@@ -30,7 +37,7 @@ from railcert.harness.errors import RailcertError
 from railcert.harness.scenario.model import WeatherSpec
 
 __all__ = ["Scene", "SceneMaterial", "SceneObjectLike", "SceneTrack", "SceneError", "ObjectEntry",
-           "normalise_object_table", "SceneOptics"]
+           "normalise_object_table", "SceneOptics", "EngineError", "RayInputError", "MeshInstance"]
 
 
 class SceneMaterial(Protocol):
@@ -143,8 +150,8 @@ class Scene(Protocol):
         """Left then right rail line points at arc lengths ``s_m`` (N,), ndarray of shape (2, N, 3), m."""
         ...
 
-    def to_mesh_instances(self) -> list:
-        """The scene as :class:`railcert.sensors.engines.MeshInstance` objects for the ray engines."""
+    def to_mesh_instances(self) -> list[MeshInstance]:
+        """The scene as :class:`MeshInstance` objects (one per object id) for the ray engines."""
         ...
 
     def material(self, name: str) -> SceneMaterial:
@@ -154,6 +161,133 @@ class Scene(Protocol):
     def texture_energy(self, path: str, colorspace: str) -> np.ndarray:
         """Linear energy (H, W) float of the image texture file ``path`` decoded in ``colorspace``."""
         ...
+
+
+# --- ray engines: the meshes a scene hands them ------------------------------------------------
+
+#: Largest accepted deviation of ``R^T R`` from the identity for a mesh pose's
+#: rotation block (poses are rigid; a scaled pose would break distances).
+_RIGID_TOLERANCE = 1e-5
+
+
+class EngineError(RailcertError):
+    """A ray engine cannot be made or used as asked.
+
+    Raised for an unknown engine name, an engine that is not usable on this
+    machine (the message says why), duplicate object ids and invalid inputs.
+    Messages name the offending value and the allowed set.
+    """
+
+
+class RayInputError(EngineError, ValueError):
+    """Rays, times or meshes passed to an engine are malformed."""
+
+
+@dataclass(frozen=True)
+class MeshInstance:
+    """One triangle mesh in the scene, static or rigidly moving.
+
+    Parameters
+    ----------
+    object_id : int
+        Identifier reported in :attr:`railcert.sensors.engines.Hits.object_id`;
+        ``>= 0`` and unique per instance within one engine.
+    vertices : ndarray of shape (V, 3), float
+        Vertex positions in metres: in the world frame if ``motion`` is None,
+        else in the object's own frame.
+    faces : ndarray of shape (F, 3), int32
+        Vertex indices of each triangle (other integer dtypes are converted).
+        Triangle ``k`` is reported as ``primitive_id == k``.
+    motion : callable or None
+        ``motion(times)`` with ``times`` an ndarray of shape (N,) float64 in
+        seconds returns ndarray of shape (N, 4, 4) float64, the rigid pose
+        ``T_world_object`` at those times.  It must be vectorised (engines
+        call it once per cast with every ray's time) and pure.  None for a
+        static instance.
+    """
+
+    object_id: int
+    vertices: np.ndarray
+    faces: np.ndarray
+    motion: Callable[[np.ndarray], np.ndarray] | None = None
+
+    def __post_init__(self) -> None:
+        if isinstance(self.object_id, bool) or not isinstance(self.object_id, (int, np.integer)):
+            raise RayInputError(f"MeshInstance.object_id must be an int >= 0, got {self.object_id!r}")
+        if self.object_id < 0 or self.object_id > np.iinfo(np.int32).max:
+            raise RayInputError(
+                f"MeshInstance.object_id must be in [0, {np.iinfo(np.int32).max}], got {self.object_id}"
+            )
+        vertices = np.asarray(self.vertices)
+        if not np.issubdtype(vertices.dtype, np.floating):
+            vertices = vertices.astype(np.float64)
+        if vertices.ndim != 2 or vertices.shape[1] != 3:
+            raise RayInputError(
+                f"MeshInstance {self.object_id}: vertices must have shape (V, 3), got {vertices.shape}"
+            )
+        if not np.all(np.isfinite(vertices)):
+            raise RayInputError(f"MeshInstance {self.object_id}: vertices contain NaN or inf")
+        faces = np.asarray(self.faces)
+        if faces.size == 0:
+            faces = faces.reshape(0, 3)
+        if faces.ndim != 2 or faces.shape[1] != 3 or not np.issubdtype(faces.dtype, np.integer):
+            raise RayInputError(
+                f"MeshInstance {self.object_id}: faces must be integers of shape (F, 3), "
+                f"got {faces.dtype} {faces.shape}"
+            )
+        if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
+            raise RayInputError(
+                f"MeshInstance {self.object_id}: face indices must lie in [0, {len(vertices) - 1}], "
+                f"got [{faces.min()}, {faces.max()}]"
+            )
+        if self.motion is not None and not callable(self.motion):
+            raise RayInputError(
+                f"MeshInstance {self.object_id}: motion must be callable or None, got {type(self.motion).__name__}"
+            )
+        # Frozen dataclass: normalise the arrays once here so engines need no checks.
+        object.__setattr__(self, "object_id", int(self.object_id))
+        object.__setattr__(self, "vertices", vertices)
+        object.__setattr__(self, "faces", np.ascontiguousarray(faces, dtype=np.int32))
+
+    @property
+    def is_moving(self) -> bool:
+        """True when the instance has a motion (its vertices are in its own frame)."""
+        return self.motion is not None
+
+    def poses(self, times: np.ndarray) -> np.ndarray:
+        """Evaluate and check ``motion`` at ``times``.
+
+        Parameters
+        ----------
+        times : ndarray of shape (M,), float64
+            Times in seconds.
+
+        Returns
+        -------
+        ndarray of shape (M, 4, 4), float64
+            ``T_world_object`` at each time.
+        """
+        if self.motion is None:
+            raise RayInputError(f"MeshInstance {self.object_id} is static and has no poses")
+        poses = np.asarray(self.motion(times), dtype=np.float64)
+        if poses.shape != (len(times), 4, 4):
+            raise RayInputError(
+                f"MeshInstance {self.object_id}: motion(times of shape {times.shape}) must return shape "
+                f"({len(times)}, 4, 4), got {poses.shape}"
+            )
+        # Cheap rigidity check on a few poses: the ray transform uses the rigid
+        # inverse, and a scaled pose would silently change distances.
+        sample = poses[np.linspace(0, len(poses) - 1, min(len(poses), 8)).astype(np.intp)]
+        rotation = sample[:, :3, :3]
+        gram = np.einsum("nji,njk->nik", rotation, rotation)
+        error = float(np.abs(gram - np.eye(3)).max()) if len(sample) else 0.0
+        bottom_ok = np.allclose(sample[:, 3], [0.0, 0.0, 0.0, 1.0])
+        if not (error <= _RIGID_TOLERANCE and bottom_ok):
+            raise RayInputError(
+                f"MeshInstance {self.object_id}: motion must return rigid poses (orthonormal rotation, "
+                f"last row [0, 0, 0, 1]); |R^T R - I| = {error:.3g} > {_RIGID_TOLERANCE:g}"
+            )
+        return poses
 
 
 # --- range sensors: the per-object optical table ------------------------------------------------

@@ -47,7 +47,9 @@ from typing import Callable
 import numpy as np
 
 from railcert.harness.frames import mount_pose_rad
-from railcert.harness.scenario.model import WeatherSpec, WorldSpec
+from railcert.harness.scenario.model import SensorSpec, WeatherSpec, WorldSpec
+from railcert.harness.scene import MeshInstance
+from railcert.harness.sensor_model import IMAGE, find_sensor_model
 from railcert.harness.world.alignment import Alignment
 from railcert.harness.world.materials import (AMBIENT_TEMPERATURE_K, Material, linear_to_srgb8, load_texture_energy,
                                               material)
@@ -293,9 +295,7 @@ class World:
         if sensor.options.get("mount_from_calibration"):
             # an OSDaR23 camera on its real train: the data set's base frame is the train frame
             # (x forward, y left, z up, origin on the rail plane: its poly3d rails lie at z = 0)
-            from railcert.sensors.rig import camera_spec_for
-
-            return np.array(camera_spec_for(sensor).mount_in_calibration_frame, dtype=np.float64).reshape(4, 4)
+            return _calibrated_mount(sensor)
         mount = sensor.mount
         # the schema converted the file's degrees once (railcert.harness.scenario.model); no round trip here
         return mount_pose_rad(x_m=mount.x_m, y_m=mount.y_m, z_m=mount.z_m, roll_rad=mount.roll_rad,
@@ -388,17 +388,34 @@ class World:
                 sha.update(repr(sorted(texture.items())).encode())
         return sha.hexdigest()
 
-    def to_mesh_instances(self) -> list:
-        """The world as :class:`railcert.sensors.engines.MeshInstance` objects for the ray engines."""
-        try:
-            from railcert.sensors.engines import MeshInstance
-        except ImportError:  # pragma: no cover - older layout
-            from railcert.sensors.engines.base import MeshInstance
+    def to_mesh_instances(self) -> list[MeshInstance]:
+        """The world as :class:`~railcert.harness.scene.MeshInstance` objects (one per object id), for the engines."""
         return [MeshInstance(object_id=obj.object_id, vertices=obj.vertices, faces=obj.faces, motion=obj.pose_at)
                 for obj in self.objects]
 
 
 # --- building -------------------------------------------------------------------------
+
+def _calibrated_mount(sensor: SensorSpec) -> np.ndarray:
+    """``T_train_sensor`` of a camera mounted where its calibration puts it, ndarray of shape (4, 4).
+
+    Read through the camera model's descriptor in the core registry
+    (:func:`railcert.harness.sensor_model.find_sensor_model`): its spec carries
+    the pose in the calibration's base frame (``mount_in_calibration_frame``,
+    16 floats), and the world builder imports no sensor module.
+
+    Raises
+    ------
+    ValueError
+        The sensor's model is not a registered camera (the schema allows
+        ``mount_from_calibration`` on ``osdar23:<stream>`` cameras only).
+    """
+    model = find_sensor_model(sensor.model) if isinstance(sensor.model, str) else None
+    if model is None or model.frame_kind != IMAGE:
+        raise ValueError(f"sensor {sensor.name!r}: mount_from_calibration needs a calibrated camera model, "
+                         f"got {sensor.model!r}")
+    return np.array(model.spec_for(sensor).mount_in_calibration_frame, dtype=np.float64).reshape(4, 4)
+
 
 def _read_only(array: np.ndarray, dtype) -> np.ndarray:
     out = np.ascontiguousarray(array, dtype=dtype)
