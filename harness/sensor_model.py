@@ -15,15 +15,23 @@ in its ``pyproject.toml`` (``sensors/lidar/models.py``, ``sensors/depth/models.p
 same way (docs/ARCHITECTURE.md, "Recipe: add a sensor").
 
 A model with ``variants`` answers to ``<name>:<variant>`` (``osdar23:rgb_center``).
+
+The functions of a descriptor (``build_spec``, ``simulate``, ``slice_bounds``,
+``merge``, ``calibration_file``) may be given as ``"module:function"``
+references (:class:`DeferredFunction`), imported on their first call: a
+descriptor is loaded whenever a scenario file names its model, so its module
+imports only what the schema needs (option fields, data-sheet rates, laser
+count), and ``railcert validate`` does not pay for the simulation stack.
 """
 
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Mapping
 
-from railcert.harness.registry import Registry
+from railcert.harness.registry import Registry, RegistryError
 
 if TYPE_CHECKING:  # annotations only: the scenario package imports this module while it loads
     from railcert.harness.scenario.model import SensorSpec
@@ -31,13 +39,70 @@ if TYPE_CHECKING:  # annotations only: the scenario package imports this module 
     from railcert.harness.scenario.validators import Validator
 
 __all__ = ["SensorModel", "SENSOR_MODELS", "FRAME_KINDS", "POINT_CLOUD", "DEPTH_IMAGE", "IMAGE",
-           "find_sensor_model", "sensor_models", "model_names", "VARIANT_SEPARATOR"]
+           "find_sensor_model", "sensor_models", "model_names", "VARIANT_SEPARATOR", "DeferredFunction"]
 
 #: What a model's frames are: point clouds (LidarFrame), depth images (DepthFrame), images (CameraFrame).
 POINT_CLOUD, DEPTH_IMAGE, IMAGE = "point_cloud", "depth_image", "image"
 FRAME_KINDS = (POINT_CLOUD, DEPTH_IMAGE, IMAGE)
 #: Between a model's name and its variant in a scenario's model name (``osdar23:rgb_center``).
 VARIANT_SEPARATOR = ":"
+#: The descriptor fields that may name their function as a ``"module:function"`` reference.
+_FUNCTION_FIELDS = ("build_spec", "simulate", "slice_bounds", "merge", "calibration_file")
+
+
+@dataclass(frozen=True)
+class DeferredFunction:
+    """A function named by ``"module:qualified.name"``, imported on its first call.
+
+    Parameters
+    ----------
+    reference : str
+        ``"railcert.sensors.lidar.velodyne:simulate"``; the part after ``:`` may be dotted
+        (``"pkg.model:Spec.from_options"``).
+    where : str
+        What names the reference, for messages (``"sensor model 'velodyne-vlp16': simulate"``).
+
+    Raises
+    ------
+    ValueError
+        ``reference`` is not ``module:name`` (on construction).
+    """
+
+    reference: str
+    where: str = "function"
+
+    def __post_init__(self) -> None:
+        module, separator, name = self.reference.partition(":")
+        if not (separator and module and name) or ":" in name:
+            raise ValueError(f"{self.where}={self.reference!r}: a deferred function is 'module:name' "
+                             "(e.g. 'my_package.radar:simulate')")
+
+    def resolve(self) -> Callable[..., Any]:
+        """The function itself (imports its module the first time).
+
+        Raises
+        ------
+        railcert.harness.registry.RegistryError
+            The module does not import or has no such name (named with the reference and the exception).
+        """
+        resolved = self.__dict__.get("_function")
+        if resolved is None:
+            module_name, _, name = self.reference.partition(":")
+            try:
+                resolved = importlib.import_module(module_name)
+                for part in name.split("."):
+                    resolved = getattr(resolved, part)
+            except (ImportError, AttributeError) as error:
+                raise RegistryError(f"{self.where}={self.reference!r} does not load: "
+                                    f"{type(error).__name__}: {error}") from error
+            object.__setattr__(self, "_function", resolved)  # frozen: the cache is not part of its value
+        return resolved
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        return self.resolve()(*args, **kwargs)
+
+    def __repr__(self) -> str:
+        return f"DeferredFunction({self.reference!r})"
 
 
 @dataclass(frozen=True)
@@ -54,7 +119,7 @@ class SensorModel:
         ``structured-light``, ``camera``).
     frame_kind : str
         One of :data:`FRAME_KINDS`.
-    build_spec : callable
+    build_spec : callable or str
         ``build_spec(options, model, noise) -> spec``: the model's frozen spec from the validated
         options (``rate_hz`` included when the scenario gives it), the scenario's model name and
         whether noise is on.
@@ -72,13 +137,13 @@ class SensorModel:
         The ``<variant>`` names of ``<name>:<variant>``; empty: the model answers to ``name`` alone.
     variant_what : str
         What messages call a variant (``stream``).
-    simulate : callable or None
+    simulate : callable, str or None
         The family's pure simulation, ``simulate(spec, engine, pose_fn, ...) -> frame``.
-    slice_bounds : callable or None
+    slice_bounds : callable, str or None
         ``slice_bounds(spec, n_slices) -> [(start, stop)]``: a frame's time slices (None: one slice).
-    merge : callable or None
+    merge : callable, str or None
         Joins the frames of a frame's slices into the frame (None: not sliced).
-    calibration_file : callable or None
+    calibration_file : callable, str or None
         ``calibration_file(sensor) -> Path``: the file a scenario sensor's model reads (None:
         data-sheet values alone).
     campaign_detects : bool
@@ -88,27 +153,34 @@ class SensorModel:
     list_order : int
         Where the model is listed among the others in messages and the catalog's views (ties: by name);
         railcert's own are listed by family, as the thesis presents them (§6.3.1-6.3.4, then the cameras).
+
+    Each function field also takes a ``"module:function"`` reference, kept as a
+    :class:`DeferredFunction` that imports the module on its first call.
     """
 
     name: str
     family: str
     frame_kind: str
-    build_spec: Callable[..., Any]
+    build_spec: Callable[..., Any] | str
     options: Mapping[str, Field] = field(default_factory=dict)
     validators: tuple[Validator, ...] = ()
     rate_hz: tuple[float, ...] = (0.1, 60.0)
     lasers: int | None = None
     variants: tuple[str, ...] = ()
     variant_what: str = "variant"
-    simulate: Callable[..., Any] | None = None
-    slice_bounds: Callable[..., Any] | None = None
-    merge: Callable[..., Any] | None = None
-    calibration_file: Callable[[SensorSpec], Path] | None = None
+    simulate: Callable[..., Any] | str | None = None
+    slice_bounds: Callable[..., Any] | str | None = None
+    merge: Callable[..., Any] | str | None = None
+    calibration_file: Callable[[SensorSpec], Path] | str | None = None
     campaign_detects: bool = False
     title: str = ""
     list_order: int = 1000
 
     def __post_init__(self) -> None:
+        for name in _FUNCTION_FIELDS:
+            value = getattr(self, name)
+            if isinstance(value, str):
+                object.__setattr__(self, name, DeferredFunction(value, where=f"sensor model {self.name!r}: {name}"))
         if self.frame_kind not in FRAME_KINDS:
             raise ValueError(f"sensor model {self.name!r}: frame_kind={self.frame_kind!r} is not one of "
                              f"{', '.join(FRAME_KINDS)}")

@@ -9,10 +9,15 @@ import pytest
 from railcert.harness import catalog
 from railcert.harness.scenario import model
 from railcert.harness.scenario.sensor_schema import SENSOR, laser_count, sensor_rate_range_hz
-from railcert.harness.sensor_model import SENSOR_MODELS, SensorModel, find_sensor_model, model_names
+from railcert.harness.registry import RegistryError
+from railcert.harness.sensor_model import (
+    SENSOR_MODELS, DeferredFunction, SensorModel, find_sensor_model, model_names,
+)
 from railcert.harness.testing import toy_distribution, write_scenario
 from railcert.sensors import rig
+from railcert.sensors.depth import frame, tof
 from railcert.sensors.lidar import MODELS as VELODYNE_MODELS
+from railcert.sensors.lidar import ibeo, merge, velodyne
 
 BUILTINS = ("velodyne-hdl64e-s2", "velodyne-hdl32e", "velodyne-vlp16", "ibeo-lux", "tof-sr4000", "kinect-v1",
             "basler-sca1300", "flir-pathfindir")
@@ -40,6 +45,40 @@ def test_a_variant_resolves_to_its_model_and_data_sheets_come_from_the_models():
 def test_a_descriptor_refuses_a_frame_kind_it_does_not_know():
     with pytest.raises(ValueError, match="frame_kind='radar_cube' is not one of point_cloud, depth_image, image"):
         SensorModel(name="toy", family="toy", frame_kind="radar_cube", build_spec=dict)
+
+
+def test_deferred_functions_resolve_on_first_call_to_the_family_functions():
+    velodyne_model, ibeo_model, tof_model = (SENSOR_MODELS.get(name) for name in ("velodyne-vlp16", "ibeo-lux",
+                                                                                  "tof-sr4000"))
+    assert isinstance(velodyne_model.simulate, DeferredFunction)
+    assert velodyne_model.simulate.resolve() is velodyne.simulate
+    assert velodyne_model.slice_bounds.resolve() is velodyne.slice_bounds
+    assert velodyne_model.merge.resolve() is ibeo_model.merge.resolve() is merge.merge_frames
+    assert ibeo_model.simulate.resolve() is ibeo.simulate
+    assert (tof_model.simulate.resolve(), tof_model.merge.resolve()) == (tof.simulate, frame.merge_sequences)
+    spec = velodyne_model.spec_for(model.SensorSpec(name="roof", model="velodyne-vlp16", mount=model.MountSpec()))
+    assert velodyne_model.slice_bounds(spec, 2) == velodyne.slice_bounds(spec, 2)
+
+
+def test_a_deferred_function_that_does_not_load_is_named():
+    toy = SensorModel(name="toy", family="toy", frame_kind="image", build_spec=dict,
+                      simulate="railcert.sensors.lidar.velodyne:no_such_function")
+    with pytest.raises(RegistryError, match=r"sensor model 'toy': simulate='railcert.sensors.lidar.velodyne:"
+                                            r"no_such_function' does not load: AttributeError"):
+        toy.simulate()
+    with pytest.raises(ValueError, match=r"sensor model 'toy': merge='merge_frames': a deferred function is "
+                                         r"'module:name'"):
+        SensorModel(name="toy", family="toy", frame_kind="image", build_spec=dict, merge="merge_frames")
+
+
+def test_loading_every_descriptor_leaves_the_simulation_stack_unimported():
+    """``railcert validate`` loads the descriptors of the models a file names; they import no simulation."""
+    code = ("import sys; from railcert.harness.sensor_model import sensor_models; sensor_models(); "
+            "print(sorted(m for m in sys.modules if m.startswith(('scipy', 'railcert.sensors.weather', "
+            "'railcert.sensors.engines', 'railcert.sensors.range.steps', 'railcert.sensors.lidar.velodyne_firing', "
+            "'railcert.sensors.camera.render'))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
 
 
 def test_the_schema_derives_each_sensor_record_from_its_descriptor():

@@ -9,22 +9,25 @@
 * :mod:`railcert.sensors.lidar.io` -- PCD, PLY, Parquet and BlenSor EVD writers and readers.
 """
 
-from .calibration import CalibrationError, VelodyneCalibration, load_calibration
-from .frame import POINT_DTYPE, POINT_FIELDS, RETURN_KIND_NAMES, LidarFrame, ObjectEntry, ReturnKind
-from .velodyne import (
-    MODELS,
-    FiringTable,
-    LidarSpecError,
-    VelodyneSpec,
-    detected,
-    draw_laser_bias,
-    fire,
-    merge_frames,
-    required_reflectivity,
-    simulate,
-    slice_bounds,
-    velodyne_spec,
-)
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+#: public name -> the submodule that defines it.  Imported on first use: the sensor-model descriptors
+#: (``railcert.sensors.lidar.models``) are loaded whenever ``railcert validate`` reads a file naming a
+#: LiDAR, and must not pull in the simulation stack (weather, SciPy) that :mod:`.velodyne` imports.
+_EXPORTS = {
+    "CalibrationError": "calibration", "VelodyneCalibration": "calibration", "load_calibration": "calibration",
+    "POINT_DTYPE": "frame", "POINT_FIELDS": "frame", "RETURN_KIND_NAMES": "frame", "LidarFrame": "frame",
+    "ObjectEntry": "frame", "ReturnKind": "frame",
+    "MODELS": "velodyne_model", "LidarSpecError": "velodyne_model", "VelodyneSpec": "velodyne_model",
+    "detected": "velodyne_model", "draw_laser_bias": "velodyne_model", "required_reflectivity": "velodyne_model",
+    "velodyne_spec": "velodyne_model",
+    "FiringTable": "velodyne_firing", "fire": "velodyne_firing",
+    "merge_frames": "merge",
+    "simulate": "velodyne", "slice_bounds": "velodyne",
+}
 
 __all__ = [
     "CalibrationError",
@@ -49,3 +52,17 @@ __all__ = [
     "slice_bounds",
     "velodyne_spec",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    """The names of ``__all__``, imported from their submodule when first asked for."""
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

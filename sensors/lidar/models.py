@@ -3,9 +3,14 @@
 One :class:`~railcert.harness.sensor_model.SensorModel` per model name,
 registered through railcert's ``railcert.sensor_models`` entry points: the
 schema fragment of its options (thesis §6.3.1-6.3.2), the data-sheet rates and
-laser counts (taken from :data:`railcert.sensors.lidar.velodyne.MODELS` and
-:data:`railcert.sensors.lidar.ibeo.MODELS`), the spec builder, the family's
+laser counts (taken from :data:`railcert.sensors.lidar.velodyne_model.MODELS` and
+:data:`railcert.sensors.lidar.ibeo_model.MODELS`), the spec builder, the family's
 ``simulate``, time slicing and merging.
+
+A descriptor is loaded whenever a scenario file names its model, so this module
+imports the schema and the specs' own modules (data sheets, option checks) and
+names the simulation as ``"module:function"`` references, imported when a
+frame is first simulated (:class:`~railcert.harness.sensor_model.DeferredFunction`).
 """
 
 from __future__ import annotations
@@ -20,7 +25,7 @@ from railcert.harness.scenario.nodes import MapNode
 from railcert.harness.scenario.schema import Bool, Checker, Enum, Field, Float, Int, Str, Vector
 from railcert.harness.scenario.validators import one_of_numbers, path_exists
 from railcert.harness.sensor_model import POINT_CLOUD, SensorModel
-from railcert.sensors.lidar import ibeo, velodyne
+from railcert.sensors.lidar import ibeo_model, velodyne_model
 from railcert.sensors.lidar.calibration import load_calibration
 
 __all__ = ["VELODYNE_HDL64E_S2", "VELODYNE_HDL32E", "VELODYNE_VLP16", "IBEO_LUX", "ROTATING_LIDAR_OPTIONS",
@@ -46,12 +51,14 @@ LINE_LIDAR_OPTIONS = {
     "sigma_ray_m": Field(Float(min=0.0, max=1.0, unit="m")),
     "sigma_bias_m": Field(Float(min=0.0, max=1.0, unit="m")),
     "incidence_cosine": Field(Bool()),
-    "echo": Field(Enum(ibeo.ECHOES, what="echo")),
+    "echo": Field(Enum(ibeo_model.ECHOES, what="echo")),
     "simulation_interval_s": Field(Float(min=0.0, max=0.1, min_exclusive=True, unit="s")),
 }
 
 #: Calibration files a Velodyne's ``calibration_file`` may name.
 CALIBRATION_SUFFIXES = (".yaml", ".yml", ".xml")
+#: Joins the slices of one frame, a Velodyne's and an Ibeo's alike (railcert.sensors.lidar docstring).
+_MERGE_FRAMES = "railcert.sensors.lidar.merge:merge_frames"
 
 #: (resolved path, mtime, size) -> why the file is not a Velodyne calibration, or None; validation resolves
 #: every combination of a campaign, and each would otherwise parse the same file again
@@ -98,23 +105,26 @@ def _sector_order(values: dict[str, Any], node: MapNode, path: str, checker: Che
                           "is [low, high] in degrees with low < high (0 = straight ahead, positive left)")
 
 
-def _velodyne_spec(options: dict[str, Any], model: str, noise: bool) -> velodyne.VelodyneSpec:
-    return velodyne.VelodyneSpec.from_options(options, model=model, noise=noise)
+def _velodyne_spec(options: dict[str, Any], model: str, noise: bool) -> velodyne_model.VelodyneSpec:
+    return velodyne_model.VelodyneSpec.from_options(options, model=model, noise=noise)
 
 
 def _velodyne_calibration_file(sensor: SensorSpec) -> Path:
     """The scenario's ``calibration_file``, else the model's default table in ``fixtures/velodyne``."""
     path = dict(sensor.options).get("calibration_file")
-    return Path(path) if path is not None else velodyne.CALIBRATION_DIR / velodyne.MODELS[sensor.model].calibration_file
+    if path is not None:
+        return Path(path)
+    return velodyne_model.CALIBRATION_DIR / velodyne_model.MODELS[sensor.model].calibration_file
 
 
 def _velodyne(name: str, list_order: int) -> SensorModel:
-    data_sheet = velodyne.MODELS[name]
+    data_sheet = velodyne_model.MODELS[name]
     return SensorModel(
         name=name, family="rotating-lidar", frame_kind=POINT_CLOUD, build_spec=_velodyne_spec,
         options=ROTATING_LIDAR_OPTIONS, validators=(_velodyne_calibration, _sector_order),
         rate_hz=data_sheet.rate_range_hz, lasers=data_sheet.num_lasers,
-        simulate=velodyne.simulate, slice_bounds=velodyne.slice_bounds, merge=velodyne.merge_frames,
+        simulate="railcert.sensors.lidar.velodyne:simulate",
+        slice_bounds="railcert.sensors.lidar.velodyne:slice_bounds", merge=_MERGE_FRAMES,
         calibration_file=_velodyne_calibration_file, campaign_detects=True, list_order=list_order)
 
 
@@ -123,14 +133,14 @@ VELODYNE_HDL32E = _velodyne("velodyne-hdl32e", 11)
 VELODYNE_VLP16 = _velodyne("velodyne-vlp16", 12)
 
 
-def _ibeo_spec(options: dict[str, Any], model: str, noise: bool) -> ibeo.IbeoSpec:
-    return ibeo.IbeoSpec.from_options(options, model=model, noise=noise)
+def _ibeo_spec(options: dict[str, Any], model: str, noise: bool) -> ibeo_model.IbeoSpec:
+    return ibeo_model.IbeoSpec.from_options(options, model=model, noise=noise)
 
 
 IBEO_LUX = SensorModel(
-    name=ibeo.MODEL_NAME, family="line-lidar", frame_kind=POINT_CLOUD, build_spec=_ibeo_spec,
+    name=ibeo_model.MODEL_NAME, family="line-lidar", frame_kind=POINT_CLOUD, build_spec=_ibeo_spec,
     options=LINE_LIDAR_OPTIONS, validators=(one_of_numbers("layers", (2, 4)),),
-    rate_hz=ibeo.MODELS[ibeo.MODEL_NAME].rates_hz, lasers=ibeo.MODELS[ibeo.MODEL_NAME].num_layers,
-    # one frame's slices are merged by the same function as a Velodyne's (railcert.sensors.lidar docstring)
-    simulate=ibeo.simulate, slice_bounds=ibeo.slice_bounds, merge=velodyne.merge_frames, campaign_detects=True,
-    list_order=20)
+    rate_hz=ibeo_model.MODELS[ibeo_model.MODEL_NAME].rates_hz,
+    lasers=ibeo_model.MODELS[ibeo_model.MODEL_NAME].num_layers,
+    simulate="railcert.sensors.lidar.ibeo:simulate", slice_bounds="railcert.sensors.lidar.ibeo:slice_bounds",
+    merge=_MERGE_FRAMES, campaign_detects=True, list_order=20)
