@@ -1,0 +1,214 @@
+"""The loaded scenario: :class:`ScenarioSpec`, its axes and constraints, and resolving one case of it.
+
+:func:`railcert.harness.scenario.load_scenario` builds a frozen
+:class:`ScenarioSpec`; :meth:`ScenarioSpec.resolve` substitutes one
+combination of axis values into the world and expect templates and checks
+them against the schema (:mod:`railcert.harness.scenario.world_schema`).
+The loader resolves every distinct combination the same way, collecting the
+issues of all of them (:func:`resolve_or_record`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+from railcert.harness.errors import Issue, Loc, raise_issues
+from railcert.harness.scenario import world_schema
+from railcert.harness.scenario.model import ExpectRule, WorldSpec
+from railcert.harness.scenario.nodes import Node, SeqNode
+from railcert.harness.scenario.params import substitute
+from railcert.harness.scenario.schema import INVALID, Checker, describe, suggest
+
+__all__ = ["DEFAULT_MAX_CASES", "Axis", "Matcher", "Constraint", "ExpandMode", "ResolvedCase", "ScenarioSpec",
+           "checker_context", "resolve_or_record"]
+
+#: Expansions larger than this are refused before any work starts (``max_cases=`` changes it).
+DEFAULT_MAX_CASES = 1_000_000
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One ``vary`` axis: a parameter and its values in file order."""
+
+    name: str
+    values: tuple[Any, ...]
+    nodes: tuple[Node, ...] = field(repr=False, compare=False)
+    sources: tuple[str, ...] = field(repr=False, compare=False)  #: "vary.height_m[2]" per value
+
+
+@dataclass(frozen=True)
+class Matcher:
+    """Which values of one axis a constraint selects (indices into the axis)."""
+
+    axis: str
+    indices: frozenset[int]
+
+
+@dataclass(frozen=True)
+class Constraint:
+    """``exclude`` entry (``then`` empty) or ``when``/``then`` rule.
+
+    A case is allowed unless every ``when`` matcher matches and (for an
+    exclusion) nothing else is needed, or (for when/then) some ``then``
+    matcher fails.
+    """
+
+    when: tuple[Matcher, ...]
+    then: tuple[Matcher, ...] = ()
+    loc: Loc | None = field(default=None, compare=False)
+
+    @property
+    def axes(self) -> frozenset[str]:
+        """The names of the axes the constraint's matchers select values of."""
+        return frozenset(m.axis for m in self.when + self.then)
+
+
+@dataclass(frozen=True)
+class ExpandMode:
+    """How the cases are chosen from the combinations of the axes (``expand:``)."""
+
+    kind: str            #: "full", "nwise" (pairwise is nwise with strength 2) or "random"
+    strength: int = 0    #: nwise strength
+    count: int = 0       #: random sample size
+
+    def __str__(self) -> str:
+        if self.kind == "nwise":
+            return "pairwise" if self.strength == 2 else f"nwise {self.strength}"
+        if self.kind == "random":
+            return f"random {self.count}"
+        return self.kind
+
+
+@dataclass(frozen=True)
+class ResolvedCase:
+    """The validated world and expect rules of one combination of axis values."""
+
+    world: WorldSpec
+    expect: tuple[ExpectRule, ...]
+
+
+@dataclass(frozen=True)
+class ScenarioSpec:
+    """A loaded, validated scenario file: its header, axes, constraints and the templates cases resolve."""
+
+    path: str                              #: as given (display form)
+    files: tuple[str, ...]                 #: absolute paths of this file and everything it includes
+    campaign: str
+    description: str
+    requirements: Mapping[str, str]
+    parameters: Mapping[str, Any]          #: defaults
+    axes: tuple[Axis, ...]
+    constraints: tuple[Constraint, ...]
+    expand: ExpandMode
+    repeats: int
+    seed: int
+    max_cases: int
+    world_template: Node = field(repr=False, compare=False)
+    expect_template: Node | None = field(repr=False, compare=False)
+    parameter_nodes: Mapping[str, tuple[Node, str]] = field(repr=False, compare=False)
+    expect_requirements: tuple[str, ...] = ()  #: requirement ids verified by expect rules, in file order
+    warnings: tuple[str, ...] = ()
+    base_dirs: Mapping[str, str] = field(default_factory=dict, repr=False, compare=False)
+    scenario_root: str = ""                #: resolved folder that extends/include stayed inside
+    max_texture_mpixel: float | None = field(default=None, compare=False)  #: None: the materials default
+
+    def axis(self, name: str) -> Axis:
+        """The axis of parameter ``name``.
+
+        Raises
+        ------
+        KeyError
+            No axis varies ``name``.
+        """
+        for axis in self.axes:
+            if axis.name == name:
+                return axis
+        raise KeyError(name)
+
+    def resolve(self, assignment: Mapping[str, int]) -> ResolvedCase:
+        """World and expect rules for axis value indices ``{axis: index}`` (defaults elsewhere).
+
+        Raises
+        ------
+        railcert.harness.errors.ScenarioError
+            Every problem of the resolved world and expect rules.
+        """
+        issues: list[Issue] = []
+        resolved = resolve_or_record(self, assignment, issues)
+        raise_issues(issues)
+        if resolved is None:
+            # a check that failed without saying why: stop here, not with an AttributeError in a run
+            raise AssertionError(f"{self.path}: case {dict(assignment)} did not resolve and no issue says why")
+        return resolved
+
+
+def checker_context(base_dirs: Mapping[str, str], max_texture_mpixel: float | None) -> dict[str, Any]:
+    """What the schema's validators may read: where each file's relative paths start, and the texture limit."""
+    context: dict[str, Any] = {"base_dir_of": base_dirs}
+    if max_texture_mpixel is not None:
+        context[world_schema.MAX_TEXTURE_MPIXEL_KEY] = float(max_texture_mpixel)
+    return context
+
+
+def resolve_or_record(spec: ScenarioSpec, assignment: Mapping[str, int],
+                      issues: list[Issue]) -> ResolvedCase | None:
+    """The case of axis value indices ``assignment``, or None after recording its problems in ``issues``."""
+    values = dict(spec.parameter_nodes)
+    for axis in spec.axes:
+        index = assignment.get(axis.name)
+        if index is not None:
+            values[axis.name] = (axis.nodes[index], axis.sources[index])
+    checker = Checker(issues, checker_context(spec.base_dirs, spec.max_texture_mpixel))
+    world_node = substitute(spec.world_template, values, issues)
+    world = world_schema.WORLD.check(world_node, "world", checker)
+    expect: Any = ()
+    expect_node = None
+    if spec.expect_template is not None:
+        expect_node = substitute(spec.expect_template, values, issues)
+        expect = world_schema.EXPECT.check(expect_node, "expect", checker)
+        if expect is not INVALID:
+            _check_declared_requirements(spec, expect, expect_node, checker)
+    if world is INVALID or expect is INVALID:
+        return None
+    _check_rules_against_world(world, expect, expect_node, checker)
+    return ResolvedCase(world, expect)
+
+
+def _check_declared_requirements(spec: ScenarioSpec, expect: tuple[ExpectRule, ...], expect_node: SeqNode,
+                                 checker: Checker) -> None:
+    """Every expect rule names a requirement of ``requirements:``."""
+    for index, rule in enumerate(expect):
+        if rule.requirement not in spec.requirements:
+            checker.error(expect_node.items[index].items["requirement"],
+                          f"expect[{index}].requirement={describe(rule.requirement)}",
+                          f"is not declared under requirements{suggest(rule.requirement, spec.requirements)}"
+                          f" Declared: {', '.join(spec.requirements) or 'none'}")
+
+
+#: Rules that compare a detection with the braking point: they need the brake and the clearance.
+_BRAKING_RULES = ("detected_before_braking_point",)
+#: Rules about stopping: they need the closed loop.
+_LOOP_RULES = ("stops_before_obstacle", "no_unnecessary_stop")
+#: Rules about the camera's detected track: they need world.track_detection.
+_TRACK_RULES = ("track_error_within_m",)
+
+
+def _check_rules_against_world(world: WorldSpec, expect: tuple[ExpectRule, ...], expect_node: SeqNode | None,
+                               checker: Checker) -> None:
+    """Each expect rule's world has what the rule reads (brake and clearance, the closed loop, track detection)."""
+    for index, rule in enumerate(expect):
+        where = expect_node.items[index].items["rule"]
+        path = f"expect[{index}].rule={describe(rule.rule)}"
+        if rule.rule in _BRAKING_RULES:
+            missing = [name for name, value in (("world.train.brake", world.train.brake),
+                                                ("world.clearance", world.clearance)) if value is None]
+            if missing:
+                checker.error(where, path, f"needs the braking point, so {' and '.join(missing)} must be given "
+                                           "(brake: {deceleration_mps2, delay_s, build_up_s} or {brake_percentage}; "
+                                           "clearance: {reaction_time_s, margin_m})")
+        if rule.rule in _LOOP_RULES and not world.loop.enabled:
+            checker.error(where, path, "is about stopping and needs the closed loop: world.loop: {enabled: true}")
+        if rule.rule in _TRACK_RULES and world.track_detection is None:
+            checker.error(where, path, "is about the detected track and needs camera track detection: "
+                                       "world.track_detection: {camera: NAME}")
