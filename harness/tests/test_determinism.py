@@ -24,6 +24,7 @@ from railcert.sensors.engines import MeshInstance, make_engine
 from railcert.sensors.engines.mitsuba_engine import mitsuba_status
 from railcert.sensors.engines.testing import box_mesh, grid_mesh
 from railcert.sensors.lidar import draw_laser_bias, simulate, velodyne_spec
+from railcert.sensors.range import FrameRequest, SceneOptics
 
 from railcert.sensors.camera.tests import golden_cases
 
@@ -57,9 +58,10 @@ def scan_and_frame() -> dict:
     pose = np.eye(4)
     pose[2, 3] = 1.8
     spec = velodyne_spec(noise=True)
-    frame = simulate(spec, engine, lambda t: np.repeat(pose[None], len(np.atleast_1d(t)), 0), start_time_s=0.0,
-                     rng=np.random.default_rng(11), reflectivity_by_object=np.array([0.3, 0.9, 0.05]),
-                     laser_bias_m=draw_laser_bias(spec, np.random.default_rng(7)))
+    frame = simulate(spec, engine, lambda t: np.repeat(pose[None], len(np.atleast_1d(t)), 0),
+                     scene=SceneOptics(reflectivity_by_object=np.array([0.3, 0.9, 0.05])),
+                     request=FrameRequest(start_time_s=0.0, rng=np.random.default_rng(11),
+                                          laser_bias_m=draw_laser_bias(spec, np.random.default_rng(7))))
     world, kwargs = golden_cases.cases()["clear_grey"]
     image, radiance = golden_cases.render_case(world, kwargs)
     return {name: hashlib.sha256(array.tobytes()).hexdigest()

@@ -11,6 +11,7 @@ from railcert.sensors.engines import MeshInstance, make_engine
 from railcert.sensors.lidar.testing import static_pose_fn, wall_x
 
 from .core import Check, make_check, register
+from railcert.sensors.range import FrameRequest, SceneOptics
 
 __all__ = ["SPEED_OF_LIGHT_M_S", "check_tof_phase_wrap", "check_kinect_depth_steps", "check_kinect_wall_depth"]
 
@@ -61,8 +62,9 @@ def check_tof_phase_wrap(*, engine_name=None, speed_of_light_m_s: float = SPEED_
         spec = tof.tof_spec(modulation_frequency_hz=frequency_hz, noise=False)
         engine = make_engine(engine_name, [MeshInstance(0, *wall_x(wall_m, 20.0, -20.0, 20.0))])
         engines.add(type(engine).__name__)
-        frame = tof.simulate(spec, engine, static_pose_fn(np.eye(4)), time_s=0.0, rng=None,
-                             reflectivity_by_object=np.array([1.0]))
+        frame = tof.simulate(spec, engine, static_pose_fn(np.eye(4)),
+                             scene=SceneOptics(reflectivity_by_object=np.array([1.0])),
+                             request=FrameRequest(start_time_s=0.0, rng=None))
         once = frame.valid & (frame.extras["wraps"] == 1)
         lost = (frame.range_clean_m.astype(np.float64) - frame.range_m.astype(np.float64))[once]
         counts.append(int(once.sum()))
@@ -187,8 +189,9 @@ def check_kinect_wall_depth(*, engine_name=None, wall_m: float = 2.0, step_px: f
     d_q = math.copysign(math.floor(abs(d) / step_px + 0.5) * step_px, d)
     engine = make_engine(engine_name, [MeshInstance(0, *wall_x(wall_m, 20.0, -20.0, 20.0))])
     speckles = kinect.draw_speckle_map(spec, np.random.default_rng(2012))
-    frame = kinect.simulate(spec, engine, static_pose_fn(np.eye(4)), time_s=0.0, rng=None,
-                            reflectivity_by_object=np.array([0.5]), speckle_map=speckles)
+    frame = kinect.simulate(spec, engine, static_pose_fn(np.eye(4)),
+                            scene=SceneOptics(reflectivity_by_object=np.array([0.5])),
+                            request=FrameRequest(start_time_s=0.0, rng=None, speckle_map=speckles))
     depth = frame.depth_m[frame.valid].astype(np.float64)
     measured = [float(np.median(depth)), float(depth.min()), float(depth.max())] if len(depth) else [math.nan] * 3
     return make_check(

@@ -20,6 +20,7 @@ from railcert.sensors.lidar.testing import quad_mesh, static_pose_fn, wall_x
 from railcert.sensors.lidar.velodyne import CALIBRATION_DIR
 
 from .core import Check, ToolCheckError, make_check, register
+from railcert.sensors.range import FrameRequest, SceneOptics
 
 __all__ = [
     "ROOF_LIDAR_HEIGHT_M",
@@ -92,8 +93,9 @@ def _ring_radii(calibration_file: str, *, id: str, height_m: float, engine_name,
     half = 1.05 * spec.max_range_m
     ground = quad_mesh([[-half, -half, 0.0], [half, -half, 0.0], [half, half, 0.0], [-half, half, 0.0]])
     engine = make_engine(engine_name, [MeshInstance(0, *ground)])
-    frame = simulate(spec, engine, static_pose_fn(pose_matrix(np.eye(3), [0.0, 0.0, height_m])), start_time_s=0.0,
-                     rng=None, reflectivity_by_object=np.array([_GROUND_REFLECTIVITY]))
+    frame = simulate(spec, engine, static_pose_fn(pose_matrix(np.eye(3), [0.0, 0.0, height_m])),
+                     scene=SceneOptics(reflectivity_by_object=np.array([_GROUND_REFLECTIVITY])),
+                     request=FrameRequest(start_time_s=0.0, rng=None))
     p = frame.points
     r = np.hypot(p["x_m"].astype(np.float64), p["y_m"].astype(np.float64))
     laser = p["laser_id"].astype(np.int64)
@@ -201,9 +203,9 @@ _BIAS_SEED = 5
 def _wall_scan(engine_name, spec):
     engine = make_engine(engine_name, [MeshInstance(0, *wall_x(_WALL_M, 20.0, -15.0, 15.0))])
     bias = draw_laser_bias(spec, np.random.default_rng(_BIAS_SEED))
-    frame = simulate(spec, engine, static_pose_fn(np.eye(4)), start_time_s=0.0,
-                     rng=np.random.default_rng(_RAY_SEED), reflectivity_by_object=np.array([0.6]),
-                     laser_bias_m=bias)
+    frame = simulate(spec, engine, static_pose_fn(np.eye(4)),
+                     scene=SceneOptics(reflectivity_by_object=np.array([0.6])),
+                     request=FrameRequest(start_time_s=0.0, rng=np.random.default_rng(_RAY_SEED), laser_bias_m=bias))
     p = frame.points
     error = p["distance_noisy_m"].astype(np.float64) - p["distance_m"].astype(np.float64)
     return frame, error, p["laser_id"].astype(np.int64), type(engine).__name__
@@ -484,8 +486,9 @@ def check_wall_cutoff(*, engine_name=None, reflectivities=_CUTOFF_REFLECTIVITIES
     for rho in reflectivities:
         cutoff = d_lower_m + (rho - r_lower) * (d_upper_m - d_lower_m) / (r_upper - r_lower)
         inside = t[np.isfinite(t) & (t <= min(cutoff, d_upper_m))]
-        frame = simulate(spec, engine, static_pose_fn(np.eye(4)), start_time_s=0.0, rng=None,
-                         reflectivity_by_object=np.array([rho]))
+        frame = simulate(spec, engine, static_pose_fn(np.eye(4)),
+                         scene=SceneOptics(reflectivity_by_object=np.array([rho])),
+                         request=FrameRequest(start_time_s=0.0, rng=None))
         returned = frame.points["distance_m"].astype(np.float64)
         expected.append(float(inside.max()) if len(inside) else math.nan)
         measured.append(float(returned.max()) if len(returned) else math.nan)

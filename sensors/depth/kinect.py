@@ -126,7 +126,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -134,7 +133,7 @@ from railcert.harness.frames import rotate_components_f32
 from railcert.harness.scene import SceneOptics
 from railcert.sensors import optics
 from railcert.sensors.engines.base import Engine
-from railcert.sensors.range import FrameRequest, resolve_call, steps
+from railcert.sensors.range import FrameRequest, steps
 
 from .frame import DepthFrame
 from .kinect_model import (
@@ -204,11 +203,6 @@ def _speckle_map_for(spec: KinectSpec, speckle_map, rng) -> SpeckleMap:
     return speckle_map
 
 
-#: The keywords of the earlier call, still accepted (:func:`railcert.sensors.range.resolve_call`).
-_KEYWORDS = ("reflectivity_by_object", "object_table", "mirror_by_object", "materials", "texcoords", "time_s", "rng",
-             "speckle_map", "max_mirror_bounces")
-
-
 @dataclass(frozen=True, eq=False)
 class _Camera:
     """The camera rays as cast (pixels in scan-line order) and what they see."""
@@ -224,9 +218,8 @@ def simulate(
     engine: Engine,
     sensor_pose_fn: Callable[[np.ndarray], np.ndarray],
     *,
-    scene: SceneOptics | None = None,
-    request: FrameRequest | None = None,
-    **keywords: Any,
+    scene: SceneOptics,
+    request: FrameRequest,
 ) -> DepthFrame:
     """Simulate one depth image of a Kinect-v1-like structured-light camera (thesis §6.3.4).
 
@@ -269,9 +262,6 @@ def simulate(
         ``speckle_map`` (:class:`SpeckleMap` or ndarray (H, W) bool): the sensor
         instance's pattern (:func:`draw_speckle_map`); give the same one to every
         frame of one instance.
-    **keywords
-        The earlier call's keywords (``time_s=`` for ``start_time_s``,
-        ``reflectivity_by_object=`` ...) instead of ``scene`` and ``request``.
 
     Returns
     -------
@@ -284,7 +274,6 @@ def simulate(
         Bad lookups, poses, speckle map or mirror table, a needed rng missing,
         or request fields the camera does not model (``part``, ``weather``, a laser bias).
     """
-    scene, request = resolve_call(scene, request, keywords, accepted=_KEYWORDS, error=DepthSpecError)
     request.check_supported(("rng", "speckle_map"), sensor="structured-light camera", error=DepthSpecError)
     geo = _geometry(spec)
     time_s = float(request.start_time_s)

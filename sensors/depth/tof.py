@@ -79,7 +79,6 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Callable
-from typing import Any
 
 import numpy as np
 
@@ -87,7 +86,7 @@ from railcert.harness.frames import OPTICAL_FROM_BODY, rotate_components_f32
 from railcert.harness.scene import SceneOptics
 from railcert.sensors import optics
 from railcert.sensors.engines.base import Engine
-from railcert.sensors.range import FrameRequest, resolve_call, steps
+from railcert.sensors.range import FrameRequest, steps
 
 from .frame import DepthFrame
 from .tof_model import (
@@ -317,19 +316,13 @@ def max_valid_range_m(spec: TofSpec, reflectivity: float, cos_incidence: float =
 # ---------------------------------------------------------------------------------------------
 
 
-#: The keywords of the earlier call, still accepted (:func:`railcert.sensors.range.resolve_call`).
-_KEYWORDS = ("reflectivity_by_object", "object_table", "mirror_by_object", "materials", "texcoords", "time_s", "rng",
-             "max_mirror_bounces")
-
-
 def simulate(
     spec: TofSpec,
     engine: Engine,
     sensor_pose_fn: Callable[[np.ndarray], np.ndarray],
     *,
-    scene: SceneOptics | None = None,
-    request: FrameRequest | None = None,
-    **keywords: Any,
+    scene: SceneOptics,
+    request: FrameRequest,
 ) -> DepthFrame:
     """Simulate one frame of a ToF camera (thesis §6.3.3).
 
@@ -363,9 +356,6 @@ def simulate(
         (``rng.standard_normal(W * H, dtype=float32)``), so the stream's use
         does not depend on the scene.  Unused (may be None) when ``spec.noise``
         is False.  No other randomness; the global RNG is never touched.
-    **keywords
-        The earlier call's keywords (``time_s=`` for ``start_time_s``,
-        ``reflectivity_by_object=`` ...) instead of ``scene`` and ``request``.
 
     Returns
     -------
@@ -391,7 +381,6 @@ def simulate(
     """
     if not isinstance(spec, TofSpec):
         raise TofSpecError(f"spec must be a TofSpec, got {type(spec).__name__}")
-    scene, request = resolve_call(scene, request, keywords, accepted=_KEYWORDS, error=TofSpecError)
     request.check_supported(("rng",), sensor="ToF camera", error=TofSpecError)
     t = request.checked_time_s(error=TofSpecError)
     if spec.noise:

@@ -52,12 +52,14 @@ def scan(engine, spec, pose_fn=None, *, start_time_s: float = 0.0, seed: int = 1
     from railcert.sensors.lidar import draw_laser_bias, simulate
     from railcert.sensors.lidar import ibeo
     from railcert.sensors.lidar.testing import static_pose_fn
+    from railcert.sensors.range import FrameRequest, SceneOptics
 
     line = isinstance(spec, ibeo.IbeoSpec)
     bias = (ibeo.draw_laser_bias if line else draw_laser_bias)(spec, np.random.default_rng(99))
-    kwargs = dict(start_time_s=start_time_s, rng=np.random.default_rng([seed, round(start_time_s * 1000)]),
-                  reflectivity_by_object=[0.5] * 6, laser_bias_m=bias)
+    kwargs = dict(scene=SceneOptics(reflectivity_by_object=[0.5] * 6),
+                  request=FrameRequest(start_time_s=start_time_s, part=sequences, laser_bias_m=bias,
+                                       rng=np.random.default_rng([seed, round(start_time_s * 1000)])))
     pose_fn = pose_fn or static_pose_fn(np.eye(4))
     if line:
-        return ibeo.simulate(spec, engine, pose_fn, steps=sequences, **kwargs)
-    return simulate(spec, engine, pose_fn, sequences=sequences, **kwargs)
+        return ibeo.simulate(spec, engine, pose_fn, **kwargs)
+    return simulate(spec, engine, pose_fn, **kwargs)

@@ -107,8 +107,8 @@ its own pose.  Point coordinates are in the sensor frame of the step's block
 pose.  All beams leave from the mirror centre, the sensor origin (BlenSor
 computes the reflection point but casts from the origin as well).
 
-Time slicing (thesis §6.5.2) works as for the Velodyne: ``simulate(...,
-steps=(first, last))`` casts only the mirror steps ``first <= k < last`` and
+Time slicing (thesis §6.5.2) works as for the Velodyne: ``request.part = (first,
+last)`` casts only the mirror steps ``first <= k < last`` and
 the slices of one scan, computed anywhere, merge with
 :func:`railcert.sensors.lidar.velodyne.merge_frames` into exactly the single pass's
 frame (:func:`slice_bounds` splits a scan); the per-beam noise is one draw over
@@ -173,7 +173,7 @@ those of :mod:`railcert.sensors.lidar.velodyne`; see :func:`simulate`.  Optional
 
 Weather
 -------
-``simulate(..., weather=)`` applies fog, rain and snow as in
+``request.weather`` applies fog, rain and snow as in
 :mod:`railcert.sensors.lidar.velodyne` (:func:`railcert.sensors.weather.apply_weather`), with the
 spec's ``echo`` choosing among the hard echo and the weather returns and the data
 sheet's beam divergence as the footprint of the drops and flakes.
@@ -202,8 +202,7 @@ import numpy as np
 from railcert.harness.scene import SceneOptics
 from railcert.sensors import optics
 from railcert.sensors.engines.base import Engine
-from railcert.sensors.range import FrameRequest, check_slice, even_slices, resolve_call, steps
-from railcert.sensors.range.request import SCENE_KEYWORDS
+from railcert.sensors.range import FrameRequest, check_slice, even_slices, steps
 from railcert.sensors.weather import DetectionRule
 from railcert.sensors.weather.power import transmission_sq
 
@@ -316,11 +315,6 @@ def _echoes(spec: IbeoSpec, t, valid, eff, strength, directions, normals, detect
     return has, e_dist[rows, pick], e_eff[rows, pick], order[rows, rep_slot]
 
 
-#: The keywords of the earlier call, still accepted (:func:`railcert.sensors.range.resolve_call`).
-_KEYWORDS = SCENE_KEYWORDS + ("start_time_s", "rng", "laser_bias_m", "rng_bias", "max_mirror_bounces", "steps",
-                              "weather")
-
-
 @dataclass(frozen=True, eq=False)
 class _Rays:
     """The slice's cast: beams (layer, step) in scan-line order, each as ``n_s`` sub-rays."""
@@ -358,13 +352,14 @@ def simulate(
     engine: Engine,
     sensor_pose_fn: Callable[[np.ndarray], np.ndarray],
     *,
-    scene: SceneOptics | None = None,
-    request: FrameRequest | None = None,
-    **keywords: Any,
+    scene: SceneOptics,
+    request: FrameRequest,
 ) -> LidarFrame:
     """Simulate one scan of an Ibeo LUX (thesis §6.3.2, §6.4.1), or a time slice of it.
 
-    The contract of :func:`railcert.sensors.lidar.velodyne.simulate` (``request.part`` names mirror steps).
+    The contracts of ``request`` and ``scene`` are those of
+    :class:`railcert.sensors.range.FrameRequest`, as for the Velodyne; echoes,
+    detection and noise are in the module docstring.
 
     Parameters
     ----------
@@ -373,65 +368,38 @@ def simulate(
     sensor_pose_fn : callable
         ``sensor_pose_fn(times (B,)) -> (B, 4, 4)`` ``T_world_sensor``; called once with the blocks' pose times.
     scene : SceneOptics
-        The per-object tables, as for the Velodyne.  Mirrors (thesis §6.3.5):
-        beams are traced with :func:`railcert.sensors.optics.trace_with_mirrors`,
-        the range is the total path, the point lies on the original beam at that
-        range (a ghost), ``object_id`` is the surface finally hit and
-        ``LidarFrame.mirror_object_id`` the first mirror.  Supported for
-        single-sub-ray scans only (``echo="first"`` with the default footprint);
-        with several sub-rays per beam an active mirror raises
-        :class:`LidarSpecError`.  Textured materials (thesis §6.3.6) take their
-        reflectivity at each (sub-)ray's hit.
+        The per-object tables.  Mirrors are supported for single-sub-ray scans
+        only (``echo="first"`` with the default footprint); textured materials
+        take their reflectivity at each (sub-)ray's hit.
     request : FrameRequest
-        ``start_time_s``: start of the scan (mirror at the field's first edge), s.
-
-        ``rng``: per-frame stream of epsilon_ray.  Stream contract (the
-        Velodyne's): exactly one call ``rng.standard_normal(B, dtype=float32)``
-        with ``B`` the beams of the **full** scan (:attr:`IbeoSpec.rays_per_scan`),
-        one normal per beam in firing order; the beam at firing position ``p``
-        uses element ``p`` (times ``sigma_ray_m``) if it returns.  A time slice
-        makes the same draw and uses its part.  Unused (may be None, nothing is
-        drawn) without noise.
-
-        ``laser_bias_m`` (4,): the instance's per-layer bias (:func:`draw_laser_bias`), or ``rng_bias``.
-
-        ``part``: time slicing (thesis §6.5.2), the mirror steps ``first <= k <
-        last`` of the scan (``IbeoFiringTable.step_index``, in time order;
-        :func:`slice_bounds` splits a scan).  Everything else is as in the full
-        pass: timing, every block, the bias and the noise draw; ``n_rays``,
-        ``n_no_hit`` and ``n_below_threshold`` count the slice's beams and
-        ``LidarFrame.sequence_range`` is ``(first, last, steps_per_scan)``.
-        Slices merge with :func:`railcert.sensors.lidar.velodyne.merge_frames` into
-        exactly the full pass's frame.
-
-        ``weather``: as for the Velodyne, with the spec's ``echo`` (first / last
-        / strongest) and the beam optics of :func:`railcert.sensors.weather.optics_for`.
-        With several sub-rays per beam the sub-ray hits are attenuated by
-        ``e^{-2 alpha R}`` before the echo grouping, echoes are tested with the
-        weather noise floor, and fog and particles run along the beam axis up to
-        its nearest sub-ray hit.  Rain and snow draw one key from ``rng`` after
-        the noise draw.  None: unchanged; ``{kind: clear}`` gives the same frame
-        byte for byte.
-    **keywords
-        The earlier call's keywords (``steps=`` for ``part``), as for the Velodyne.
+        ``start_time_s``: start of the scan (mirror at the field's first edge),
+        s.  ``rng``: epsilon_ray, ``B = spec.rays_per_scan`` normals, one per
+        beam (not per sub-ray); may be None without noise.  ``laser_bias_m``
+        (4,), m: the per-layer bias (:func:`draw_laser_bias`), or ``rng_bias``.
+        ``part``: the mirror steps ``first <= k < last``
+        (``IbeoFiringTable.step_index``, in time order; :func:`slice_bounds`).
+        ``weather``: the spec's ``echo`` picks among the hard echo and the
+        weather returns, beam optics :func:`railcert.sensors.weather.optics_for`;
+        with several sub-rays the sub-ray hits are attenuated before the echo
+        grouping and fog and particles run along the beam axis up to its
+        nearest sub-ray hit.
 
     Returns
     -------
     LidarFrame
         One point per beam that returned, in firing order; ``laser_id`` is the
         layer, ``sensor_model`` ``"ibeo-lux"``, ``rotation_period_s`` the scan
-        period, ``n_rays`` the beams fired (not counting sub-rays).
+        period, ``n_rays`` the beams fired (not counting sub-rays); beams whose
+        sub-rays hit nothing count in ``n_no_hit``, beams that hit but report no
+        echo in ``n_below_threshold``.
 
-    Notes
-    -----
-    The noisy range is eq. 6.2, ``d_noisy = d + epsilon_bias[layer] +
-    epsilon_ray`` (then rounded to ``range_resolution_m`` with
-    ``quantize_range``), on the same beam axis as the clean point.  Echo
-    selection is described in the module docstring.  Beams whose sub-rays hit
-    nothing count in ``n_no_hit``; beams that hit something but report no
-    echo (beyond range, or below eq. 6.1) in ``n_below_threshold``.
+    Raises
+    ------
+    LidarSpecError
+        Bad lookups or poses, an object id outside the lookups, noise without a
+        bias source, ``part`` outside ``[0, steps_per_scan]``, or an active
+        mirror with several sub-rays per beam.
     """
-    scene, request = resolve_call(scene, request, keywords, accepted=_KEYWORDS, error=LidarSpecError)
     start = float(request.start_time_s)
     geo = _geometry(spec)
     first, last = check_slice(request.part, geo.n_steps, name="part (mirror steps)", total="steps_per_scan",
@@ -441,13 +409,7 @@ def simulate(
     pose_times = start + geo.block_pose_offset_s
     poses = steps.sensor_poses(sensor_pose_fn, pose_times, error=LidarSpecError)
     rays = _world_rays(geo, first, last, poses, start)
-    mirrors = scene.active_mirrors
-    if mirrors is not None and rays.n_s > 1:
-        raise LidarSpecError(
-            f"mirrors (mirror_by_object) are supported for single-sub-ray Ibeo scans only; this spec "
-            f"(echo={spec.echo!r}) casts {rays.n_s} sub-rays per beam for multi-echo selection, which is not "
-            f"modelled through mirrors: use echo='first' or no mirrors")
-    cast = steps.cast_rays(engine, rays.origins, rays.directions, rays.times, mirrors=mirrors,
+    cast = steps.cast_rays(engine, rays.origins, rays.directions, rays.times, mirrors=_mirrors(spec, scene, rays),
                            max_bounces=request.max_mirror_bounces)
     beams = _beam_echoes(spec, scene, rays, cast, weather)
     n_l, n_k = geo.n_layers, geo.n_steps
@@ -481,6 +443,17 @@ def simulate(
             np.take(cast.trace.first_mirror_id, sel), hard),
         sequence_range=(first, last, n_k),  # the slice's place in the scan, for merge_frames
     )
+
+
+def _mirrors(spec: IbeoSpec, scene: SceneOptics, rays: _Rays) -> np.ndarray | None:
+    """The scene's active mirrors (K,) bool, or None; refused when a beam is cast as several sub-rays."""
+    mirrors = scene.active_mirrors
+    if mirrors is not None and rays.n_s > 1:
+        raise LidarSpecError(
+            f"mirrors (mirror_by_object) are supported for single-sub-ray Ibeo scans only; this spec "
+            f"(echo={spec.echo!r}) casts {rays.n_s} sub-rays per beam for multi-echo selection, which is not "
+            f"modelled through mirrors: use echo='first' or no mirrors")
+    return mirrors
 
 
 def _world_rays(geo: _Geometry, first: int, last: int, poses: np.ndarray, start: float) -> _Rays:

@@ -108,9 +108,30 @@ float32, so world coordinates far from the origin lose precision (about
 1 mm at 10 km); points are computed in the sensor frame from the float32 hit
 distance.
 
+Detection and noise (eq. 6.1, 6.2)
+----------------------------------
+Detection (:func:`detected`) uses the clean range and the object's
+reflectivity, times the incidence cosine if ``spec.incidence_cosine``.  The
+noisy range is eq. 6.2,
+
+.. math::
+
+    dist_{noisy} = dist_{real} + \\epsilon_{bias,i} + \\epsilon_{ray},\\quad
+    \\epsilon_{bias,i} \\sim N(0, \\sigma_{bias}),\\ \\epsilon_{ray} \\sim N(0, \\sigma_{ray})
+
+(the thesis writes N(mu, sigma) with sigma "the variance"; sigma is used
+here as the standard deviation, as the thesis's sigma of the distance
+corrections in metres is); the noisy point lies on the same beam,
+``o + dist_noisy u``.  With ``spec.noise`` False, ``distance_noisy_m ==
+distance_m`` and the noisy coordinates equal the clean ones.  epsilon_ray comes
+from the frame's ``rng`` (one float32 normal per ray of the full rotation, by
+firing position: :class:`railcert.sensors.range.FrameRequest`), the bias from
+``laser_bias_m`` or ``rng_bias`` (per sensor instance).  Normals and material
+lookups are computed only for hits, the noise applied only to returns.
+
 Weather (issue 7)
 -----------------
-``simulate(..., weather=)`` runs the hits through :func:`railcert.sensors.weather.apply_weather`:
+``request.weather`` (:class:`~railcert.sensors.range.FrameRequest`) runs the hits through :func:`railcert.sensors.weather.apply_weather`:
 eq. 6.1 becomes a received-power threshold (``P ~ rho cos(theta) e^{-2 alpha R} / R^2``,
 exactly eq. 6.1 in clear air), fog attenuates and backscatters (Hahner et al., ICCV
 2021), rain drops and snow flakes along each beam return when their power beats the
@@ -135,8 +156,7 @@ import numpy as np
 from railcert.harness.scene import SceneOptics
 from railcert.sensors import optics
 from railcert.sensors.engines.base import Engine
-from railcert.sensors.range import FrameRequest, check_slice, even_slices, resolve_call, steps
-from railcert.sensors.range.request import SCENE_KEYWORDS
+from railcert.sensors.range import FrameRequest, check_slice, even_slices, steps
 
 from .frame import POINT_DTYPE, LidarFrame, ReturnKind
 from .merge import merge_frames
@@ -195,11 +215,6 @@ assert POINT_DTYPE.itemsize == 64 and all(
 # Simulation: rays -> cast -> materials -> weather -> noise -> records
 # ---------------------------------------------------------------------------------------------
 
-#: The keywords of the earlier call, still accepted (:func:`railcert.sensors.range.resolve_call`).
-_KEYWORDS = SCENE_KEYWORDS + ("start_time_s", "rng", "laser_bias_m", "rng_bias", "max_mirror_bounces", "sequences",
-                              "weather")
-
-
 @dataclass(frozen=True)
 class _Part:
     """The simulated firing sequences ``first <= j < last`` of a rotation of ``n_seq`` (``request.part``)."""
@@ -243,11 +258,14 @@ def simulate(
     engine: Engine,
     sensor_pose_fn: Callable[[np.ndarray], np.ndarray],
     *,
-    scene: SceneOptics | None = None,
-    request: FrameRequest | None = None,
-    **keywords: Any,
+    scene: SceneOptics,
+    request: FrameRequest,
 ) -> LidarFrame:
     """Simulate one rotation of a Velodyne sensor (thesis §6.3.1, §6.4.1), or a time slice of it.
+
+    The contracts of ``request`` and ``scene`` (noise stream, slices, weather,
+    mirrors, textures) are those of :class:`railcert.sensors.range.FrameRequest`;
+    detection and noise (eq. 6.1, 6.2) are in the module docstring.
 
     Parameters
     ----------
@@ -259,76 +277,26 @@ def simulate(
         ``T_world_sensor`` (vectorised); called once per rotation with the
         blocks' pose times.
     scene : SceneOptics
-        The per-object tables (``reflectivity_by_object`` (K,), ``semantic_class_by_object``,
-        ``rgb_by_object``, ``object_table``).  ``mirror_by_object``: totally
-        reflecting objects (thesis §6.3.5) -- rays are reflected by
-        :func:`railcert.sensors.optics.trace_with_mirrors` (at most
-        ``request.max_mirror_bounces`` reflections); the range is the total path
-        and the point lies on the original beam at that range (a ghost behind the
-        mirror, Figure 58), ``object_id`` is the surface finally hit and
-        ``LidarFrame.mirror_object_id`` the first mirror; without mirrors one
-        plain cast and ``mirror_object_id`` None.  ``materials``: textured
-        objects (thesis §6.3.6) take their reflectivity at each hit point
-        (:func:`railcert.sensors.optics.reflectivity_at_hits`, image textures at the
-        final segment's interpolated ``texcoords``).
+        The per-object tables (reflectivity (K,), class, colour, object table,
+        mirrors, materials) the hits are looked up in.
     request : FrameRequest
-        ``start_time_s``: start of the rotation, s.
-
-        ``rng``: per-frame stream for the per-ray noise epsilon_ray.  Stream
-        contract: exactly one call ``rng.standard_normal(N, dtype=float32)`` with
-        ``N`` the rays of the **full** rotation (``spec.points_per_rotation``,
-        :func:`fire`'s length), one normal per ray in true firing order; the ray
-        at firing position ``p`` uses element ``p`` (times ``sigma_ray_m``) if it
-        returns, and the normals of rays without a return are discarded.  A time
-        slice makes the same draw and uses its part, so the noise does not
-        depend on which rays are simulated.  Unused (may be None, nothing is
-        drawn) when ``spec.noise`` is False.
-
-        ``laser_bias_m`` (L,): the sensor instance's per-laser bias
-        (:func:`draw_laser_bias`), or ``rng_bias`` to draw it from (give the same
-        per-instance stream, in the same state, for every frame of one instance).
-
-        ``part``: time slicing (thesis §6.5.2), the firing sequences ``first <=
-        j < last`` of the rotation, ``j`` the firing-sequence index of
-        :func:`fire` (``FiringTable.sequence_index``: ``0 .. n_sequences - 1`` in
-        time order; with ``sector_deg`` the sequences of the sector, renumbered
-        from 0).  Sequence ``j`` holds the firing positions ``[j L, (j + 1) L)``.
-        Everything else is as in the full pass: timing, all blocks
-        (``sensor_pose_fn`` is called with every block's pose time, the frame
-        holds every block), the laser bias and the noise draw; the frame's
-        ``n_rays``, ``n_no_hit`` and ``n_below_threshold`` count the slice's rays.
-        Slices covering ``[0, n_sequences)`` without overlap, computed anywhere
-        and in any order, merge with :func:`merge_frames` into exactly the full
-        pass's frame (:func:`slice_bounds` splits a rotation).  None: the whole
-        rotation.
-
-        ``weather``: ``world.weather`` (a
-        :class:`railcert.harness.scenario.model.WeatherSpec`, a mapping ``{kind: fog,
-        visibility_m: ...}`` etc., or a model of :mod:`railcert.sensors.weather`):
-        fog, rain and snow in the received-power model
-        (:func:`railcert.sensors.weather.apply_weather`, strongest return, the beam
-        optics :data:`railcert.sensors.weather.VELODYNE_OPTICS`).  Hard returns are
-        attenuated (``intensity`` is the apparent reflectivity ``rho e^{-2 alpha
-        R}``) and tested against eq. 6.1 with the weather noise floor; weather
-        returns replace the hard return of their ray (or fill a ray without one)
-        with ``return_kind`` fog / rain / snow, ``object_id`` -1,
-        ``semantic_class`` -1, colour 0 (and ``mirror_object_id`` -1); the per-ray
-        noise of every return is scaled by ``e^{alpha R}``.  Rain and snow draw
-        one key from ``rng`` after the noise draw (with ``spec.noise`` False the
-        key is its only draw), so slices still merge into the single pass.
-        ``n_below_threshold`` counts the rays whose hard hit is not reported.
-        None: today's model, untouched; ``{kind: clear}`` runs the weather path
-        and gives the same frame byte for byte.
-    **keywords
-        The earlier call's keywords (``start_time_s=``, ``rng=``,
-        ``reflectivity_by_object=`` ..., ``sequences=`` for ``part``) instead of
-        ``scene`` and ``request`` (:func:`railcert.sensors.range.resolve_call`).
+        ``start_time_s``: start of the rotation, s.  ``rng``: epsilon_ray,
+        ``N = spec.points_per_rotation`` normals (:func:`fire`'s length); may be
+        None when ``spec.noise`` is False.  ``laser_bias_m`` (L,), m
+        (:func:`draw_laser_bias`), or ``rng_bias``.  ``part``: the firing
+        sequences ``first <= j < last`` (``FiringTable.sequence_index``, ``0 ..
+        n_sequences - 1`` in time order; with ``sector_deg`` the sector's,
+        renumbered from 0); sequence ``j`` holds the firing positions ``[j L, (j
+        + 1) L)``; :func:`slice_bounds` splits a rotation.  ``weather``: the
+        strongest return, beam optics :data:`railcert.sensors.weather.VELODYNE_OPTICS`.
 
     Returns
     -------
     LidarFrame
         The returns in true firing order, coordinates in the sensor frame of
-        each firing's block pose.
+        each firing's block pose; rays without a hit, beyond ``max_range_m`` or
+        below the required reflectivity are counted (``n_no_hit``,
+        ``n_below_threshold``), not points.
 
     Raises
     ------
@@ -336,39 +304,7 @@ def simulate(
         Bad lookups or poses, an object id outside the lookups, noise
         requested without a bias source, or ``part`` outside
         ``[0, n_sequences]`` or empty.
-
-    Notes
-    -----
-    Detection (eq. 6.1, :func:`detected`) uses the clean range and the
-    object's reflectivity, times the incidence cosine if
-    ``spec.incidence_cosine``.  The noisy range is eq. 6.2,
-
-    .. math::
-
-        dist_{noisy} = dist_{real} + \\epsilon_{bias,i} + \\epsilon_{ray},\\quad
-        \\epsilon_{bias,i} \\sim N(0, \\sigma_{bias}),\\ \\epsilon_{ray} \\sim N(0, \\sigma_{ray})
-
-    (the thesis writes N(mu, sigma) with sigma "the variance"; sigma is used
-    here as the standard deviation, as the thesis's sigma of the distance
-    corrections in metres is); the noisy point lies on the same beam,
-    ``o + dist_noisy u``.  With ``spec.noise`` False, ``distance_noisy_m ==
-    distance_m`` and the noisy coordinates equal the clean ones.
-
-    Random streams: ``request.rng`` (per frame) gives epsilon_ray (one float32
-    normal per ray of the full rotation, by firing position, whether or not the
-    ray returns and whether or not it is in the simulated slice), then -- with
-    rain or snow only -- one uint64 weather key
-    (:func:`railcert.sensors.weather.draw_key`) from which each ray's drops or flakes
-    follow by its firing position; the bias comes from ``laser_bias_m`` or
-    ``rng_bias`` (per sensor instance).  Nothing else is random; no global RNG
-    is touched.
-
-    Rays that hit nothing, hit beyond ``max_range_m`` or below the required
-    reflectivity are not points; ``LidarFrame.n_no_hit`` and
-    ``n_below_threshold`` count them.  Normals and material lookups are computed
-    only for hits, the noise applied only to returns.
     """
-    scene, request = resolve_call(scene, request, keywords, accepted=_KEYWORDS, error=LidarSpecError)
     start = float(request.start_time_s)
     geo = _geometry(spec)
     first, last = check_slice(request.part, geo.n_sequences, name="part (firing sequences)", total="n_sequences",

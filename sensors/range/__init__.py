@@ -19,8 +19,7 @@ vocabulary of :mod:`.slicing`.
 from railcert.harness.scene import SceneOptics
 
 from .errors import RangeSensorError
-from .request import FrameRequest, resolve_call
+from .request import FrameRequest
 from .slicing import check_slice, even_slices, simulation_blocks
 
-__all__ = ["SceneOptics", "FrameRequest", "RangeSensorError", "resolve_call", "check_slice", "even_slices",
-           "simulation_blocks"]
+__all__ = ["SceneOptics", "FrameRequest", "RangeSensorError", "check_slice", "even_slices", "simulation_blocks"]

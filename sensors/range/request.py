@@ -7,31 +7,31 @@ Every range family (Velodyne, Ibeo, ToF, structured light) is called the same wa
 ``scene`` (:class:`railcert.harness.scene.SceneOptics`) is what the sensor looks
 its hits up in, built once per world; ``request`` (:class:`FrameRequest`) is
 what changes per frame: its time, its random stream, the part of the scan and
-the sensor instance's fixed draws.  :func:`resolve_call` also accepts the
-keywords of the earlier per-sensor calls (``reflectivity_by_object=``,
-``time_s=``, ``sequences=``, ``steps=`` ...) and turns them into the same two
-objects, so callers outside the sensors keep working.
+the sensor instance's fixed draws.  These two are the only parameter
+vocabulary: a sensor's ``simulate`` takes no other keywords.  The contracts
+every range sensor keeps (noise stream, slices, weather, mirrors, textures)
+are stated once, in :class:`FrameRequest`'s Notes.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
 
-from railcert.harness.scene import SceneError, SceneOptics
-
 from .errors import RangeSensorError
 
-__all__ = ["FrameRequest", "SCENE_KEYWORDS", "resolve_call"]
+__all__ = ["FrameRequest"]
 
 
 @dataclass(frozen=True, eq=False)
 class FrameRequest:
     """What one ``simulate`` call is asked for (the per-frame inputs of a range sensor).
+
+    Each sensor's ``simulate`` names its own scan units and sizes; the
+    contracts below (Notes) are the same for all of them and are stated here only.
 
     Attributes
     ----------
@@ -47,15 +47,64 @@ class FrameRequest:
         (:mod:`railcert.sensors.range.slicing`).  None: the whole scan.  A depth
         camera's frame has no parts (slice its sequence of frames instead).
     weather : optional
-        ``world.weather`` for the LiDARs (:mod:`railcert.sensors.weather`); None: clear air, untouched.
+        ``world.weather`` for the LiDARs (a
+        :class:`railcert.harness.scenario.model.WeatherSpec`, a mapping
+        ``{kind: fog, visibility_m: ...}`` or a model of
+        :mod:`railcert.sensors.weather`); None: clear air, untouched.
     laser_bias_m : ndarray of shape (L,), optional
-        A LiDAR instance's per-laser distance bias (eq. 6.2), drawn once per instance.
+        A LiDAR instance's per-laser distance bias, m (eq. 6.2), drawn once per instance.
     rng_bias : numpy.random.Generator, optional
-        A LiDAR instance's bias stream, drawn from when ``laser_bias_m`` is None.
+        A LiDAR instance's bias stream, drawn from when ``laser_bias_m`` is None
+        (give the same per-instance stream, in the same state, to every frame of one instance).
     speckle_map : optional
         A structured-light camera instance's projected pattern (``draw_speckle_map``).
     max_mirror_bounces : int
         Reflections a ray may take at mirrors (thesis §6.3.5).  Default 3.
+
+    Notes
+    -----
+    *LiDAR noise stream.*  With noise on, ``rng`` gives exactly one call
+    ``rng.standard_normal(N, dtype=float32)``, ``N`` the rays (beams) of the
+    **full** scan, one normal per ray in firing order; the ray at firing
+    position ``p`` uses element ``p`` (times ``sigma_ray_m``) if it returns and
+    the normals of rays without a return are discarded.  A time slice makes the
+    same draw and uses its part, so the noise does not depend on which rays are
+    simulated.  With rain or snow one uint64 weather key
+    (:func:`railcert.sensors.weather.draw_key`) follows the noise draw (with
+    noise off it is the only draw); each ray's drops or flakes follow from its
+    firing position.  Nothing else is random; the global RNG is never touched.
+
+    *Time slices* (``part``).  Everything but the cast is as in the full pass:
+    timing, every block (``sensor_pose_fn`` gets every block's pose time, the
+    frame holds every block), the laser bias and the noise draw; the frame's
+    ``n_rays``, ``n_no_hit`` and ``n_below_threshold`` count the slice's rays
+    and ``LidarFrame.sequence_range`` is ``(first, last, units per scan)``.
+    Slices covering the scan without overlap, computed anywhere and in any
+    order, merge with :func:`railcert.sensors.lidar.merge.merge_frames` into
+    exactly the full pass's frame (each sensor's ``slice_bounds`` splits a scan).
+
+    *Weather* (:func:`railcert.sensors.weather.apply_weather`, the received-power
+    form of eq. 6.1).  Hard returns are attenuated (``intensity`` is the apparent
+    reflectivity ``rho e^{-2 alpha R}``) and tested with the weather noise
+    floor; a weather return replaces the hard return of its ray (or fills a ray
+    without one) with ``return_kind`` fog / rain / snow, ``object_id`` -1,
+    ``semantic_class`` -1, colour 0 and ``mirror_object_id`` -1; the per-ray
+    noise of every return is scaled by ``e^{alpha R}``.  ``n_below_threshold``
+    counts the rays whose hard hit is not reported.  ``{kind: clear}`` runs the
+    weather path and gives the frame of ``weather=None`` byte for byte.
+
+    *Mirrors* (``SceneOptics.mirror_by_object``, thesis §6.3.5).  Rays are traced
+    with :func:`railcert.sensors.optics.trace_with_mirrors` (at most
+    ``max_mirror_bounces`` reflections); the range is the total path and the
+    point lies on the original ray at that range (a ghost behind the mirror,
+    Figure 58); ``object_id`` is the surface finally hit and the first mirror is
+    ``LidarFrame.mirror_object_id`` (a depth frame's ``extras["mirror_object_id"]``,
+    -1 for none).  Without an active mirror: one plain cast, ``mirror_object_id`` None.
+
+    *Textures* (``SceneOptics.materials``, thesis §6.3.6).  A textured object
+    takes its reflectivity at each hit point
+    (:func:`railcert.sensors.optics.reflectivity_at_hits`; image textures at the
+    final segment's interpolated ``texcoords``).
     """
 
     start_time_s: float
@@ -83,61 +132,3 @@ class FrameRequest:
         if not math.isfinite(start):
             raise error(f"start_time_s must be finite, got {self.start_time_s!r}")
         return start
-
-
-#: The keywords of the earlier calls that :func:`resolve_call` puts into the scene.
-SCENE_KEYWORDS: tuple[str, ...] = ("reflectivity_by_object", "semantic_class_by_object", "rgb_by_object",
-                                   "object_table", "mirror_by_object", "materials", "texcoords")
-#: Earlier request keywords and the :class:`FrameRequest` field each one fills.
-_REQUEST_FIELD = {"start_time_s": "start_time_s", "time_s": "start_time_s", "rng": "rng", "sequences": "part",
-                  "steps": "part", "weather": "weather", "laser_bias_m": "laser_bias_m", "rng_bias": "rng_bias",
-                  "speckle_map": "speckle_map", "max_mirror_bounces": "max_mirror_bounces"}
-
-
-def _scene_of(keywords: Mapping[str, Any], error: type[Exception]) -> SceneOptics:
-    if "reflectivity_by_object" not in keywords:
-        raise TypeError("simulate() needs scene=SceneOptics(...) (or the keyword reflectivity_by_object=)")
-    try:
-        return SceneOptics(**{name: keywords[name] for name in SCENE_KEYWORDS if name in keywords
-                              and not (name == "object_table" and keywords[name] is None)})
-    except SceneError as exc:
-        raise error(str(exc)) from None  # the sensor's own error type, as its callers catch it
-
-
-def resolve_call(scene: SceneOptics | None, request: FrameRequest | None, keywords: Mapping[str, Any], *,
-                 accepted: tuple[str, ...], error: type[Exception] = RangeSensorError) -> tuple[SceneOptics, FrameRequest]:
-    """The ``(scene, request)`` of one ``simulate`` call: given, or built from the earlier keywords.
-
-    Parameters
-    ----------
-    scene, request : SceneOptics, FrameRequest, or None
-        The call's contract; both given, or neither (then from ``keywords``).
-    keywords : mapping
-        The earlier keywords of the call (``reflectivity_by_object=``, ``start_time_s=`` / ``time_s=``,
-        ``rng=``, ``sequences=`` / ``steps=`` ...).
-    accepted : tuple of str
-        The earlier keywords this sensor took.
-    error : type
-        The sensor's error type, for a bad scene table given as keywords.
-
-    Raises
-    ------
-    TypeError
-        Keywords this sensor never took, keywords beside ``scene`` / ``request``, or a missing one.
-    """
-    unknown = sorted(set(keywords) - set(accepted))
-    if unknown:
-        raise TypeError(f"simulate() got unexpected keyword argument(s) {unknown}; the call is "
-                        f"simulate(spec, engine, sensor_pose_fn, *, scene=SceneOptics(...), request=FrameRequest(...))")
-    if scene is not None or request is not None:
-        if keywords or scene is None or request is None:
-            raise TypeError("simulate(): pass both scene= and request= and nothing else, or only the earlier "
-                            f"keywords; got scene={type(scene).__name__}, request={type(request).__name__} and "
-                            f"keywords {sorted(keywords)}")
-        return scene, request
-    time_names = [name for name in ("start_time_s", "time_s") if name in keywords]
-    if not time_names or "rng" not in keywords:
-        raise TypeError("simulate() needs request=FrameRequest(start_time_s=, rng=, ...) (or the keywords "
-                        f"{' / '.join(n for n in ('start_time_s', 'time_s') if n in accepted)}= and rng=)")
-    values = {_REQUEST_FIELD[name]: value for name, value in keywords.items() if name in _REQUEST_FIELD}
-    return _scene_of(keywords, error), FrameRequest(**values)

@@ -22,6 +22,7 @@ from railcert.sensors.engines import MeshInstance, available_engines, make_engin
 from railcert.sensors.engines.testing import constant_velocity
 from railcert.sensors.lidar import ibeo
 from railcert.sensors.lidar.testing import static_pose_fn
+from railcert.sensors.range import FrameRequest, SceneOptics
 
 ENGINES = available_engines()
 HALVES = str(pathlib.Path(__file__).resolve().parents[2] / "fixtures" / "textures" / "halves_8x8.png")
@@ -66,9 +67,11 @@ def test_engines_barycentrics_interpolate_the_mesh_uv(name, moving):
 def test_tof_amplitude_follows_the_image(name):
     engine = make_engine(name, [MeshInstance(0, VERTICES, FACES)])
     spec = tof.tof_spec(noise=False, amplitude_threshold=1e-4)
-    frame = tof.simulate(spec, engine, static_pose_fn(np.eye(4)), time_s=0.0, rng=None,
-                         reflectivity_by_object=[0.9], materials=[CRATE], texcoords=TEXCOORDS)
-    plain = tof.simulate(spec, engine, static_pose_fn(np.eye(4)), time_s=0.0, rng=None, reflectivity_by_object=[0.9])
+    frame = tof.simulate(spec, engine, static_pose_fn(np.eye(4)),
+                         scene=SceneOptics(reflectivity_by_object=[0.9], materials=[CRATE], texcoords=TEXCOORDS),
+                         request=FrameRequest(start_time_s=0.0, rng=None))
+    plain = tof.simulate(spec, engine, static_pose_fn(np.eye(4)), scene=SceneOptics(reflectivity_by_object=[0.9]),
+                         request=FrameRequest(start_time_s=0.0, rng=None))
     rays = tof.pixel_rays(spec).astype(np.float64)
     points = rays * frame.range_clean_m[..., None].astype(np.float64)
     face = (frame.object_id == 0) & (np.abs(points[..., 0] - FACE_X) < 1e-4)
@@ -88,10 +91,11 @@ def test_tof_amplitude_follows_the_image(name):
 def test_ibeo_returns_only_the_reflecting_half(name):
     engine = make_engine(name, [MeshInstance(0, VERTICES, FACES)])
     spec = ibeo.ibeo_spec(noise=False)
-    frame = ibeo.simulate(spec, engine, static_pose_fn(np.eye(4)), start_time_s=0.0, rng=None,
-                          reflectivity_by_object=[0.9], materials=[CRATE], texcoords=TEXCOORDS)
-    plain = ibeo.simulate(spec, engine, static_pose_fn(np.eye(4)), start_time_s=0.0, rng=None,
-                          reflectivity_by_object=[0.9])
+    frame = ibeo.simulate(spec, engine, static_pose_fn(np.eye(4)),
+                          scene=SceneOptics(reflectivity_by_object=[0.9], materials=[CRATE], texcoords=TEXCOORDS),
+                          request=FrameRequest(start_time_s=0.0, rng=None))
+    plain = ibeo.simulate(spec, engine, static_pose_fn(np.eye(4)), scene=SceneOptics(reflectivity_by_object=[0.9]),
+                          request=FrameRequest(start_time_s=0.0, rng=None))
     on_face = np.abs(plain.xyz()[:, 0] - FACE_X) < 1e-3
     assert on_face.sum() > 300
     xyz = frame.xyz()
@@ -107,9 +111,10 @@ def test_ibeo_returns_only_the_reflecting_half(name):
 def test_kinect_intensity_and_speckles_follow_the_image():
     engine = make_engine(ENGINES[0], [MeshInstance(0, VERTICES, FACES)])
     spec = kinect.kinect_spec()
-    frame = kinect.simulate(spec, engine, static_pose_fn(np.eye(4)), time_s=0.0, rng=None,
-                            reflectivity_by_object=[0.9], materials=[CRATE], texcoords=TEXCOORDS,
-                            speckle_map=kinect.draw_speckle_map(spec, np.random.default_rng(7)))
+    frame = kinect.simulate(spec, engine, static_pose_fn(np.eye(4)),
+                            scene=SceneOptics(reflectivity_by_object=[0.9], materials=[CRATE], texcoords=TEXCOORDS),
+                            request=FrameRequest(start_time_s=0.0, rng=None,
+                                                 speckle_map=kinect.draw_speckle_map(spec, np.random.default_rng(7))))
     rays = kinect.pixel_rays(spec).astype(np.float64)
     points = rays * frame.range_clean_m[..., None].astype(np.float64)
     face = (frame.object_id == 0) & (np.abs(points[..., 0] - FACE_X) < 1e-4)

@@ -8,6 +8,7 @@ from railcert.sensors.engines import MeshInstance, available_engines, make_engin
 from railcert.sensors.lidar import detected, required_reflectivity, simulate, velodyne_spec
 from railcert.sensors.lidar.testing import quad_mesh, room_planes, static_pose_fn, wall_x
 from railcert.sensors.optics import MIRROR_EPSILON_M, reflectivity_at_hits, trace_with_mirrors
+from railcert.sensors.range import FrameRequest, SceneOptics
 
 ENGINES = available_engines()
 S2 = np.sqrt(0.5)
@@ -93,10 +94,11 @@ def _vlp16():
 def test_velodyne_ghost_points_behind_mirror(name):
     engine = make_engine(name, [MeshInstance(0, *_mirror_45()), MeshInstance(1, *_wall_y(5.0, 0.0, 20.0))])
     spec = _vlp16()
-    kw = dict(start_time_s=0.0, rng=None, reflectivity_by_object=[0.9, 0.9])
+    request = FrameRequest(start_time_s=0.0, rng=None)
     pose = static_pose_fn(np.eye(4))
-    plain = simulate(spec, engine, pose, **kw)
-    frame = simulate(spec, engine, pose, mirror_by_object=[True, False], **kw)
+    plain = simulate(spec, engine, pose, scene=SceneOptics(reflectivity_by_object=[0.9, 0.9]), request=request)
+    frame = simulate(spec, engine, pose, scene=SceneOptics(reflectivity_by_object=[0.9, 0.9],
+                                                           mirror_by_object=[True, False]), request=request)
     assert plain.mirror_object_id is None
     ghost = frame.mirror_object_id == 0
     assert ghost.sum() > 20 and set(np.unique(frame.mirror_object_id)) <= {-1, 0}
@@ -133,10 +135,11 @@ def test_velodyne_ghost_points_behind_mirror(name):
 def test_velodyne_ray_missing_after_mirror_is_no_point(name):
     engine = make_engine(name, [MeshInstance(0, *_mirror_45())])
     spec = _vlp16()
-    kw = dict(start_time_s=0.0, rng=None, reflectivity_by_object=[0.9])
+    request = FrameRequest(start_time_s=0.0, rng=None)
     pose = static_pose_fn(np.eye(4))
-    plain = simulate(spec, engine, pose, **kw)
-    frame = simulate(spec, engine, pose, mirror_by_object=[True], **kw)
+    plain = simulate(spec, engine, pose, scene=SceneOptics(reflectivity_by_object=[0.9]), request=request)
+    frame = simulate(spec, engine, pose, scene=SceneOptics(reflectivity_by_object=[0.9], mirror_by_object=[True]),
+                     request=request)
     assert len(plain) > 20
     assert len(frame) == 0 and frame.n_no_hit == frame.n_rays and len(frame.mirror_object_id) == 0
 
@@ -151,17 +154,18 @@ def test_textured_wall_partly_visible():
     dark = Material("dark-noise", 0.55, (0.5, 0.5, 0.5),
                     texture={"kind": "noise", "scale_m": 0.5, "amplitude": 0.5, "seed": 3})
     pose = static_pose_fn(np.eye(4))
-    kw = dict(start_time_s=0.0, rng=None)
+    request = FrameRequest(start_time_s=0.0, rng=None)
     # every wall hit, as a reference: reflectivity 1 is detected up to the maximum range
-    full = simulate(spec, engine, pose, reflectivity_by_object=[1.0], **kw)
+    full = simulate(spec, engine, pose, scene=SceneOptics(reflectivity_by_object=[1.0]), request=request)
     assert len(full) > 1000
     r_min = required_reflectivity(full.points["distance_m"], spec)
     assert r_min.min() >= 0.6 > 0.55  # the untextured wall is below the threshold everywhere
-    assert len(simulate(spec, engine, pose, reflectivity_by_object=[0.55], **kw)) == 0
+    assert len(simulate(spec, engine, pose, scene=SceneOptics(reflectivity_by_object=[0.55]), request=request)) == 0
     refl_full = dark.reflectivity_at(full.xyz())
     assert refl_full.mean() < r_min.min()
     expect = detected(full.points["distance_m"], refl_full.astype(np.float32), spec)
-    frame = simulate(spec, engine, pose, reflectivity_by_object=[0.55], materials=[dark], **kw)
+    frame = simulate(spec, engine, pose, scene=SceneOptics(reflectivity_by_object=[0.55], materials=[dark]),
+                     request=request)
     assert 0 < len(frame) < 0.8 * len(full)
     assert len(frame) == int(expect.sum())
     np.testing.assert_array_equal(frame.xyz(), full.xyz()[expect])
@@ -184,14 +188,15 @@ def test_reflectivity_at_hits_mixes_lookup_and_textures():
     assert got32.dtype == np.float32 and (got32[ids == 0] == np.float32(0.1)).all()
 
 
-def _room_frames(**extra):
+def _room_frames(**tables):
     walls = room_planes((30.0, 20.0, 5.0))
     engine = make_engine(ENGINES[0], [MeshInstance(k, v, f) for k, (v, f, _n, _o) in enumerate(walls)])
     spec = velodyne_spec(rate_hz=15.0, noise=True, incidence_cosine=True)
     refl = np.linspace(0.2, 0.9, len(walls) + 1)  # K = 7: object 6 is not in the scene
-    kw = dict(start_time_s=0.5, reflectivity_by_object=refl, laser_bias_m=np.linspace(-0.05, 0.05, 64))
     pose = static_pose_fn(np.eye(4))
-    return simulate(spec, engine, pose, rng=np.random.default_rng(7), **kw, **extra)
+    return simulate(spec, engine, pose, scene=SceneOptics(reflectivity_by_object=refl, **tables),
+                    request=FrameRequest(start_time_s=0.5, rng=np.random.default_rng(7),
+                                         laser_bias_m=np.linspace(-0.05, 0.05, 64)))
 
 
 def _assert_same(a, b):
@@ -218,11 +223,12 @@ def test_mirror_ids_round_trip_parquet(tmp_path):
     from railcert.sensors.lidar.io.parquet import read_parquet, write_parquet
 
     engine = make_engine(ENGINES[0], [MeshInstance(0, *_mirror_45()), MeshInstance(1, *_wall_y(5.0, 0.0, 20.0))])
-    frame = simulate(_vlp16(), engine, static_pose_fn(np.eye(4)), start_time_s=0.0, rng=None,
-                     reflectivity_by_object=[0.9, 0.9], mirror_by_object=[True, False])
+    frame = simulate(_vlp16(), engine, static_pose_fn(np.eye(4)),
+                     scene=SceneOptics(reflectivity_by_object=[0.9, 0.9], mirror_by_object=[True, False]),
+                     request=FrameRequest(start_time_s=0.0, rng=None))
     assert frame.metadata()["has_mirror_object_id"]
     back = read_parquet(write_parquet(tmp_path / "f.parquet", frame))
     np.testing.assert_array_equal(back.mirror_object_id, frame.mirror_object_id)
-    plain = simulate(_vlp16(), engine, static_pose_fn(np.eye(4)), start_time_s=0.0, rng=None,
-                     reflectivity_by_object=[0.9, 0.9])
+    plain = simulate(_vlp16(), engine, static_pose_fn(np.eye(4)), scene=SceneOptics(reflectivity_by_object=[0.9, 0.9]),
+                     request=FrameRequest(start_time_s=0.0, rng=None))
     assert read_parquet(write_parquet(tmp_path / "g.parquet", plain)).mirror_object_id is None

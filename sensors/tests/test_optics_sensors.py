@@ -9,6 +9,7 @@ projector rays, textures).
 import numpy as np
 import pytest
 
+from railcert.harness.scene import SceneError
 from railcert.harness.world.materials import Material
 from railcert.sensors import optics
 from railcert.sensors.depth import kinect, tof
@@ -17,6 +18,7 @@ from railcert.sensors.engines.testing import box_mesh
 from railcert.sensors.lidar import ibeo
 from railcert.sensors.lidar.testing import quad_mesh, room_planes, static_pose_fn, wall_x
 from railcert.sensors.lidar.velodyne import LidarSpecError
+from railcert.sensors.range import FrameRequest, SceneOptics
 
 ENGINES = available_engines()
 S2 = np.sqrt(0.5)
@@ -48,9 +50,11 @@ def _dark_noise(reflectivity, seed=3):
 
 # --- Ibeo LUX -------------------------------------------------------------------------------------
 
-def _ibeo(spec, engine, reflectivity, **kw):
-    return ibeo.simulate(spec, engine, static_pose_fn(np.eye(4)), start_time_s=0.0, rng=None,
-                         reflectivity_by_object=np.asarray(reflectivity, float), **kw)
+def _ibeo(spec, engine, reflectivity, **tables):
+    """One noise-free scan; ``tables``: the other SceneOptics tables (mirror_by_object, materials)."""
+    return ibeo.simulate(spec, engine, static_pose_fn(np.eye(4)),
+                         scene=SceneOptics(reflectivity_by_object=np.asarray(reflectivity, float), **tables),
+                         request=FrameRequest(start_time_s=0.0, rng=None))
 
 
 @pytest.mark.parametrize("name", ENGINES)
@@ -91,7 +95,7 @@ def test_ibeo_mirrors_with_multi_echo_raise():
         a = _ibeo(spec, engine, [0.9, 0.9])
         b = _ibeo(spec, engine, [0.9, 0.9], mirror_by_object=np.zeros(2, bool))
         assert a.points.tobytes() == b.points.tobytes() and b.mirror_object_id is None
-    with pytest.raises(LidarSpecError, match="mirror_by_object"):
+    with pytest.raises(SceneError, match="mirror_by_object"):
         _ibeo(ibeo.ibeo_spec(noise=False), engine, [0.9, 0.9], mirror_by_object=[1, 0])
 
 
@@ -117,9 +121,11 @@ def test_ibeo_textured_wall_partly_visible(echo):
 
 # --- ToF camera -----------------------------------------------------------------------------------
 
-def _tof(spec, engine, reflectivity, **kw):
-    return tof.simulate(spec, engine, static_pose_fn(np.eye(4)), time_s=0.0, rng=None,
-                        reflectivity_by_object=np.asarray(reflectivity, float), **kw)
+def _tof(spec, engine, reflectivity, **tables):
+    """One noise-free frame; ``tables``: the other SceneOptics tables (mirror_by_object, materials)."""
+    return tof.simulate(spec, engine, static_pose_fn(np.eye(4)),
+                        scene=SceneOptics(reflectivity_by_object=np.asarray(reflectivity, float), **tables),
+                        request=FrameRequest(start_time_s=0.0, rng=None))
 
 
 @pytest.mark.parametrize("name", ENGINES)
@@ -176,16 +182,18 @@ def test_tof_textured_wall_partly_valid():
 
 # --- Kinect ---------------------------------------------------------------------------------------
 
-def _kinect(engine, reflectivity, **kw):
+def _kinect(engine, reflectivity, **tables):
+    """One noise-free depth image; ``tables``: the other SceneOptics tables (mirror_by_object, materials)."""
     spec = kinect.kinect_spec()
-    return kinect.simulate(spec, engine, static_pose_fn(np.eye(4)), time_s=0.0, rng=None,
-                           reflectivity_by_object=np.asarray(reflectivity, float),
-                           speckle_map=kinect.draw_speckle_map(spec, np.random.default_rng(7)), **kw)
+    scene = SceneOptics(reflectivity_by_object=np.asarray(reflectivity, float), **tables)
+    return kinect.simulate(spec, engine, static_pose_fn(np.eye(4)), scene=scene,
+                           request=FrameRequest(start_time_s=0.0, rng=None,
+                                                speckle_map=kinect.draw_speckle_map(spec, np.random.default_rng(7))))
 
 
 def test_kinect_textures_apply():
     engine = make_engine(ENGINES[0], [MeshInstance(0, *wall_x(3.13, 5.0, -5.0, 5.0))])
-    with pytest.raises(kinect.DepthSpecError, match="mirror_by_object"):
+    with pytest.raises(SceneError, match="mirror_by_object"):
         _kinect(engine, [0.5], mirror_by_object=np.array([True, False]))
     plain = _kinect(engine, [0.3])
     tex = Material("tex", 0.3, (0.5, 0.5, 0.5), texture={"kind": "clouds", "scale_m": 0.5, "amplitude": 0.6, "seed": 2})
@@ -321,9 +329,9 @@ def test_no_mirror_no_texture_frames_are_byte_identical():
     spec = ibeo.ibeo_spec()
     bias = ibeo.draw_laser_bias(spec, np.random.default_rng(3))
 
-    def scan(**kw):
-        return ibeo.simulate(spec, engine, pose, start_time_s=0.25, rng=np.random.default_rng(5),
-                             reflectivity_by_object=refl, laser_bias_m=bias, **kw)
+    def scan(**tables):
+        return ibeo.simulate(spec, engine, pose, scene=SceneOptics(reflectivity_by_object=refl, **tables),
+                             request=FrameRequest(start_time_s=0.25, rng=np.random.default_rng(5), laser_bias_m=bias))
 
     base = scan()
     assert len(base) > 100 and base.mirror_object_id is None
@@ -340,9 +348,9 @@ def test_no_mirror_no_texture_frames_are_byte_identical():
     # ToF, with noise
     tspec = tof.tof_spec(noise_model="amplitude")
 
-    def frame(**kw):
-        return tof.simulate(tspec, engine, pose, time_s=0.25, rng=np.random.default_rng(5),
-                            reflectivity_by_object=refl, **kw)
+    def frame(**tables):
+        return tof.simulate(tspec, engine, pose, scene=SceneOptics(reflectivity_by_object=refl, **tables),
+                            request=FrameRequest(start_time_s=0.25, rng=np.random.default_rng(5)))
 
     base = frame()
     assert base.valid.mean() > 0.5

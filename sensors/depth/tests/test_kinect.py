@@ -28,6 +28,7 @@ from railcert.sensors.depth.kinect import (
 from railcert.sensors.engines import MeshInstance, make_engine
 from railcert.sensors.engines.testing import box_mesh
 from railcert.sensors.lidar.testing import quad_mesh, static_pose_fn, wall_x
+from railcert.sensors.range import FrameRequest, SceneOptics
 
 #: Engine for every test: None is railcert's default (Mitsuba, else Open3D); the tests pass with both.
 ENGINE = None
@@ -53,8 +54,9 @@ def _frame(meshes, *, spec=None, pose=None, reflectivity=None, speckle_map=None,
         speckle_map = draw_speckle_map(spec, np.random.default_rng(7))
     if reflectivity is None:
         reflectivity = np.full(max(m.object_id for m in meshes) + 1, 0.5)
-    return simulate(spec, engine, static_pose_fn(np.eye(4) if pose is None else pose), time_s=time_s, rng=rng,
-                    reflectivity_by_object=reflectivity, speckle_map=speckle_map)
+    return simulate(spec, engine, static_pose_fn(np.eye(4) if pose is None else pose),
+                    scene=SceneOptics(reflectivity_by_object=reflectivity),
+                    request=FrameRequest(start_time_s=time_s, rng=rng, speckle_map=speckle_map))
 
 
 def _wall(x_m, object_id=0):
@@ -359,27 +361,30 @@ def test_random_streams(speckles):
     np.testing.assert_array_equal(measured * 8, np.round(measured * 8))
     # without a speckle map the pattern is drawn from rng first: same seed, same frame
     engine = make_engine(ENGINE, meshes)
-    args = dict(time_s=0.0, reflectivity_by_object=[0.5])
-    c = simulate(kinect_spec(), engine, static_pose_fn(np.eye(4)), rng=np.random.default_rng(9), **args)
-    d = simulate(kinect_spec(), engine, static_pose_fn(np.eye(4)),
-                 rng=None, speckle_map=draw_speckle_map(kinect_spec(), np.random.default_rng(9)), **args)
+    scene = SceneOptics(reflectivity_by_object=[0.5])
+    c = simulate(kinect_spec(), engine, static_pose_fn(np.eye(4)), scene=scene,
+                 request=FrameRequest(start_time_s=0.0, rng=np.random.default_rng(9)))
+    d = simulate(kinect_spec(), engine, static_pose_fn(np.eye(4)), scene=scene,
+                 request=FrameRequest(start_time_s=0.0, rng=None,
+                                      speckle_map=draw_speckle_map(kinect_spec(), np.random.default_rng(9))))
     np.testing.assert_array_equal(c.extras["speckle"], d.extras["speckle"])
     with pytest.raises(DepthSpecError, match="speckle_map"):
-        simulate(kinect_spec(), engine, static_pose_fn(np.eye(4)), rng=None, **args)
+        simulate(kinect_spec(), engine, static_pose_fn(np.eye(4)), scene=scene,
+                 request=FrameRequest(start_time_s=0.0, rng=None))
 
 
 def test_bad_inputs_are_rejected(speckles):
     engine = make_engine(ENGINE, [_wall(3.0, object_id=4)])
     spec = kinect_spec()
     with pytest.raises(DepthSpecError, match="object id 4"):
-        simulate(spec, engine, static_pose_fn(np.eye(4)), time_s=0.0, rng=None,
-                 reflectivity_by_object=[0.5, 0.5], speckle_map=speckles)
+        simulate(spec, engine, static_pose_fn(np.eye(4)), scene=SceneOptics(reflectivity_by_object=[0.5, 0.5]),
+                 request=FrameRequest(start_time_s=0.0, rng=None, speckle_map=speckles))
     with pytest.raises(DepthSpecError, match=r"\(1, 4, 4\)"):
-        simulate(spec, engine, lambda t: np.eye(4), time_s=0.0, rng=None,
-                 reflectivity_by_object=np.full(5, 0.5), speckle_map=speckles)
+        simulate(spec, engine, lambda t: np.eye(4), scene=SceneOptics(reflectivity_by_object=np.full(5, 0.5)),
+                 request=FrameRequest(start_time_s=0.0, rng=None, speckle_map=speckles))
     with pytest.raises(DepthSpecError, match="shape"):
-        simulate(spec, engine, static_pose_fn(np.eye(4)), time_s=0.0, rng=None,
-                 reflectivity_by_object=np.full(5, 0.5), speckle_map=np.zeros((10, 10), bool))
+        simulate(spec, engine, static_pose_fn(np.eye(4)), scene=SceneOptics(reflectivity_by_object=np.full(5, 0.5)),
+                 request=FrameRequest(start_time_s=0.0, rng=None, speckle_map=np.zeros((10, 10), bool)))
 
 
 def test_floor_seen_at_a_pitch_is_measured_through_the_window():

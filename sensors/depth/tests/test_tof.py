@@ -15,6 +15,7 @@ from scipy import stats
 
 import railcert.sensors.engines as engines
 from railcert.harness.frames import OPTICAL_FROM_BODY, mount_pose, pose_matrix, rotation_rpy, transform_directions
+from railcert.harness.scene import SceneError
 from railcert.sensors.depth.frame import DepthFrame
 from railcert.sensors.depth.tof import (
     MODELS,
@@ -38,6 +39,7 @@ from railcert.sensors.engines.testing import box_mesh, constant_velocity
 from railcert.sensors.lidar.frame import ObjectEntry
 from railcert.sensors.lidar.io import read_pcd, write_pcd
 from railcert.sensors.lidar.testing import quad_mesh, wall_x
+from railcert.sensors.range import FrameRequest, SceneOptics
 
 C = SPEED_OF_LIGHT_M_S
 R30 = C / (2 * 30e6)  # 4.99654 m: the SR4000's "5 m"
@@ -74,10 +76,12 @@ def world_rays(spec, pose):
     return transform_directions(pose, rays).reshape(spec.height_px, spec.width_px, 3)
 
 
-def run(spec, meshes, pose=np.eye(4), *, reflectivity, name="open3d", rng=0, time_s=0.0, **kw):
+def run(spec, meshes, pose=np.eye(4), *, reflectivity, name="open3d", rng=0, time_s=0.0, **tables):
+    """One frame; ``tables``: the other SceneOptics tables (object_table ...)."""
     engine = make_engine(name, meshes)
     generator = np.random.default_rng(rng) if isinstance(rng, int) else rng
-    return simulate(spec, engine, static(pose), time_s=time_s, rng=generator, reflectivity_by_object=reflectivity, **kw)
+    return simulate(spec, engine, static(pose), scene=SceneOptics(reflectivity_by_object=reflectivity, **tables),
+                    request=FrameRequest(start_time_s=time_s, rng=generator))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -228,8 +232,8 @@ def test_plane_ranges_and_amplitudes_are_analytic(engine_name):
 def test_constant_noise_has_the_data_sheet_sigma():
     spec = tof_spec(amplitude_threshold=0.0)  # noise on, sigma 4 mm
     engine = make_engine("open3d", [MeshInstance(0, *plane_quad(PLANE_POINT, PLANE_NORMAL))])
-    frame = simulate(spec, engine, static(POSE), time_s=0.0, rng=np.random.default_rng(20121),
-                     reflectivity_by_object=[0.6])
+    frame = simulate(spec, engine, static(POSE), scene=SceneOptics(reflectivity_by_object=[0.6]),
+                     request=FrameRequest(start_time_s=0.0, rng=np.random.default_rng(20121)))
     t, _ = plane_truth(spec)
     assert frame.valid.all()
     residual = (frame.range_m.astype(np.float64) - frame.range_clean_m).ravel()
@@ -243,11 +247,11 @@ def test_constant_noise_has_the_data_sheet_sigma():
     # the noise sits on the clean, analytic range
     np.testing.assert_allclose(frame.range_clean_m, t, atol=3e-4)
     # the same seed gives the same bytes, another seed other noise
-    again = simulate(spec, engine, static(POSE), time_s=0.0, rng=np.random.default_rng(20121),
-                     reflectivity_by_object=[0.6])
+    again = simulate(spec, engine, static(POSE), scene=SceneOptics(reflectivity_by_object=[0.6]),
+                     request=FrameRequest(start_time_s=0.0, rng=np.random.default_rng(20121)))
     assert again.range_m.tobytes() == frame.range_m.tobytes()
-    other = simulate(spec, engine, static(POSE), time_s=0.0, rng=np.random.default_rng(7),
-                     reflectivity_by_object=[0.6])
+    other = simulate(spec, engine, static(POSE), scene=SceneOptics(reflectivity_by_object=[0.6]),
+                     request=FrameRequest(start_time_s=0.0, rng=np.random.default_rng(7)))
     assert not np.array_equal(other.range_m, frame.range_m)
 
 
@@ -319,7 +323,8 @@ def test_moving_objects_are_placed_at_the_frame_time():
     engine = make_engine("open3d", [box])
     spec = tof_spec(noise=False)
     for time_s, expected in ((0.0, 3.0), (1.0, 2.0)):
-        frame = simulate(spec, engine, static(np.eye(4)), time_s=time_s, rng=None, reflectivity_by_object=[0.9])
+        frame = simulate(spec, engine, static(np.eye(4)), scene=SceneOptics(reflectivity_by_object=[0.9]),
+                         request=FrameRequest(start_time_s=time_s, rng=None))
         assert frame.time_s == time_s
         assert frame.range_m[71:73, 87:89] == pytest.approx(expected, abs=1e-3)
 
@@ -490,27 +495,33 @@ def test_noise_uses_only_the_given_generator():
     np.random.seed(1234)
     before = np.random.get_state()[1].copy()
     rng = np.random.default_rng(11)
-    simulate(spec, engine, static(np.eye(4)), time_s=0.0, rng=rng, reflectivity_by_object=[0.9])
+    simulate(spec, engine, static(np.eye(4)), scene=SceneOptics(reflectivity_by_object=[0.9]),
+             request=FrameRequest(start_time_s=0.0, rng=rng))
     np.testing.assert_array_equal(np.random.get_state()[1], before)
     # exactly W * H float32 normals were drawn
     twin = np.random.default_rng(11)
     twin.standard_normal(176 * 144, dtype=np.float32)
     assert rng.random() == twin.random()
     # no noise: no generator needed
-    simulate(spec.replace(noise=False), engine, static(np.eye(4)), time_s=0.0, rng=None, reflectivity_by_object=[0.9])
+    simulate(spec.replace(noise=False), engine, static(np.eye(4)), scene=SceneOptics(reflectivity_by_object=[0.9]),
+             request=FrameRequest(start_time_s=0.0, rng=None))
     with pytest.raises(TofSpecError, match="rng"):
-        simulate(spec, engine, static(np.eye(4)), time_s=0.0, rng=None, reflectivity_by_object=[0.9])
+        simulate(spec, engine, static(np.eye(4)), scene=SceneOptics(reflectivity_by_object=[0.9]),
+                 request=FrameRequest(start_time_s=0.0, rng=None))
 
 
 def test_bad_inputs_are_refused():
     engine = make_engine("open3d", [MeshInstance(4, *wall_x(3.0, 20.0, -20.0, 20.0))])
     spec = tof_spec(noise=False)
     with pytest.raises(TofSpecError, match="object id 4"):
-        simulate(spec, engine, static(np.eye(4)), time_s=0.0, rng=None, reflectivity_by_object=[0.9])
+        simulate(spec, engine, static(np.eye(4)), scene=SceneOptics(reflectivity_by_object=[0.9]),
+                 request=FrameRequest(start_time_s=0.0, rng=None))
     with pytest.raises(TofSpecError, match="shape"):
-        simulate(spec, engine, lambda t: np.eye(3), time_s=0.0, rng=None, reflectivity_by_object=np.ones(5))
-    with pytest.raises(TofSpecError, match="reflectivity_by_object"):
-        simulate(spec, engine, static(np.eye(4)), time_s=0.0, rng=None, reflectivity_by_object=np.ones((5, 2)))
+        simulate(spec, engine, lambda t: np.eye(3), scene=SceneOptics(reflectivity_by_object=np.ones(5)),
+                 request=FrameRequest(start_time_s=0.0, rng=None))
+    with pytest.raises(SceneError, match="reflectivity_by_object"):
+        SceneOptics(reflectivity_by_object=np.ones((5, 2)))  # the scene's own check, before any sensor
     with pytest.raises(TofSpecError, match="TofSpec"):
-        simulate({"model": "tof-sr4000"}, engine, static(np.eye(4)), time_s=0.0, rng=None,
-                 reflectivity_by_object=np.ones(5))
+        simulate({"model": "tof-sr4000"}, engine, static(np.eye(4)),
+                 scene=SceneOptics(reflectivity_by_object=np.ones(5)),
+                 request=FrameRequest(start_time_s=0.0, rng=None))

@@ -7,6 +7,7 @@ from railcert.harness.frames import pose_matrix, rotation_rpy
 from railcert.sensors.engines import MeshInstance, make_engine
 from railcert.sensors.lidar import detected, fire, required_reflectivity, simulate, velodyne_spec
 from railcert.sensors.lidar.testing import quad_mesh, static_pose_fn
+from railcert.sensors.range import FrameRequest, SceneOptics
 
 REFLECTIVITIES = (0.0, 0.05, 0.10, 0.15, 0.25, 0.5, 0.7, 0.9)
 # Hand-computed truth table for the HDL-64E S2 defaults (d_lower 50 m, 10 % -> 80 % at 120 m):
@@ -59,8 +60,9 @@ def test_simulated_patches_at_40_60_100_130_m(reflectivity, visible):
     engine = make_engine("open3d", [MeshInstance(k, *_patch(d, y)) for k, (d, y) in enumerate(zip(distances, yaws))])
     spec = velodyne_spec(rate_hz=15.0, noise=False)
     # the patches span +-1.5 m at sensor height: several upper-block lasers (-0.7 .. +0.7 deg) hit each
-    frame = simulate(spec, engine, static_pose_fn(pose_matrix(np.eye(3), [0.0, 0.0, 0.0])), start_time_s=0.0,
-                     rng=None, reflectivity_by_object=np.full(4, reflectivity))
+    frame = simulate(spec, engine, static_pose_fn(pose_matrix(np.eye(3), [0.0, 0.0, 0.0])),
+                     scene=SceneOptics(reflectivity_by_object=np.full(4, reflectivity)),
+                     request=FrameRequest(start_time_s=0.0, rng=None))
     counts = np.bincount(frame.points["object_id"], minlength=4)
     assert tuple(bool(c) for c in counts) == visible
     # every patch is hit by rays; the invisible ones are rejected by the rule, not missed
@@ -78,7 +80,8 @@ def test_incidence_cosine_option():
     corners = np.array([[0.0, -2.0, -3.0], [0.0, 2.0, -3.0], [0.0, 2.0, 3.0], [0.0, -2.0, 3.0]])
     tilted = corners @ rotation_rpy(0.0, 0.0, np.radians(60.0)).T + [55.0, 0.0, 0.0]
     engine = make_engine("open3d", [MeshInstance(0, *quad_mesh(tilted))])
-    kwargs = dict(start_time_s=0.0, rng=None, reflectivity_by_object=np.array([0.25]))
+    kwargs = dict(scene=SceneOptics(reflectivity_by_object=np.array([0.25])),
+                  request=FrameRequest(start_time_s=0.0, rng=None))
     plain = simulate(velodyne_spec(noise=False), engine, static_pose_fn(np.eye(4)), **kwargs)
     lambert = simulate(velodyne_spec(noise=False, incidence_cosine=True), engine, static_pose_fn(np.eye(4)), **kwargs)
     assert len(plain) > 0  # 0.25 >= r_min(~55 m) = 0.15

@@ -27,18 +27,21 @@ from railcert.sensors.lidar.ibeo import (
 from railcert.sensors.lidar.io import read_evd, read_parquet, read_pcd, read_ply, write_evd, write_parquet, write_pcd, write_pcd_pair, write_ply
 from railcert.sensors.lidar.testing import linear_pose_fn, static_pose_fn, wall_x
 from railcert.sensors.lidar.velodyne import LidarSpecError
+from railcert.sensors.range import FrameRequest, SceneOptics
 
 DEG = math.pi / 180.0
 #: The four layers' pitch at the mirror's initial position: 0.8 deg apart over 3.2 deg.
 LAYER_PITCH = np.array([-1.2, -0.4, 0.4, 1.2]) * DEG
 
 
-def _scan(spec, engine, reflectivity, *, pose_fn=None, seed=7, bias=None, **kw):
+def _scan(spec, engine, reflectivity, *, pose_fn=None, seed=7, bias=None, start_time_s=0.0, **tables):
+    """One scan; ``tables``: the other SceneOptics tables (object_table, semantic_class_by_object ...)."""
     if spec.noise and bias is None:
         bias = draw_laser_bias(spec, np.random.default_rng(3))
-    return simulate(spec, engine, pose_fn or static_pose_fn(np.eye(4)), start_time_s=kw.pop("start_time_s", 0.0),
-                    rng=np.random.default_rng(seed), reflectivity_by_object=np.asarray(reflectivity, dtype=float),
-                    laser_bias_m=bias if spec.noise else None, **kw)
+    return simulate(spec, engine, pose_fn or static_pose_fn(np.eye(4)),
+                    scene=SceneOptics(reflectivity_by_object=np.asarray(reflectivity, dtype=float), **tables),
+                    request=FrameRequest(start_time_s=start_time_s, rng=np.random.default_rng(seed),
+                                         laser_bias_m=bias if spec.noise else None))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -280,8 +283,9 @@ def test_distance_errors_have_the_configured_mean_and_spread(wall_engine):
     # the same seeds reproduce the same bytes; no noise gives the clean range
     again = _scan(spec, wall_engine, [0.5], seed=1, bias=bias)
     np.testing.assert_array_equal(again.points, frames[0].points)
-    quiet = simulate(spec.replace(noise=False), wall_engine, static_pose_fn(np.eye(4)), start_time_s=0.0, rng=None,
-                     reflectivity_by_object=[0.5])
+    quiet = simulate(spec.replace(noise=False), wall_engine, static_pose_fn(np.eye(4)),
+                     scene=SceneOptics(reflectivity_by_object=[0.5]),
+                     request=FrameRequest(start_time_s=0.0, rng=None))
     np.testing.assert_array_equal(quiet.points["distance_noisy_m"], quiet.points["distance_m"])
 
 
@@ -296,8 +300,8 @@ def test_bias_is_n_0_sigma_bias_per_layer_and_reuses_the_velodyne_draw():
     np.testing.assert_array_equal(velodyne.draw_laser_bias(spec, np.random.default_rng(5)),
                                   draw_laser_bias(spec, np.random.default_rng(5)))
     with pytest.raises(LidarSpecError, match="laser_bias_m must have shape \\(4,\\)"):
-        simulate(spec, None, static_pose_fn(np.eye(4)), start_time_s=0.0, rng=np.random.default_rng(0),
-                 reflectivity_by_object=[0.5], laser_bias_m=np.zeros(2))
+        simulate(spec, None, static_pose_fn(np.eye(4)), scene=SceneOptics(reflectivity_by_object=[0.5]),
+                 request=FrameRequest(start_time_s=0.0, rng=np.random.default_rng(0), laser_bias_m=np.zeros(2)))
 
 
 def test_quantized_range(wall_engine):

@@ -23,6 +23,7 @@ from railcert.sensors.lidar.io import (
     write_ply,
 )
 from railcert.sensors.lidar.testing import room_planes, static_pose_fn
+from railcert.sensors.range import FrameRequest, SceneOptics
 
 PCD_DIR = Path(__file__).resolve().parents[3] / "fixtures" / "pcd"
 
@@ -84,10 +85,12 @@ def frame():
     engine = make_engine("open3d", [MeshInstance(k, v, f) for k, (v, f, _, _) in enumerate(walls)])
     spec = velodyne_spec("velodyne-vlp16", sigma_bias_m=0.05)
     rgb = np.array([[255, 0, 0], [0, 255, 0], [0, 0, 255], [10, 20, 30], [200, 100, 50], [1, 2, 3]], dtype=np.uint8)
-    return simulate(spec, engine, static_pose_fn(np.eye(4)), start_time_s=12.5, rng=np.random.default_rng(0),
-                    reflectivity_by_object=np.linspace(0.1, 0.9, 6), semantic_class_by_object=np.arange(6) + 3,
-                    rgb_by_object=rgb, laser_bias_m=draw_laser_bias(spec, np.random.default_rng(1)),
-                    object_table={k: (f"wall{k}", "wall", 3 + k) for k in range(6)})
+    return simulate(spec, engine, static_pose_fn(np.eye(4)),
+                    scene=SceneOptics(reflectivity_by_object=np.linspace(0.1, 0.9, 6),
+                                      semantic_class_by_object=np.arange(6) + 3, rgb_by_object=rgb,
+                                      object_table={k: (f"wall{k}", "wall", 3 + k) for k in range(6)}),
+                    request=FrameRequest(start_time_s=12.5, rng=np.random.default_rng(0),
+                                         laser_bias_m=draw_laser_bias(spec, np.random.default_rng(1))))
 
 
 @pytest.mark.parametrize("data", ["ascii", "binary"])

@@ -7,6 +7,7 @@ from railcert.harness.frames import pose_matrix
 from railcert.sensors.engines import MeshInstance, make_engine
 from railcert.sensors.lidar import simulate, velodyne_spec
 from railcert.sensors.lidar.testing import linear_pose_fn, static_pose_fn, velocity_motion, wall_x
+from railcert.sensors.range import FrameRequest, SceneOptics
 
 SPEED_M_S = 50.0 / 3.6  # a train at 50 km/h
 WALL_M = 30.0
@@ -19,7 +20,8 @@ def wall_engine():
 
 
 def _scan(spec, engine, pose_fn, k=1):
-    return simulate(spec, engine, pose_fn, start_time_s=0.0, rng=None, reflectivity_by_object=np.full(k, 0.9))
+    return simulate(spec, engine, pose_fn, scene=SceneOptics(reflectivity_by_object=np.full(k, 0.9)),
+                    request=FrameRequest(start_time_s=0.0, rng=None))
 
 
 def _match(a, b):

@@ -7,6 +7,7 @@ from scipy import stats
 from railcert.sensors.engines import MeshInstance, make_engine
 from railcert.sensors.lidar import LidarSpecError, draw_laser_bias, simulate, velodyne_spec
 from railcert.sensors.lidar.testing import static_pose_fn, wall_x
+from railcert.sensors.range import FrameRequest, SceneOptics
 
 WALL_M = 3.0
 
@@ -20,8 +21,8 @@ def wall_engine():
 def _scan(spec, engine, rng_seed=11, bias=None, bias_seed=5):
     if bias is None and spec.noise:
         bias = draw_laser_bias(spec, np.random.default_rng(bias_seed))
-    return simulate(spec, engine, static_pose_fn(np.eye(4)), start_time_s=0.0, rng=np.random.default_rng(rng_seed),
-                    reflectivity_by_object=np.array([0.6]), laser_bias_m=bias)
+    return simulate(spec, engine, static_pose_fn(np.eye(4)), scene=SceneOptics(reflectivity_by_object=np.array([0.6])),
+                    request=FrameRequest(start_time_s=0.0, rng=np.random.default_rng(rng_seed), laser_bias_m=bias))
 
 
 def test_wall_errors_have_the_configured_mean_and_spread(wall_engine):
@@ -75,8 +76,10 @@ def test_same_bias_across_frames_new_ray_noise(wall_engine):
     bias = draw_laser_bias(spec, np.random.default_rng(8))
     a = _scan(spec, wall_engine, rng_seed=1, bias=bias)
     b = _scan(spec, wall_engine, rng_seed=2, bias=bias)
-    c = simulate(spec, wall_engine, static_pose_fn(np.eye(4)), start_time_s=0.0, rng=np.random.default_rng(1),
-                 reflectivity_by_object=np.array([0.6]), rng_bias=np.random.default_rng(8))
+    c = simulate(spec, wall_engine, static_pose_fn(np.eye(4)),
+                 scene=SceneOptics(reflectivity_by_object=np.array([0.6])),
+                 request=FrameRequest(start_time_s=0.0, rng=np.random.default_rng(1),
+                                      rng_bias=np.random.default_rng(8)))
     np.testing.assert_array_equal(a.points, c.points)  # rng_bias in the same state == the drawn bias
     np.testing.assert_array_equal(a.points["distance_m"], b.points["distance_m"])
     assert not np.array_equal(a.points["distance_noisy_m"], b.points["distance_noisy_m"])
@@ -96,14 +99,17 @@ def test_noise_off_gives_clean_noisy_columns(wall_engine):
 def test_noise_needs_explicit_streams(wall_engine):
     spec = velodyne_spec()
     with pytest.raises(LidarSpecError, match="laser_bias_m=draw_laser_bias"):
-        simulate(spec, wall_engine, static_pose_fn(np.eye(4)), start_time_s=0.0, rng=np.random.default_rng(0),
-                 reflectivity_by_object=np.array([0.6]))
+        simulate(spec, wall_engine, static_pose_fn(np.eye(4)),
+                 scene=SceneOptics(reflectivity_by_object=np.array([0.6])),
+                 request=FrameRequest(start_time_s=0.0, rng=np.random.default_rng(0)))
     with pytest.raises(LidarSpecError, match="rng must be a numpy.random.Generator"):
-        simulate(spec, wall_engine, static_pose_fn(np.eye(4)), start_time_s=0.0, rng=None,
-                 reflectivity_by_object=np.array([0.6]), laser_bias_m=np.zeros(64))
+        simulate(spec, wall_engine, static_pose_fn(np.eye(4)),
+                 scene=SceneOptics(reflectivity_by_object=np.array([0.6])),
+                 request=FrameRequest(start_time_s=0.0, rng=None, laser_bias_m=np.zeros(64)))
     with pytest.raises(LidarSpecError, match=r"laser_bias_m must have shape \(64,\)"):
-        simulate(spec, wall_engine, static_pose_fn(np.eye(4)), start_time_s=0.0, rng=np.random.default_rng(0),
-                 reflectivity_by_object=np.array([0.6]), laser_bias_m=np.zeros(16))
+        simulate(spec, wall_engine, static_pose_fn(np.eye(4)),
+                 scene=SceneOptics(reflectivity_by_object=np.array([0.6])),
+                 request=FrameRequest(start_time_s=0.0, rng=np.random.default_rng(0), laser_bias_m=np.zeros(16)))
 
 
 def test_same_seeds_same_bytes(wall_engine):

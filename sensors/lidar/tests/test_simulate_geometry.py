@@ -6,9 +6,11 @@ import numpy as np
 import pytest
 
 from railcert.harness.frames import invert_pose, pose_matrix, rotation_rpy, transform_points
+from railcert.harness.scene import SceneError
 from railcert.sensors.engines import MeshInstance, make_engine
 from railcert.sensors.lidar import POINT_DTYPE, POINT_FIELDS, LidarSpecError, ReturnKind, fire, simulate, velodyne_spec
 from railcert.sensors.lidar.testing import room_planes, static_pose_fn, wall_x
+from railcert.sensors.range import FrameRequest, SceneOptics
 
 FIXTURES = Path(__file__).resolve().parents[3] / "fixtures" / "velodyne"
 SZTAKI = FIXTURES / "64e_s2.1-sztaki.yaml"
@@ -22,16 +24,20 @@ def room():
     return walls, engine
 
 
-def _simulate(spec, engine, pose=POSE, k=6, **kw):
-    kw.setdefault("rng", np.random.default_rng(0))
-    kw.setdefault("rng_bias", np.random.default_rng(1))
-    return simulate(
-        spec, engine, static_pose_fn(pose), start_time_s=kw.pop("start_time_s", 3.0),
-        reflectivity_by_object=kw.pop("reflectivity", np.full(k, 0.5)),
-        semantic_class_by_object=kw.pop("semantic", np.arange(k) + 10),
-        rgb_by_object=kw.pop("rgb", np.stack([np.arange(k), 2 * np.arange(k), 3 * np.arange(k)], axis=1).astype(np.uint8)),
-        **kw,
-    )
+def _scene(k=6, *, reflectivity=None, semantic=None, rgb=None, object_table=()):
+    """K objects of reflectivity 0.5, classes 10.., colours (k, 2k, 3k) unless given."""
+    return SceneOptics(
+        reflectivity_by_object=np.full(k, 0.5) if reflectivity is None else reflectivity,
+        semantic_class_by_object=np.arange(k) + 10 if semantic is None else semantic,
+        rgb_by_object=(np.stack([np.arange(k), 2 * np.arange(k), 3 * np.arange(k)], axis=1).astype(np.uint8)
+                       if rgb is None else rgb),
+        object_table=object_table)
+
+
+def _simulate(spec, engine, pose=POSE, k=6, *, start_time_s=3.0, **tables):
+    return simulate(spec, engine, static_pose_fn(pose), scene=_scene(k, **tables),
+                    request=FrameRequest(start_time_s=start_time_s, rng=np.random.default_rng(0),
+                                         rng_bias=np.random.default_rng(1)))
 
 
 def test_dtype_has_exactly_the_fields():
@@ -136,10 +142,10 @@ def test_bad_inputs_name_the_problem(room):
     with pytest.raises(LidarSpecError, match="outside the lookups"):
         _simulate(spec, engine, k=3)
     with pytest.raises(LidarSpecError, match=r"must return shape \(100, 4, 4\)"):
-        simulate(spec, engine, lambda t: np.eye(4), start_time_s=0.0, rng=np.random.default_rng(0),
-                 reflectivity_by_object=np.ones(6))
-    with pytest.raises(LidarSpecError, match="rgb_by_object must have shape"):
-        _simulate(spec, engine, rgb=np.zeros((6, 4), np.uint8))
+        simulate(spec, engine, lambda t: np.eye(4), scene=SceneOptics(reflectivity_by_object=np.ones(6)),
+                 request=FrameRequest(start_time_s=0.0, rng=np.random.default_rng(0)))
+    with pytest.raises(SceneError, match="rgb_by_object must have shape"):
+        _scene(6, rgb=np.zeros((6, 4), np.uint8))
 
 
 def test_mitsuba_and_open3d_agree(room):

@@ -16,6 +16,7 @@ from railcert.sensors.engines.testing import box_mesh, constant_velocity, grid_m
 from railcert.sensors.lidar import LidarFrame, LidarSpecError, draw_laser_bias, fire, merge_frames, simulate, slice_bounds
 from railcert.sensors.lidar import ibeo, velodyne_spec
 from railcert.sensors.lidar.testing import linear_pose_fn
+from railcert.sensors.range import FrameRequest, SceneOptics
 
 REFLECTIVITY = np.array([0.3, 0.9, 0.05])
 
@@ -44,9 +45,11 @@ POSE = linear_pose_fn(pose_matrix(np.eye(3), [0.0, 0.0, 1.8]), [13.8, 0.5, 0.0])
 
 
 def _run(spec, engine, bias, sequences=None, seed=11):
-    return simulate(spec, engine, POSE, start_time_s=3.25, rng=np.random.default_rng(seed),
-                    reflectivity_by_object=REFLECTIVITY, laser_bias_m=bias,
-                    object_table=[{"object_id": 1, "name": "car"}], sequences=sequences)
+    return simulate(spec, engine, POSE,
+                    scene=SceneOptics(reflectivity_by_object=REFLECTIVITY,
+                                      object_table=[{"object_id": 1, "name": "car"}]),
+                    request=FrameRequest(start_time_s=3.25, rng=np.random.default_rng(seed), part=sequences,
+                                         laser_bias_m=bias))
 
 
 def _assert_same_frame(a: LidarFrame, b: LidarFrame):
@@ -116,8 +119,8 @@ def test_noise_stream_is_one_normal_per_ray_of_the_full_rotation(spec, engine, b
     # the rng advanced by exactly the full rotation's draw, for a slice too
     for seq in (None, (5, 9)):
         rng = np.random.default_rng(11)
-        simulate(spec, engine, POSE, start_time_s=3.25, rng=rng, reflectivity_by_object=REFLECTIVITY,
-                 laser_bias_m=bias, sequences=seq)
+        simulate(spec, engine, POSE, scene=SceneOptics(reflectivity_by_object=REFLECTIVITY),
+                 request=FrameRequest(start_time_s=3.25, rng=rng, part=seq, laser_bias_m=bias))
         ref = np.random.default_rng(11)
         ref.standard_normal(full.n_rays, dtype=np.float32)
         assert rng.random() == ref.random()
@@ -140,9 +143,11 @@ def test_bad_merges_raise(spec, engine, bias, full):
     with pytest.raises(LidarSpecError, match="object_table"):
         merge_frames([a, other_table, c])
     with pytest.raises(LidarSpecError, match="start_time_s|block"):
-        later = simulate(spec, engine, POSE, start_time_s=3.35, rng=np.random.default_rng(11),
-                         reflectivity_by_object=REFLECTIVITY, laser_bias_m=bias,
-                         object_table=[{"object_id": 1, "name": "car"}], sequences=slice_bounds(spec, 3)[1])
+        later = simulate(spec, engine, POSE,
+                         scene=SceneOptics(reflectivity_by_object=REFLECTIVITY,
+                                           object_table=[{"object_id": 1, "name": "car"}]),
+                         request=FrameRequest(start_time_s=3.35, rng=np.random.default_rng(11),
+                                              part=slice_bounds(spec, 3)[1], laser_bias_m=bias))
         merge_frames([a, later, c])
     unrecorded = dataclasses.replace(b, sequence_range=None)  # e.g. a frame read back from a file without it
     with pytest.raises(LidarSpecError, match="does not record"):
@@ -187,10 +192,12 @@ IBEO_POSE = linear_pose_fn(pose_matrix(rotation_rpy(0.0, np.radians(1.0), 0.0), 
 IBEO_REFLECTIVITY = np.array([0.3, 0.9, 0.05])
 
 
-def _ibeo_run(spec, engine, bias, steps=None, seed=11, **kw):
-    return ibeo.simulate(spec, engine, IBEO_POSE, start_time_s=1.5, rng=np.random.default_rng(seed),
-                         reflectivity_by_object=IBEO_REFLECTIVITY, laser_bias_m=bias,
-                         object_table=[{"object_id": 1, "name": "car"}], steps=steps, **kw)
+def _ibeo_run(spec, engine, bias, steps=None, seed=11):
+    return ibeo.simulate(spec, engine, IBEO_POSE,
+                         scene=SceneOptics(reflectivity_by_object=IBEO_REFLECTIVITY,
+                                           object_table=[{"object_id": 1, "name": "car"}]),
+                         request=FrameRequest(start_time_s=1.5, rng=np.random.default_rng(seed), part=steps,
+                                              laser_bias_m=bias))
 
 
 @pytest.mark.parametrize("name", available_engines())
@@ -226,8 +233,8 @@ def test_ibeo_noise_is_one_normal_per_beam_of_the_full_scan():
     np.testing.assert_array_equal(full.points["distance_noisy_m"], expected.astype(np.float32))
     for steps in (None, (10, 20)):
         rng = np.random.default_rng(11)
-        ibeo.simulate(spec, engine, IBEO_POSE, start_time_s=1.5, rng=rng, reflectivity_by_object=IBEO_REFLECTIVITY,
-                      laser_bias_m=bias, steps=steps)
+        ibeo.simulate(spec, engine, IBEO_POSE, scene=SceneOptics(reflectivity_by_object=IBEO_REFLECTIVITY),
+                      request=FrameRequest(start_time_s=1.5, rng=rng, part=steps, laser_bias_m=bias))
         ref = np.random.default_rng(11)
         ref.standard_normal(spec.rays_per_scan, dtype=np.float32)
         assert rng.random() == ref.random()

@@ -7,6 +7,7 @@ import pytest
 from scipy import integrate, optimize, stats
 
 from railcert.sensors.lidar import ReturnKind, simulate, velodyne_spec
+from railcert.sensors.range import FrameRequest, SceneOptics
 from railcert.sensors.weather import DetectionRule, FogModel, VELODYNE_OPTICS, apply_weather
 from railcert.sensors.weather.fog import fog_peak_table, soft_target_power
 
@@ -86,9 +87,10 @@ def test_the_fog_return_replaces_weaker_hard_returns_and_beats_the_floor():
 @pytest.fixture(scope="module")
 def fog_frame(street_engine, street_pose, reflectivity):
     spec = velodyne_spec(noise=True, sigma_bias_m=0.0)
-    frame = simulate(spec, street_engine, street_pose, start_time_s=0.5, rng=np.random.default_rng(3),
-                     reflectivity_by_object=reflectivity, laser_bias_m=np.zeros(spec.num_lasers),
-                     weather={"kind": "fog", "visibility_m": 50.0})
+    frame = simulate(spec, street_engine, street_pose, scene=SceneOptics(reflectivity_by_object=reflectivity),
+                     request=FrameRequest(start_time_s=0.5, rng=np.random.default_rng(3),
+                                          weather={"kind": "fog", "visibility_m": 50.0},
+                                          laser_bias_m=np.zeros(spec.num_lasers)))
     return spec, frame
 
 

@@ -9,6 +9,7 @@ import pytest
 from railcert.harness.scenario.model import WeatherSpec
 from railcert.sensors.lidar import LidarFrame, LidarSpecError, ReturnKind, draw_laser_bias, ibeo, merge_frames, simulate
 from railcert.sensors.lidar import slice_bounds, velodyne_spec
+from railcert.sensors.range import FrameRequest, SceneOptics
 from railcert.sensors.weather import FogModel
 
 
@@ -31,10 +32,12 @@ WEATHERS = [
 ]
 
 
-def _velodyne(spec, engine, pose, reflectivity, bias, weather, sequences=None, seed=11, **kw):
-    return simulate(spec, engine, pose, start_time_s=3.25, rng=np.random.default_rng(seed),
-                    reflectivity_by_object=reflectivity, laser_bias_m=bias, weather=weather, sequences=sequences,
-                    object_table=[{"object_id": 1, "name": "car"}], **kw)
+def _velodyne(spec, engine, pose, reflectivity, bias, weather, sequences=None, seed=11, mirror_by_object=None):
+    return simulate(spec, engine, pose,
+                    scene=SceneOptics(reflectivity_by_object=reflectivity, mirror_by_object=mirror_by_object,
+                                      object_table=[{"object_id": 1, "name": "car"}]),
+                    request=FrameRequest(start_time_s=3.25, rng=np.random.default_rng(seed), part=sequences,
+                                         weather=weather, laser_bias_m=bias))
 
 
 @pytest.mark.parametrize("options", [{}, {"incidence_cosine": True}, {"noise": False}, {"sector_deg": (-60, 60)}],
@@ -88,8 +91,9 @@ def test_velodyne_slices_merge_into_the_single_pass_with_weather(street_engine, 
 
 def _ibeo(spec, engine, pose, reflectivity, weather, steps=None, seed=11):
     bias = ibeo.draw_laser_bias(spec, np.random.default_rng(7))
-    return ibeo.simulate(spec, engine, pose, start_time_s=3.25, rng=np.random.default_rng(seed),
-                         reflectivity_by_object=reflectivity, laser_bias_m=bias, weather=weather, steps=steps)
+    return ibeo.simulate(spec, engine, pose, scene=SceneOptics(reflectivity_by_object=reflectivity),
+                         request=FrameRequest(start_time_s=3.25, rng=np.random.default_rng(seed), part=steps,
+                                              weather=weather, laser_bias_m=bias))
 
 
 @pytest.mark.parametrize("options", [{}, {"echo": "strongest"}, {"echo": "last", "incidence_cosine": True}],
@@ -121,8 +125,9 @@ def test_weather_noise_grows_as_the_snr_falls(wall_engine, origin_pose):
     fog = FogModel(300.0, backscatter=False)
 
     def run(w):
-        return simulate(spec, wall_engine, origin_pose, start_time_s=0.0, rng=np.random.default_rng(2),
-                        reflectivity_by_object=reflectivity, laser_bias_m=zero, weather=w)
+        return simulate(spec, wall_engine, origin_pose, scene=SceneOptics(reflectivity_by_object=reflectivity),
+                        request=FrameRequest(start_time_s=0.0, rng=np.random.default_rng(2), weather=w,
+                                             laser_bias_m=zero))
 
     clear, foggy = run(None), run(fog)
     common, ia, ib = np.intersect1d(np.round(clear.points["timestamp_s"] * 1e9).astype(np.int64) * 64
@@ -143,8 +148,8 @@ def test_the_wall_s_maximum_range_shrinks_as_predicted(wall_engine, origin_pose)
     reflectivity = np.array([0, 0, 0, 0.5])
 
     def farthest(w):
-        frame = simulate(spec, wall_engine, origin_pose, start_time_s=0.0, rng=None,
-                         reflectivity_by_object=reflectivity, weather=w)
+        frame = simulate(spec, wall_engine, origin_pose, scene=SceneOptics(reflectivity_by_object=reflectivity),
+                         request=FrameRequest(start_time_s=0.0, rng=None, weather=w))
         hard = frame.points["return_kind"] == ReturnKind.HARD
         return float(frame.points["distance_m"][hard].max())
 
@@ -165,17 +170,17 @@ def test_the_wall_s_maximum_range_shrinks_as_predicted(wall_engine, origin_pose)
 def test_weather_arguments_are_checked(street_engine, street_pose, reflectivity):
     spec = velodyne_spec(noise=False)
     with pytest.raises(LidarSpecError, match="rng"):
-        simulate(spec, street_engine, street_pose, start_time_s=0.0, rng=None, reflectivity_by_object=reflectivity,
-                 weather={"kind": "rain", "rate_mm_h": 5.0})
+        simulate(spec, street_engine, street_pose, scene=SceneOptics(reflectivity_by_object=reflectivity),
+                 request=FrameRequest(start_time_s=0.0, rng=None, weather={"kind": "rain", "rate_mm_h": 5.0}))
     with pytest.raises(LidarSpecError, match="hail"):
-        simulate(spec, street_engine, street_pose, start_time_s=0.0, rng=None, reflectivity_by_object=reflectivity,
-                 weather={"kind": "hail"})
+        simulate(spec, street_engine, street_pose, scene=SceneOptics(reflectivity_by_object=reflectivity),
+                 request=FrameRequest(start_time_s=0.0, rng=None, weather={"kind": "hail"}))
     with pytest.raises(LidarSpecError, match="visibility_m"):
-        simulate(spec, street_engine, street_pose, start_time_s=0.0, rng=None, reflectivity_by_object=reflectivity,
-                 weather={"kind": "fog"})
+        simulate(spec, street_engine, street_pose, scene=SceneOptics(reflectivity_by_object=reflectivity),
+                 request=FrameRequest(start_time_s=0.0, rng=None, weather={"kind": "fog"}))
     # fog is deterministic: no rng needed without noise
-    frame = simulate(spec, street_engine, street_pose, start_time_s=0.0, rng=None,
-                     reflectivity_by_object=reflectivity, weather={"kind": "fog", "visibility_m": 100.0})
+    frame = simulate(spec, street_engine, street_pose, scene=SceneOptics(reflectivity_by_object=reflectivity),
+                     request=FrameRequest(start_time_s=0.0, rng=None, weather={"kind": "fog", "visibility_m": 100.0}))
     assert np.any(frame.points["return_kind"] == ReturnKind.FOG)
 
 
@@ -194,6 +199,6 @@ def test_weather_draws_come_from_rng_only(street_engine, street_pose, reflectivi
     rng.integers(0, 2**64, dtype=np.uint64)
     state = rng.bit_generator.state
     rng2 = np.random.default_rng(5)
-    simulate(spec, street_engine, street_pose, start_time_s=3.25, rng=rng2, reflectivity_by_object=reflectivity,
-             laser_bias_m=bias, weather=snow)
+    simulate(spec, street_engine, street_pose, scene=SceneOptics(reflectivity_by_object=reflectivity),
+             request=FrameRequest(start_time_s=3.25, rng=rng2, weather=snow, laser_bias_m=bias))
     assert rng2.bit_generator.state == state

@@ -7,6 +7,7 @@ import pytest
 from scipy import stats
 
 from railcert.sensors.lidar import ReturnKind, draw_laser_bias, simulate, velodyne_spec
+from railcert.sensors.range import FrameRequest, SceneOptics
 from railcert.sensors.weather import DetectionRule, RainModel, SnowModel, VELODYNE_OPTICS, draw_key
 from railcert.sensors.weather.rain import DROP_REFLECTIVITY, marshall_palmer
 from railcert.sensors.weather.scatterers import (detectable_diameter_mm, detectable_table, particle_reflectivity,
@@ -130,8 +131,9 @@ def test_precipitation_returns_in_a_frame(street_engine, street_pose, reflectivi
     bias = draw_laser_bias(spec, np.random.default_rng(7))
 
     def run(w):
-        return simulate(spec, street_engine, street_pose, start_time_s=0.5, rng=np.random.default_rng(4),
-                        reflectivity_by_object=reflectivity, laser_bias_m=bias, weather=w)
+        return simulate(spec, street_engine, street_pose, scene=SceneOptics(reflectivity_by_object=reflectivity),
+                        request=FrameRequest(start_time_s=0.5, rng=np.random.default_rng(4), weather=w,
+                                             laser_bias_m=bias))
 
     frame, clear = run(weather), run(None)
     p = frame.points
@@ -156,8 +158,8 @@ def test_open_rays_return_a_particle_with_the_poisson_probability(model, origin_
 
     engine = make_engine("open3d", [MeshInstance(0, *box_mesh([900.0, 0.0, 0.0], [901.0, 1.0, 1.0]))])
     spec = velodyne_spec(noise=False)
-    frame = simulate(spec, engine, origin_pose, start_time_s=0.0, rng=np.random.default_rng(8),
-                     reflectivity_by_object=np.array([0.5]), weather=model)
+    frame = simulate(spec, engine, origin_pose, scene=SceneOptics(reflectivity_by_object=np.array([0.5])),
+                     request=FrameRequest(start_time_s=0.0, rng=np.random.default_rng(8), weather=model))
     mean = float(detectable_table(model.medium, RULE, VELODYNE_OPTICS).mean_count(RULE.max_range_m))
     n = frame.n_rays
     expected = n * (1 - math.exp(-mean))

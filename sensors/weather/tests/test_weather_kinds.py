@@ -72,11 +72,14 @@ import numpy as np
 from railcert.sensors.engines import MeshInstance, make_engine
 from railcert.sensors.lidar import ReturnKind, simulate, velodyne_spec
 from railcert.sensors.lidar.testing import static_pose_fn, wall_x
+from railcert.sensors.range import FrameRequest, SceneOptics
 from railcert.sensors.weather import WEATHER_KINDS
 
 engine = make_engine("open3d", [MeshInstance(3, *wall_x(30.0, 150.0, -25.0, 25.0))])
-frames = [simulate(velodyne_spec(sector_deg=(-20, 20)), engine, static_pose_fn(np.eye(4)), start_time_s=0.0,
-                   rng=np.random.default_rng(3), rng_bias=np.random.default_rng(4), reflectivity_by_object=np.array([0, 0, 0, 0.5]), weather=weather)
+frames = [simulate(velodyne_spec(sector_deg=(-20, 20)), engine, static_pose_fn(np.eye(4)),
+                   scene=SceneOptics(reflectivity_by_object=np.array([0, 0, 0, 0.5])),
+                   request=FrameRequest(start_time_s=0.0, rng=np.random.default_rng(3), weather=weather,
+                                        rng_bias=np.random.default_rng(4)))
           for weather in (None, {"kind": "dust", "density": 0.8})]
 dust = frames[1].points
 print(WEATHER_KINDS.origin("dust"))
