@@ -38,10 +38,13 @@ Z forward is converted at the IPM boundary (:mod:`.ipm`).
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Any, Callable
+
+import numpy.typing as npt
 
 from railcert.detectors.api import DetectorError
 from railcert.harness.registry import Registry
+from railcert.sensors.camera.model import CameraSpec
 
 from .detector import METHODS, TrackDetection, TrackDetector, TrackDetectorConfig
 from .evaluation import centreline_error_m
@@ -67,7 +70,7 @@ class TrackDetectorError(DetectorError):
 TRACK_DETECTORS: Registry[Callable] = Registry("track detector", TRACK_ENTRY_POINT_GROUP, error=TrackDetectorError)
 
 
-def register_track_detector(name: str, factory: Callable | None = None):
+def register_track_detector(name: str, factory: Callable | None = None) -> Callable[[Callable], Callable] | Callable:
     """Register a track-detector factory under ``name`` (usable as a decorator).
 
     Parameters
@@ -77,6 +80,11 @@ def register_track_detector(name: str, factory: Callable | None = None):
         ``factory(spec, T_train_camera, **options)`` returning an object with
         ``detect(image, *, time_s) -> TrackDetection`` (a class works).
 
+    Returns
+    -------
+    callable
+        ``factory``; without it, a decorator that registers what it decorates and returns it.
+
     Raises
     ------
     TrackDetectorError
@@ -85,12 +93,12 @@ def register_track_detector(name: str, factory: Callable | None = None):
     return TRACK_DETECTORS.register(name, factory)
 
 
-def thesis_polynomial(spec, T_train_camera, **options) -> TrackDetector:
+def thesis_polynomial(spec: CameraSpec, T_train_camera: npt.ArrayLike, **options: Any) -> TrackDetector:
     """The thesis's detector with polynomial track candidates (§5.9, Algorithm A.2)."""
     return TrackDetector(spec, T_train_camera, **{**options, "method": "polynomial"})
 
 
-def thesis_hough(spec, T_train_camera, **options) -> TrackDetector:
+def thesis_hough(spec: CameraSpec, T_train_camera: npt.ArrayLike, **options: Any) -> TrackDetector:
     """The thesis's detector with the fuzzy Hough map (§5.10, Algorithm A.3)."""
     return TrackDetector(spec, T_train_camera, **{**options, "method": "hough"})
 

@@ -28,9 +28,10 @@ import math
 import time
 from dataclasses import dataclass, field, fields, replace
 from types import MappingProxyType
-from typing import Mapping
+from typing import Any, Mapping
 
 import numpy as np
+import numpy.typing as npt
 
 from railcert.sensors.camera.model import CameraSpec
 
@@ -242,7 +243,7 @@ class TrackDetectorConfig:
         return (self.method == "polynomial") if self.use_dynamic_mask is None else bool(self.use_dynamic_mask)
 
 
-def rails_from_centreline(centreline_m, rail_distance_m: float) -> tuple[np.ndarray, np.ndarray]:
+def rails_from_centreline(centreline_m: npt.ArrayLike, rail_distance_m: float) -> tuple[np.ndarray, np.ndarray]:
     """Left and right rail-head axes: the centreline offset by ``+- rail_distance_m / 2`` along its normal.
 
     Parameters
@@ -287,7 +288,8 @@ class TrackDetector:
         The last frame's stage images when ``keep_intermediates`` is set.
     """
 
-    def __init__(self, spec: CameraSpec, T_train_camera, config: TrackDetectorConfig | None = None, **options):
+    def __init__(self, spec: CameraSpec, T_train_camera: npt.ArrayLike, config: TrackDetectorConfig | None = None,
+                 **options: Any) -> None:
         known = {f.name for f in fields(TrackDetectorConfig)}
         unknown = sorted(set(options) - known)
         if unknown:
@@ -319,7 +321,7 @@ class TrackDetector:
 
     # --- the pipeline -------------------------------------------------------------------
 
-    def detect(self, image, *, time_s: float) -> TrackDetection:
+    def detect(self, image: np.ndarray, *, time_s: float) -> TrackDetection:
         """Detect the track in one camera image.
 
         Parameters

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 __all__ = ["centreline_error_m", "lateral_at_m"]
 
 
-def lateral_at_m(centreline_m, distances_m) -> np.ndarray:
+def lateral_at_m(centreline_m: npt.ArrayLike, distances_m: npt.ArrayLike) -> np.ndarray:
     """Lateral position ``y`` of a centreline at distances ``x`` (linear interpolation).
 
     Parameters
@@ -32,7 +33,8 @@ def lateral_at_m(centreline_m, distances_m) -> np.ndarray:
     return np.where((d >= line[0, 0] - tol) & (d <= line[-1, 0] + tol), y, np.nan)
 
 
-def centreline_error_m(detected, truth, *, distances_m=np.arange(5, 46, 5), signed: bool = False) -> np.ndarray:
+def centreline_error_m(detected: npt.ArrayLike, truth: npt.ArrayLike, *,
+                       distances_m: npt.ArrayLike = np.arange(5, 46, 5), signed: bool = False) -> np.ndarray:
     """Horizontal (lateral, train frame) distance between two centrelines at given distances ahead.
 
     Parameters

@@ -55,6 +55,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+import numpy.typing as npt
 
 from .ipm import IpmMap, _frozen
 
@@ -95,7 +96,7 @@ class TrackBase:
     def __len__(self) -> int:
         return int(self.curvature_1pm.size)
 
-    def centreline_m(self, index: int, x_m) -> np.ndarray:
+    def centreline_m(self, index: int, x_m: npt.ArrayLike) -> np.ndarray:
         """Centreline ``(x, y)`` of parameter ``index`` at distances ``x_m``: ndarray of shape (N, 2)."""
         x = np.asarray(x_m, dtype=np.float64).ravel()
         one = TrackBase(self.curvature_1pm[index:index + 1], self.heading_rad[index:index + 1],
@@ -132,7 +133,7 @@ def track_base(*, min_radius_m: float = 150.0, n_curvatures: int = 241, max_head
     return TrackBase(k.ravel(), h.ravel(), o.ravel())
 
 
-def base_rail_lateral_m(base: TrackBase, x_m, rail_offset_m: float) -> np.ndarray:
+def base_rail_lateral_m(base: TrackBase, x_m: npt.ArrayLike, rail_offset_m: float) -> np.ndarray:
     """Lateral position ``y`` of a curve parallel to each base centreline, at distances ``x_m``.
 
     Parameters
@@ -204,14 +205,14 @@ class HoughMap:
     pad: int
     row_distance_m: np.ndarray
 
-    def weight(self, dx) -> np.ndarray:
+    def weight(self, dx: npt.ArrayLike) -> np.ndarray:
         """Eq. 5.20 across the rail (``y = y0``), peak 1.0, zero for ``|dx| >= epsilon``."""
         dx = np.asarray(dx, dtype=np.float64)
         return np.where(np.abs(dx) < self.epsilon, np.exp(-dx * dx / (2.0 * self.sigma ** 2)), 0.0)
 
 
 def build_hough_map(ipm: IpmMap, base: TrackBase, *, rail_distance_m: float, epsilon: float = THESIS_HOUGH_EPSILON,
-                    sigma: float = THESIS_HOUGH_SIGMA, cell_px=(1, 1), subcell: int = 4) -> HoughMap:
+                    sigma: float = THESIS_HOUGH_SIGMA, cell_px: tuple[int, int] = (1, 1), subcell: int = 4) -> HoughMap:
     """Initialise the Hough map (A.3's initialisation stage).
 
     Parameters
@@ -293,7 +294,7 @@ def _edge_cells(hmap: HoughMap, edges) -> np.ndarray:
     return e
 
 
-def hough_accumulate(hmap: HoughMap, edges, *, normalise: bool = True) -> np.ndarray:
+def hough_accumulate(hmap: HoughMap, edges: np.ndarray, *, normalise: bool = True) -> np.ndarray:
     """A.3's query stage: the (normalised) accumulator of every parameter.
 
     Parameters
@@ -329,7 +330,7 @@ def hough_accumulate(hmap: HoughMap, edges, *, normalise: bool = True) -> np.nda
     return acc
 
 
-def hough_support(hmap: HoughMap, edges, index: int, *, max_offset_cells: int = 1) -> float:
+def hough_support(hmap: HoughMap, edges: np.ndarray, index: int, *, max_offset_cells: int = 1) -> float:
     """Fraction of map rows with an edge cell within ``max_offset_cells`` of either rail of parameter ``index``.
 
     Rows where neither rail of the parameter lies in the map do not count.

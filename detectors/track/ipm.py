@@ -48,6 +48,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+import numpy.typing as npt
 
 from railcert.harness.frames import invert_pose, transform_points
 from railcert.sensors.camera.model import CameraSpec, project_points
@@ -105,7 +106,7 @@ class IpmMap:
 
     # --- IPM pixel <-> train frame -------------------------------------------------
 
-    def to_train(self, rows, cols) -> tuple[np.ndarray, np.ndarray]:
+    def to_train(self, rows: npt.ArrayLike, cols: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Train-frame ground coordinates ``(x ahead, y left)`` in metres of (fractional) IPM pixels.
 
         Parameters
@@ -123,7 +124,7 @@ class IpmMap:
         y = self.roi_left_m - (cols + 0.5) * self.lateral_resolution_m
         return x, y
 
-    def from_train(self, x_m, y_m) -> tuple[np.ndarray, np.ndarray]:
+    def from_train(self, x_m: npt.ArrayLike, y_m: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Fractional IPM pixel ``(rows, cols)`` of train-frame ground points (inverse of :meth:`to_train`)."""
         x = np.asarray(x_m, dtype=np.float64)
         y = np.asarray(y_m, dtype=np.float64)
@@ -133,19 +134,19 @@ class IpmMap:
 
     # --- isotropic IPM coordinates --------------------------------------------------
 
-    def to_iso(self, rows, cols) -> np.ndarray:
+    def to_iso(self, rows: npt.ArrayLike, cols: npt.ArrayLike) -> np.ndarray:
         """Isotropic IPM coordinates ``(u, v) = (col, row * aspect)``, ndarray of shape (..., 2)."""
         rows = np.asarray(rows, dtype=np.float64)
         cols = np.asarray(cols, dtype=np.float64)
         return np.stack([cols, rows * self.aspect], axis=-1)
 
-    def iso_to_train(self, uv) -> np.ndarray:
+    def iso_to_train(self, uv: npt.ArrayLike) -> np.ndarray:
         """Train-frame ``(x, y)`` metres, shape (..., 2), of isotropic IPM coordinates ``uv (..., 2)``."""
         uv = np.asarray(uv, dtype=np.float64)
         x, y = self.to_train(uv[..., 1] / self.aspect, uv[..., 0])
         return np.stack([x, y], axis=-1)
 
-    def train_to_iso(self, xy) -> np.ndarray:
+    def train_to_iso(self, xy: npt.ArrayLike) -> np.ndarray:
         """Isotropic IPM coordinates, shape (..., 2), of train-frame ground points ``xy (..., 2)`` (metres)."""
         xy = np.asarray(xy, dtype=np.float64)
         rows, cols = self.from_train(xy[..., 0], xy[..., 1])
@@ -170,8 +171,9 @@ def _resolution(resolution_m) -> tuple[float, float]:
     return (float(values[0]), float(values[-1]))
 
 
-def ipm_map(spec: CameraSpec, T_train_camera, *, roi_left_m: float = 4.0, roi_right_m: float = 4.0,
-            near_m: float = 5.0, far_m: float = 45.0, resolution_m=(0.02, 0.10)) -> IpmMap:
+def ipm_map(spec: CameraSpec, T_train_camera: npt.ArrayLike, *, roi_left_m: float = 4.0, roi_right_m: float = 4.0,
+            near_m: float = 5.0, far_m: float = 45.0,
+            resolution_m: float | tuple[float, float] = (0.02, 0.10)) -> IpmMap:
     """Remap grids from the bird's-eye image of the ROI to the camera image (eq. 5.1-5.3).
 
     Parameters
@@ -231,7 +233,7 @@ def ipm_map(spec: CameraSpec, T_train_camera, *, roi_left_m: float = 4.0, roi_ri
                   float(roi_right_m), float(near_m), float(far_m), lat, lon, tuple(fixed))
 
 
-def inverse_perspective_mapping(image, ipm: IpmMap, *, interpolation: int = cv2.INTER_LINEAR) -> np.ndarray:
+def inverse_perspective_mapping(image: np.ndarray, ipm: IpmMap, *, interpolation: int = cv2.INTER_LINEAR) -> np.ndarray:
     """The bird's-eye (IPM) image of a camera image.
 
     Parameters
@@ -260,7 +262,7 @@ def inverse_perspective_mapping(image, ipm: IpmMap, *, interpolation: int = cv2.
     return cv2.remap(image, ipm.map_u, ipm.map_v, interpolation, borderMode=cv2.BORDER_REPLICATE)
 
 
-def ipm_pixel_to_train(ipm: IpmMap, rows, cols) -> np.ndarray:
+def ipm_pixel_to_train(ipm: IpmMap, rows: npt.ArrayLike, cols: npt.ArrayLike) -> np.ndarray:
     """Train-frame ground points ``(x ahead, y left)`` in metres of IPM pixels: ndarray of shape (..., 2).
 
     Parameters
@@ -273,7 +275,7 @@ def ipm_pixel_to_train(ipm: IpmMap, rows, cols) -> np.ndarray:
     return np.stack([x, y], axis=-1)
 
 
-def train_to_ipm_pixel(ipm: IpmMap, xy_m) -> np.ndarray:
+def train_to_ipm_pixel(ipm: IpmMap, xy_m: npt.ArrayLike) -> np.ndarray:
     """Fractional IPM pixel ``(row, col)`` of train-frame ground points ``xy_m (..., 2)``: ndarray of shape (..., 2)."""
     xy = np.asarray(xy_m, dtype=np.float64)
     rows, cols = ipm.from_train(xy[..., 0], xy[..., 1])

@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import numpy.typing as npt
 
 from .ipm import IpmMap
 
@@ -70,7 +71,7 @@ def mask_width_m(age_s: float, *, track_width_m: float, growth_m: float = DEFAUL
     return float(track_width_m) + float(growth_m) / (1.0 - age_s)
 
 
-def dynamic_mask(ipm: IpmMap, previous_centreline_m, age_s: float, *, track_width_m: float,
+def dynamic_mask(ipm: IpmMap, previous_centreline_m: npt.ArrayLike | None, age_s: float, *, track_width_m: float,
                  growth_m: float = DEFAULT_MASK_GROWTH_M, max_age_s: float = DEFAULT_MAX_AGE_S) -> np.ndarray:
     """The track mask of §5.4 in the IPM image.
 

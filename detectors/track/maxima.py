@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import numpy.typing as npt
 
 __all__ = ["slice_bounds", "slice_thresholds", "block_thresholds", "local_maxima", "apply_morphology",
            "MORPHOLOGY_ELEMENTS", "DEFAULT_MORPHOLOGY"]
@@ -71,7 +72,7 @@ def slice_bounds(height: int, n_slices: int = 10) -> np.ndarray:
     return np.round(np.linspace(0, height, n_slices + 1)).astype(np.int64)
 
 
-def slice_thresholds(image, *, n_slices: int = 10, n_lines: int = 10, quantile: float = 0.99) -> np.ndarray:
+def slice_thresholds(image: np.ndarray, *, n_slices: int = 10, n_lines: int = 10, quantile: float = 0.99) -> np.ndarray:
     """Per-row thresholds ``t_slice`` (§5.5): the quantile of ``n_lines`` equidistant rows of each slice.
 
     Parameters
@@ -101,7 +102,7 @@ def slice_thresholds(image, *, n_slices: int = 10, n_lines: int = 10, quantile: 
     return out
 
 
-def block_thresholds(image, *, block_px: int = 50, quantile: float = 0.99) -> np.ndarray:
+def block_thresholds(image: np.ndarray, *, block_px: int = 50, quantile: float = 0.99) -> np.ndarray:
     """Per-pixel thresholds from ``block_px x block_px`` blocks (§5.5.1).
 
     Parameters
@@ -137,7 +138,7 @@ def block_thresholds(image, *, block_px: int = 50, quantile: float = 0.99) -> np
     return np.repeat(np.repeat(grid, block_px, axis=0), block_px, axis=1)[:h, :w]
 
 
-def local_maxima(image, thresholds, *, window_px: int = 31) -> np.ndarray:
+def local_maxima(image: np.ndarray, thresholds: npt.ArrayLike, *, window_px: int = 31) -> np.ndarray:
     """Algorithm A.1: row-wise local maxima with a drop of at least ``t`` on both sides within the window.
 
     Parameters
@@ -198,7 +199,7 @@ def local_maxima(image, thresholds, *, window_px: int = 31) -> np.ndarray:
     return out
 
 
-def apply_morphology(binary, command: str = DEFAULT_MORPHOLOGY) -> np.ndarray:
+def apply_morphology(binary: np.ndarray, command: str = DEFAULT_MORPHOLOGY) -> np.ndarray:
     """Apply a morphology command string (§5.5, eq. 5.5-5.7) to a binary image.
 
     Parameters

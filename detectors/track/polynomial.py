@@ -65,10 +65,13 @@ the lowest score.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
+from .ipm import IpmMap
 from .segments import centre_segment
 
 __all__ = ["RotatedPolynomial", "fit_rotated_polynomial", "evaluation_interval", "sample_rotated_polynomial",
@@ -90,27 +93,28 @@ class RotatedPolynomial:
     u0: float
     v0: float
 
-    def to_local(self, points) -> np.ndarray:
+    def to_local(self, points: npt.ArrayLike) -> np.ndarray:
         """``(x', y')`` of points ``(u, v)``: ndarray of shape (N, 2)."""
         p = np.asarray(points, dtype=np.float64).reshape(-1, 2) - (self.u0, self.v0)
         c, s = np.cos(self.theta), np.sin(self.theta)
         return np.column_stack([p[:, 0] * c + p[:, 1] * s, -p[:, 0] * s + p[:, 1] * c])
 
-    def from_local(self, local) -> np.ndarray:
+    def from_local(self, local: npt.ArrayLike) -> np.ndarray:
         """``(u, v)`` of local points ``(x', y')``: ndarray of shape (N, 2)."""
         q = np.asarray(local, dtype=np.float64).reshape(-1, 2)
         c, s = np.cos(self.theta), np.sin(self.theta)
         return np.column_stack([self.u0 + q[:, 0] * c - q[:, 1] * s, self.v0 + q[:, 0] * s + q[:, 1] * c])
 
-    def __call__(self, x_local) -> np.ndarray:
+    def __call__(self, x_local: npt.ArrayLike) -> np.ndarray:
         """``f(x') = a2 x'^2 + a1 x' + a0`` (eq. 5.10)."""
         x = np.asarray(x_local, dtype=np.float64)
         return (self.a2 * x + self.a1) * x + self.a0
 
-    def derivative(self, x_local) -> np.ndarray:
+    def derivative(self, x_local: npt.ArrayLike) -> np.ndarray:
+        """``f'(x') = 2 a2 x' + a1``, the slope of the curve in its local frame."""
         return 2.0 * self.a2 * np.asarray(x_local, dtype=np.float64) + self.a1
 
-    def signed_distance(self, points) -> np.ndarray:
+    def signed_distance(self, points: npt.ArrayLike) -> np.ndarray:
         """Normal distance of points from the curve, positive towards ``+u`` (image right), shape (N,).
 
         First-order: ``(y' - f(x')) / sqrt(1 + f'(x')^2)`` with the sign of the
@@ -178,7 +182,7 @@ def _signed_distance_batch(params, points) -> np.ndarray:
     return r * np.where(-s >= 0, 1.0, -1.0)
 
 
-def fit_rotated_polynomial(points) -> RotatedPolynomial:
+def fit_rotated_polynomial(points: npt.ArrayLike) -> RotatedPolynomial:
     """Fit a rotated second-order polynomial (§5.9.2, eq. 5.10-5.13).
 
     Parameters
@@ -200,7 +204,8 @@ def fit_rotated_polynomial(points) -> RotatedPolynomial:
     return RotatedPolynomial(*(float(v) for v in _fit_batch(pts[None], np.ones((1, len(pts)), bool))[0]))
 
 
-def evaluation_interval(poly: RotatedPolynomial, rectangle) -> tuple[float, float] | None:
+def evaluation_interval(poly: RotatedPolynomial, rectangle: tuple[float, float, float, float]
+                        ) -> tuple[float, float] | None:
     """The ``x'`` interval in which the curve lies inside a rectangle (eq. 5.14-5.17).
 
     Parameters
@@ -240,7 +245,8 @@ def evaluation_interval(poly: RotatedPolynomial, rectangle) -> tuple[float, floa
     return (float(lo), float(hi)) if hi > lo else None
 
 
-def sample_rotated_polynomial(poly: RotatedPolynomial, rectangle, *, step: float = 1.0) -> np.ndarray:
+def sample_rotated_polynomial(poly: RotatedPolynomial, rectangle: tuple[float, float, float, float], *,
+                              step: float = 1.0) -> np.ndarray:
     """Points of the curve inside the rectangle, every ``step`` along ``x'``: ndarray of shape (N, 2) ``(u, v)``."""
     interval = evaluation_interval(poly, rectangle)
     if interval is None:
@@ -258,7 +264,7 @@ def sample_rotated_polynomial(poly: RotatedPolynomial, rectangle, *, step: float
     return pts
 
 
-def image_zero_point(ipm, *, p_zero_m=(0.0, 0.0)) -> np.ndarray:
+def image_zero_point(ipm: IpmMap, *, p_zero_m: npt.ArrayLike = (0.0, 0.0)) -> np.ndarray:
     """``I_zero`` (eq. 5.19): ``P_zero`` in isotropic IPM coordinates, shape (2,).
 
     Eq. 5.19 places ``P_zero`` on the image's centre axis at
@@ -271,7 +277,8 @@ def image_zero_point(ipm, *, p_zero_m=(0.0, 0.0)) -> np.ndarray:
     return ipm.train_to_iso(np.asarray(p_zero_m, dtype=np.float64))
 
 
-def matching_score(poly: RotatedPolynomial, left_points, right_points, i_zero, *, rail_distance_px: float) -> float:
+def matching_score(poly: RotatedPolynomial, left_points: npt.ArrayLike, right_points: npt.ArrayLike,
+                   i_zero: npt.ArrayLike, *, rail_distance_px: float) -> float:
     """The matching score of a fitted centreline (our reconstruction of eq. 5.18; module docstring).
 
     Parameters
@@ -328,7 +335,7 @@ class TrackCandidate:
 class _Candidates:
     """Candidates as arrays: per slice one (centre, left, right) segment or none."""
 
-    def __init__(self, n_slices: int):
+    def __init__(self, n_slices: int) -> None:
         self.n = n_slices
         self.centre = np.zeros((0, n_slices, 2, 2))
         self.left = np.zeros((0, n_slices, 2, 2))
@@ -337,10 +344,13 @@ class _Candidates:
         self.params = np.zeros((0, 6))
         self.score = np.zeros(0)
 
-    def __len__(self):
+    def __len__(self) -> int:
         return len(self.score)
 
-    def append(self, centre, left, right, has, params, score):
+    def append(self, centre: np.ndarray, left: np.ndarray, right: np.ndarray, has: np.ndarray, params: np.ndarray,
+               score: np.ndarray) -> None:
+        """Add C candidates: ``centre``, ``left``, ``right`` (C, n, 2, 2) segments in isotropic pixels,
+        ``has`` (C, n) bool, ``params`` (C, 6) of :class:`RotatedPolynomial`, ``score`` (C,)."""
         self.centre = np.concatenate([self.centre, centre])
         self.left = np.concatenate([self.left, left])
         self.right = np.concatenate([self.right, right])
@@ -348,7 +358,8 @@ class _Candidates:
         self.params = np.concatenate([self.params, params])
         self.score = np.concatenate([self.score, score])
 
-    def keep(self, index):
+    def keep(self, index: np.ndarray) -> None:
+        """Keep only the candidates ``index`` selects (indices or a mask), in its order."""
         for name in ("centre", "left", "right", "has", "params", "score"):
             setattr(self, name, getattr(self, name)[index])
 
@@ -370,7 +381,8 @@ def _fit_and_score(centre, left, right, has, i_zero, rail_distance_px):
     return params, deviation.sum(axis=1) / weight.sum(axis=1)
 
 
-def build_track_candidates(slice_pairs, *, i_zero, rail_distance_px: float, t_c_px: float = DEFAULT_T_C_PX,
+def build_track_candidates(slice_pairs: Sequence[Sequence[tuple[np.ndarray, np.ndarray]]], *, i_zero: npt.ArrayLike,
+                           rail_distance_px: float, t_c_px: float = DEFAULT_T_C_PX,
                            max_candidates: int = 256) -> list[TrackCandidate]:
     """Build track candidates from the segment pairs of every slice (Algorithm A.2).
 
@@ -445,7 +457,7 @@ def build_track_candidates(slice_pairs, *, i_zero, rail_distance_px: float, t_c_
     return out
 
 
-def select_best_candidate(candidates) -> TrackCandidate | None:
+def select_best_candidate(candidates: Sequence[TrackCandidate]) -> TrackCandidate | None:
     """§5.9.3.1: the candidate with the most segments; ties go to the lowest matching score."""
     if not candidates:
         return None

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import numpy.typing as npt
 
 __all__ = ["THESIS_DOG_SIGMAS_PX", "invert_image", "difference_of_gaussians", "preprocess"]
 
@@ -28,7 +29,7 @@ __all__ = ["THESIS_DOG_SIGMAS_PX", "invert_image", "difference_of_gaussians", "p
 THESIS_DOG_SIGMAS_PX = (7.0, 3.0)
 
 
-def invert_image(image, *, max_value: float | None = None) -> np.ndarray:
+def invert_image(image: npt.ArrayLike, *, max_value: float | None = None) -> np.ndarray:
     """Grey-value inversion ``max_value - image`` (snow scenes, §5.3).
 
     Parameters
@@ -52,7 +53,7 @@ def invert_image(image, *, max_value: float | None = None) -> np.ndarray:
     return (max_value - image).astype(image.dtype)
 
 
-def difference_of_gaussians(image, *, sigma_1_px: float = THESIS_DOG_SIGMAS_PX[0],
+def difference_of_gaussians(image: npt.ArrayLike, *, sigma_1_px: float = THESIS_DOG_SIGMAS_PX[0],
                             sigma_2_px: float = THESIS_DOG_SIGMAS_PX[1]) -> np.ndarray:
     """Difference-of-Gaussians edge enhancement (§5.3).
 
@@ -82,8 +83,8 @@ def difference_of_gaussians(image, *, sigma_1_px: float = THESIS_DOG_SIGMAS_PX[0
     return narrow - wide
 
 
-def preprocess(ipm_image, *, invert: bool = False, sigma_1_px: float = THESIS_DOG_SIGMAS_PX[0],
-               sigma_2_px: float = THESIS_DOG_SIGMAS_PX[1], valid=None) -> np.ndarray:
+def preprocess(ipm_image: npt.ArrayLike, *, invert: bool = False, sigma_1_px: float = THESIS_DOG_SIGMAS_PX[0],
+               sigma_2_px: float = THESIS_DOG_SIGMAS_PX[1], valid: np.ndarray | None = None) -> np.ndarray:
     """§5.3 as one step: optional inversion, then DoG; invalid IPM pixels become NaN.
 
     Parameters

@@ -20,8 +20,11 @@ defaults (20 contour points, 50 px = 1 m at 2 cm) keep rail pieces of a
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import cv2
 import numpy as np
+import numpy.typing as npt
 
 from .maxima import slice_bounds
 
@@ -51,7 +54,7 @@ def rail_centre_distance_m(gauge_m: float = 1.435, head_width_m: float = DEFAULT
     return float(gauge_m) + float(head_width_m)
 
 
-def slice_contours(binary, *, n_slices: int = 10, min_contour_points: int = 20) -> list[list[np.ndarray]]:
+def slice_contours(binary: np.ndarray, *, n_slices: int = 10, min_contour_points: int = 20) -> list[list[np.ndarray]]:
     """Contours of the connected components of each slice (§5.6).
 
     Parameters
@@ -84,7 +87,8 @@ def slice_contours(binary, *, n_slices: int = 10, min_contour_points: int = 20) 
     return out
 
 
-def fit_line_segments(contours, *, aspect: float = 1.0, min_length_px: float = 50.0) -> np.ndarray:
+def fit_line_segments(contours: Sequence[np.ndarray], *, aspect: float = 1.0,
+                      min_length_px: float = 50.0) -> np.ndarray:
     """One straight segment per contour (§5.7), in isotropic coordinates.
 
     Parameters
@@ -117,7 +121,7 @@ def fit_line_segments(contours, *, aspect: float = 1.0, min_length_px: float = 5
     return np.array(segments, dtype=np.float64).reshape(-1, 2, 2)
 
 
-def slice_segments(binary, *, aspect: float, n_slices: int = 10, min_contour_points: int = 20,
+def slice_segments(binary: np.ndarray, *, aspect: float, n_slices: int = 10, min_contour_points: int = 20,
                    min_length_px: float = 50.0) -> list[np.ndarray]:
     """:func:`slice_contours` then :func:`fit_line_segments` per slice: list of (S_k, 2, 2), far to near."""
     return [fit_line_segments(c, aspect=aspect, min_length_px=min_length_px)
@@ -139,7 +143,7 @@ def _segments_cross(a, b, c, d):
     return (d1 * d2 < 0) & (d3 * d4 < 0)
 
 
-def segment_distance(s1, s2) -> np.ndarray:
+def segment_distance(s1: npt.ArrayLike, s2: npt.ArrayLike) -> np.ndarray:
     """Infimum distance between segments (eq. 5.8), broadcasting over leading axes.
 
     Parameters
@@ -160,7 +164,7 @@ def segment_distance(s1, s2) -> np.ndarray:
     return np.where(_segments_cross(a, b, c, d), 0.0, dist)
 
 
-def segment_angle_deg(s1, s2) -> np.ndarray:
+def segment_angle_deg(s1: npt.ArrayLike, s2: npt.ArrayLike) -> np.ndarray:
     """Angle between the lines of two segments, degrees in ``[0, 90]`` (Fig. 37), broadcasting."""
     s1 = np.asarray(s1, dtype=np.float64)
     s2 = np.asarray(s2, dtype=np.float64)
@@ -171,7 +175,7 @@ def segment_angle_deg(s1, s2) -> np.ndarray:
     return np.degrees(np.arctan2(np.abs(cross), np.abs(dot)))
 
 
-def filter_segment_pairs(segments, *, distance_px: float, t_d_px: float = THESIS_T_D_PX,
+def filter_segment_pairs(segments: npt.ArrayLike, *, distance_px: float, t_d_px: float = THESIS_T_D_PX,
                          t_alpha_deg: float = THESIS_T_ALPHA_DEG) -> np.ndarray:
     """Pairs of segments of one slice that can be the two rails (eq. 5.9).
 
@@ -209,6 +213,6 @@ def filter_segment_pairs(segments, *, distance_px: float, t_d_px: float = THESIS
     return pairs.astype(np.int64)
 
 
-def centre_segment(left, right) -> np.ndarray:
+def centre_segment(left: npt.ArrayLike, right: npt.ArrayLike) -> np.ndarray:
     """The centreline segment of a pair (§5.9.3): the averaged far and near end points, shape (2, 2)."""
     return 0.5 * (np.asarray(left, dtype=np.float64) + np.asarray(right, dtype=np.float64))

@@ -19,8 +19,10 @@ Gaussian pixel noise.  Above the horizon: a uniform sky.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
+import numpy.typing as npt
 
 from railcert.harness.frames import transform_directions
 from railcert.sensors.camera.model import CameraSpec, rays_through_pixels
@@ -28,7 +30,7 @@ from railcert.sensors.camera.model import CameraSpec, rays_through_pixels
 __all__ = ["track_centreline_m", "render_track_image"]
 
 
-def track_centreline_m(x_m, *, radius_m: float = math.inf, heading_deg: float = 0.0,
+def track_centreline_m(x_m: npt.ArrayLike, *, radius_m: float = math.inf, heading_deg: float = 0.0,
                        offset_m: float = 0.0) -> np.ndarray:
     """Ground-truth centreline in the train frame: ndarray of shape (N, 2) ``(x, y)``.
 
@@ -69,12 +71,13 @@ def _along_m(x, y, radius_m):
     return abs(r) * np.arctan2(x, np.sign(r) * (r - y))
 
 
-def render_track_image(spec: CameraSpec, T_train_camera, *, radius_m: float = math.inf, heading_deg: float = 0.0,
-                       offset_m: float = 0.0, gauge_m: float = 1.435,
+def render_track_image(spec: CameraSpec, T_train_camera: npt.ArrayLike, *, radius_m: float = math.inf,
+                       heading_deg: float = 0.0, offset_m: float = 0.0, gauge_m: float = 1.435,
                        head_width_m: float = 0.072, rail_grey: float = 190.0, ground_grey: float = 80.0,
                        texture_std: float = 12.0, sleeper_grey: float | None = 110.0, sky_grey: float = 150.0,
-                       noise_std: float = 6.0, distractors_m=(), distractor_width_m: float = 0.08,
-                       invert: bool = False, supersample: int = 2, rng=None) -> np.ndarray:
+                       noise_std: float = 6.0, distractors_m: Sequence[float] = (), distractor_width_m: float = 0.08,
+                       invert: bool = False, supersample: int = 2,
+                       rng: np.random.Generator | None = None) -> np.ndarray:
     """Render a grey-scale camera image of a known track.
 
     Parameters

@@ -36,6 +36,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import numpy.typing as npt
 
 __all__ = ["DEFAULT_VGI", "HOOD_MARGIN_DEG", "glare_spread_constant", "glare_spread", "hood_factor",
            "sun_veiling_radiance"]
@@ -53,7 +54,7 @@ def glare_spread_constant(vgi: float, theta0_rad: float, samples: int = 200_000)
     return vgi / (2.0 * math.pi * integral)
 
 
-def glare_spread(theta_rad, *, vgi: float = DEFAULT_VGI, theta0_rad: float) -> np.ndarray:
+def glare_spread(theta_rad: npt.ArrayLike, *, vgi: float = DEFAULT_VGI, theta0_rad: float) -> np.ndarray:
     """``G(theta)``, sr^-1 (0 beyond 90 deg)."""
     th = np.asarray(theta_rad, dtype=np.float64)
     k = glare_spread_constant(vgi, theta0_rad)
@@ -66,7 +67,8 @@ def hood_factor(theta_sun_rad: float, field_half_diagonal_rad: float, margin_deg
     return float(np.clip((field_half_diagonal_rad + margin - theta_sun_rad) / margin, 0.0, 1.0))
 
 
-def sun_veiling_radiance(rays_world, axis_world, sun_direction, sun_irradiance: float, *,
+def sun_veiling_radiance(rays_world: npt.ArrayLike, axis_world: npt.ArrayLike, sun_direction: npt.ArrayLike,
+                         sun_irradiance: float, *,
                          field_half_diagonal_rad: float, theta0_rad: float, vgi: float = DEFAULT_VGI,
                          visible: bool = True) -> np.ndarray | None:
     """Veiling radiance ``E cos(theta_s) hood G(theta)`` at pixels with world ray directions ``rays_world (..., 3)``.

@@ -65,6 +65,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from railcert.harness.errors import RailcertError
 from railcert.harness.frames import rotation_rpy
@@ -108,17 +109,17 @@ class LightError(RailcertError, ValueError):
     """A headlight option has a wrong value."""
 
 
-def candela_to_band_w_sr(intensity_cd) -> np.ndarray:
+def candela_to_band_w_sr(intensity_cd: npt.ArrayLike) -> np.ndarray:
     """Luminous intensity (cd) to band radiant intensity (W/sr in 400-700 nm): ``I_v / K_band``."""
     return np.asarray(intensity_cd, dtype=np.float64) / BAND_LUMINOUS_EFFICACY_LM_W
 
 
-def luminance_to_band_radiance(luminance_cd_m2) -> np.ndarray:
+def luminance_to_band_radiance(luminance_cd_m2: npt.ArrayLike) -> np.ndarray:
     """Luminance (cd/m^2) to band radiance (W m^-2 sr^-1 in 400-700 nm): ``L_v / K_band``."""
     return np.asarray(luminance_cd_m2, dtype=np.float64) / BAND_LUMINOUS_EFFICACY_LM_W
 
 
-def _number(name, value, low, high):
+def _number(name: str, value: object, low: float, high: float) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) or \
             not (math.isfinite(float(value)) and low <= float(value) <= high):
         raise LightError(f"{name}={value!r} must be a number in [{low:g}, {high:g}]")
@@ -150,7 +151,7 @@ class Headlight:
     half_height_deg: float = 3.0
     name: str = "headlight"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         pos = tuple(float(v) for v in np.asarray(self.position_m, dtype=np.float64).ravel())
         if len(pos) != 3 or not all(math.isfinite(v) for v in pos):
             raise LightError(f"headlight position_m={self.position_m!r} must be 3 finite numbers (train frame, m)")
@@ -167,7 +168,7 @@ class Headlight:
         """``R_train_lamp`` (3, 3): the lamp frame's x is the beam axis."""
         return rotation_rpy(0.0, math.radians(self.pitch_deg), math.radians(self.yaw_deg))
 
-    def intensity_towards(self, directions_lamp) -> np.ndarray:
+    def intensity_towards(self, directions_lamp: npt.ArrayLike) -> np.ndarray:
         """Luminous intensity (cd) towards unit directions given in the *lamp* frame, (N, 3) -> (N,)."""
         q = np.asarray(directions_lamp, dtype=np.float64).reshape(-1, 3)
         th = np.arctan2(q[:, 1], q[:, 0])
@@ -176,7 +177,7 @@ class Headlight:
         value = self.intensity_cd * np.exp2(-((th / h) ** 2 + (tv / v) ** 2))
         return np.where(q[:, 0] > 0.0, value, 0.0)
 
-    def world_poses(self, train_poses) -> tuple[np.ndarray, np.ndarray]:
+    def world_poses(self, train_poses: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Lamp positions (N, 3) and ``R_world_lamp`` (N, 3, 3) for train poses ``T_world_train (N, 4, 4)``."""
         t = np.asarray(train_poses, dtype=np.float64).reshape(-1, 4, 4)
         pos = t[:, :3, :3] @ np.asarray(self.position_m) + t[:, :3, 3]
@@ -216,7 +217,8 @@ def train_headlights(beam: str = "dipped", *, x_m: float = 0.0, height_m: float 
                  for side, label in ((1.0, "left"), (-1.0, "right")))
 
 
-def resolve_headlights(headlights, *, night: bool) -> tuple[Headlight, ...]:
+def resolve_headlights(headlights: bool | str | Headlight | Sequence[Headlight] | None, *,
+                       night: bool) -> tuple[Headlight, ...]:
     """The lamps of the renderer's ``headlights`` option.
 
     ``None``: the dipped pair when ``night`` (the sun below the horizon), none by

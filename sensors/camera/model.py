@@ -63,13 +63,15 @@ Models
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from pathlib import Path
 from types import MappingProxyType
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from railcert.harness import catalog
 from railcert.harness.errors import RailcertError
@@ -259,7 +261,7 @@ class CameraSpec:
             object.__setattr__(self, "mount_in_calibration_frame", m)
 
     @classmethod
-    def from_options(cls, options: Mapping | None = None, /, **overrides) -> "CameraSpec":
+    def from_options(cls, options: Mapping[str, Any] | None = None, /, **overrides: Any) -> CameraSpec:
         """Spec from named options (:data:`OPTION_NAMES`), every missing one at the model's default.
 
         ``model`` (default ``basler-sca1300``) may be ``osdar23:<stream>``; then
@@ -308,7 +310,8 @@ class CameraSpec:
             kwargs["exposure_s"] = 1.0 / float(kwargs["rate_hz"])
         return cls(**kwargs)
 
-    def replace(self, **changes) -> "CameraSpec":
+    def replace(self, **changes: Any) -> CameraSpec:
+        """A copy with the fields in ``changes`` replaced (checked again like a new spec)."""
         return replace(self, **changes)
 
     @property
@@ -328,7 +331,7 @@ class CameraSpec:
         return any(d != 0.0 for d in self.distortion)
 
 
-def camera_spec(model: str = "basler-sca1300", **options) -> CameraSpec:
+def camera_spec(model: str = "basler-sca1300", **options: Any) -> CameraSpec:
     """:meth:`CameraSpec.from_options` with keyword options."""
     return CameraSpec.from_options(options, model=model)
 
@@ -400,7 +403,7 @@ def _rotation_from_quaternion(x, y, z, w) -> np.ndarray:
 
 # --- distortion ---------------------------------------------------------------
 
-def distort_normalized(xy, distortion) -> np.ndarray:
+def distort_normalized(xy: npt.ArrayLike, distortion: Sequence[float]) -> np.ndarray:
     """Apply OpenCV's radial-tangential distortion to normalised image coordinates.
 
     Parameters
@@ -425,7 +428,8 @@ def distort_normalized(xy, distortion) -> np.ndarray:
     return np.column_stack([xd, yd])
 
 
-def undistort_normalized(xy_distorted, distortion, *, iterations: int = 50, tolerance: float = 1e-12) -> np.ndarray:
+def undistort_normalized(xy_distorted: npt.ArrayLike, distortion: Sequence[float], *, iterations: int = 50,
+                         tolerance: float = 1e-12) -> np.ndarray:
     """Invert :func:`distort_normalized` (the fixed-point iteration of OpenCV's ``undistortPoints``).
 
     Iterates ``x <- (x_d - delta_tangential(x)) / radial(x)`` from ``x = x_d``
@@ -457,7 +461,7 @@ def undistort_normalized(xy_distorted, distortion, *, iterations: int = 50, tole
 
 # --- rays and projection ------------------------------------------------------
 
-def pixel_rays(spec: CameraSpec, *, pixel_offset=(0.0, 0.0)) -> np.ndarray:
+def pixel_rays(spec: CameraSpec, *, pixel_offset: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
     """Unit ray of every pixel centre in the camera body frame (REP 103), with the lens distortion undone.
 
     Parameters
@@ -487,7 +491,7 @@ def body_pixel_rays(spec: CameraSpec) -> np.ndarray:
     return rays
 
 
-def rays_through_pixels(spec: CameraSpec, uv) -> np.ndarray:
+def rays_through_pixels(spec: CameraSpec, uv: npt.ArrayLike) -> np.ndarray:
     """Unit body-frame rays through pixel positions ``uv (N, 2)`` (OpenCV pixel-centre coordinates)."""
     uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
     xd = np.column_stack([(uv[:, 0] - spec.cx_px) / spec.fx_px, (uv[:, 1] - spec.cy_px) / spec.fy_px])
@@ -497,7 +501,7 @@ def rays_through_pixels(spec: CameraSpec, uv) -> np.ndarray:
     return optical @ OPTICAL_FROM_BODY  # row-vector form of OPTICAL_FROM_BODY.T @ d
 
 
-def project_points(spec: CameraSpec, points_body) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def project_points(spec: CameraSpec, points_body: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Project camera-body-frame points into the image (thesis eq. 5.3 plus OpenCV distortion).
 
     Parameters

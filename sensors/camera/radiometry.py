@@ -109,8 +109,11 @@ from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
+import numpy.typing as npt
 
 from railcert.harness.errors import RailcertError
+
+from .model import CameraSpec
 
 __all__ = [
     "RadiometryError",
@@ -211,7 +214,7 @@ class Emva1288Sensor:
     black_level_dn: float = 0.0
     min_exposure_s: float = 20e-6
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         _positive("quantum_efficiency", self.quantum_efficiency, high=1.0)
         _positive("wavelength_m", self.wavelength_m, high=1e-5, unit=" m")
         _positive("dark_noise_e", self.dark_noise_e, allow_zero=True, high=1e5, unit=" e-")
@@ -251,7 +254,7 @@ class Lens:
     transmission: float = 0.9
     natural_vignetting: bool = True
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         _positive("f_number", self.f_number, high=64.0)
         if self.f_number < 0.5:
             raise RadiometryError(f"f_number={self.f_number!r} is out of range; allowed [0.5, 64]")
@@ -267,7 +270,7 @@ BASLER_SCA1300_32GM = Emva1288Sensor(name="basler-sca1300", quantum_efficiency=0
 DEFAULT_LENS = Lens()
 
 
-def visible_sensor_for(spec) -> Emva1288Sensor:
+def visible_sensor_for(spec: CameraSpec) -> Emva1288Sensor:
     """The EMVA 1288 sensor of a grey/RGB :class:`~railcert.sensors.camera.model.CameraSpec`, at the spec's bit depth.
 
     The Basler scout's (estimated) figures of the module docstring.  Other
@@ -279,7 +282,8 @@ def visible_sensor_for(spec) -> Emva1288Sensor:
     return base if spec.model == base.name else replace(base, name=spec.model)
 
 
-def sensor_irradiance_w_m2(radiance, *, lens: Lens = DEFAULT_LENS, cos_field_angle=1.0) -> np.ndarray:
+def sensor_irradiance_w_m2(radiance: npt.ArrayLike, *, lens: Lens = DEFAULT_LENS,
+                           cos_field_angle: npt.ArrayLike = 1.0) -> np.ndarray:
     """Camera equation ``E = pi tau L cos^4(theta) / (4 N^2)`` (module docstring)."""
     e = math.pi * lens.transmission * np.asarray(radiance, dtype=np.float64) / (4.0 * lens.f_number ** 2)
     if lens.natural_vignetting:
@@ -287,8 +291,8 @@ def sensor_irradiance_w_m2(radiance, *, lens: Lens = DEFAULT_LENS, cos_field_ang
     return e
 
 
-def mean_electrons(radiance, *, exposure_s: float, sensor: Emva1288Sensor, lens: Lens = DEFAULT_LENS,
-                   cos_field_angle=1.0) -> np.ndarray:
+def mean_electrons(radiance: npt.ArrayLike, *, exposure_s: float, sensor: Emva1288Sensor, lens: Lens = DEFAULT_LENS,
+                   cos_field_angle: npt.ArrayLike = 1.0) -> np.ndarray:
     """Mean photo-electrons ``eta mu_p`` per pixel (dark current not included).
 
     Parameters
@@ -307,8 +311,8 @@ def mean_electrons(radiance, *, exposure_s: float, sensor: Emva1288Sensor, lens:
     return sensor.quantum_efficiency * irradiance * sensor.pixel_area_m2 * exposure_s / photon_energy
 
 
-def emva1288_digitise(electrons_mean, *, sensor: Emva1288Sensor, exposure_s: float, rng: np.random.Generator | None,
-                      noise: bool = True) -> np.ndarray:
+def emva1288_digitise(electrons_mean: npt.ArrayLike, *, sensor: Emva1288Sensor, exposure_s: float,
+                      rng: np.random.Generator | None, noise: bool = True) -> np.ndarray:
     """Digital values from mean electrons by the EMVA 1288 model (module docstring).
 
     Parameters
@@ -342,14 +346,15 @@ def emva1288_digitise(electrons_mean, *, sensor: Emva1288Sensor, exposure_s: flo
     return np.clip(y, 0, sensor.max_dn).astype(np.uint16)
 
 
-def photon_transfer(electrons_mean, *, sensor: Emva1288Sensor) -> tuple[np.ndarray, np.ndarray]:
+def photon_transfer(electrons_mean: npt.ArrayLike, *, sensor: Emva1288Sensor) -> tuple[np.ndarray, np.ndarray]:
     """EMVA 1288 prediction ``(mu_y, sigma_y^2)`` in DN below saturation (eq. 8, 9 of the standard)."""
     mu_e = np.asarray(electrons_mean, dtype=np.float64)
     k = sensor.gain_dn_per_e
     return k * mu_e + sensor.black_level_dn, k * k * (sensor.dark_noise_e ** 2 + mu_e) + 1.0 / 12.0
 
 
-def auto_exposure_s(radiance, *, sensor: Emva1288Sensor, lens: Lens = DEFAULT_LENS, cos_field_angle=1.0,
+def auto_exposure_s(radiance: npt.ArrayLike, *, sensor: Emva1288Sensor, lens: Lens = DEFAULT_LENS,
+                    cos_field_angle: npt.ArrayLike = 1.0,
                     target_fraction: float = 0.4, max_exposure_s: float, iterations: int = 60) -> float:
     """Exposure whose mean noise-free digital value is ``target_fraction`` of full scale (bisection in log t).
 
@@ -379,7 +384,7 @@ def auto_exposure_s(radiance, *, sensor: Emva1288Sensor, lens: Lens = DEFAULT_LE
     per_second = mean_electrons(radiance, exposure_s=1.0, sensor=sensor, lens=lens, cos_field_angle=cos_field_angle)
     k, target = sensor.gain_dn_per_e, target_fraction * sensor.max_dn
 
-    def mean_dn(log_t):
+    def mean_dn(log_t: float) -> float:
         e = np.minimum(per_second * math.exp(log_t), sensor.saturation_e)
         return float(np.mean(np.clip(k * e + sensor.black_level_dn, 0, sensor.max_dn)))
 
@@ -398,7 +403,7 @@ def auto_exposure_s(radiance, *, sensor: Emva1288Sensor, lens: Lens = DEFAULT_LE
 
 # --- Planck ----------------------------------------------------------------------------------
 
-def planck_radiance(wavelength_m, temperature_k) -> np.ndarray:
+def planck_radiance(wavelength_m: npt.ArrayLike, temperature_k: npt.ArrayLike) -> np.ndarray:
     """Blackbody spectral radiance ``2 h c^2 / lambda^5 / (exp(h c / (lambda k T)) - 1)``, W m^-2 sr^-1 m^-1."""
     lam = np.asarray(wavelength_m, dtype=np.float64)
     t = np.asarray(temperature_k, dtype=np.float64)
@@ -415,7 +420,8 @@ def _simpson_weights(n: int) -> np.ndarray:
     return w / 3.0
 
 
-def band_radiance(temperature_k, *, band_um=THERMAL_BAND_UM, samples: int = 2001) -> np.ndarray:
+def band_radiance(temperature_k: npt.ArrayLike, *, band_um: tuple[float, float] = THERMAL_BAND_UM,
+                  samples: int = 2001) -> np.ndarray:
     """In-band blackbody radiance ``∫ B(lambda, T) d lambda`` over ``band_um`` (W m^-2 sr^-1).
 
     Composite Simpson rule on ``samples`` (odd) wavelengths; 2001 samples over
@@ -447,7 +453,8 @@ def band_radiance(temperature_k, *, band_um=THERMAL_BAND_UM, samples: int = 2001
     return spectral @ _simpson_weights(samples) * h
 
 
-def band_radiance_derivative(temperature_k, *, band_um=THERMAL_BAND_UM, samples: int = 2001) -> np.ndarray:
+def band_radiance_derivative(temperature_k: npt.ArrayLike, *, band_um: tuple[float, float] = THERMAL_BAND_UM,
+                             samples: int = 2001) -> np.ndarray:
     """``d/dT`` of :func:`band_radiance` (W m^-2 sr^-1 K^-1), from the analytic derivative of Planck's law."""
     lo, hi = (float(b) for b in band_um)
     t = np.asarray(temperature_k, dtype=np.float64)
@@ -460,7 +467,7 @@ def band_radiance_derivative(temperature_k, *, band_um=THERMAL_BAND_UM, samples:
     return d @ _simpson_weights(samples) * (lam[1] - lam[0])
 
 
-def blackbody_fraction(lambda_t_um_k, *, terms: int = 200) -> np.ndarray:
+def blackbody_fraction(lambda_t_um_k: npt.ArrayLike, *, terms: int = 200) -> np.ndarray:
     """Fraction of ``sigma T^4`` emitted below ``lambda`` for ``lambda T`` (µm K); Widger & Woodall (1976) series.
 
     ``F = 15 / pi^4 sum_n e^{-n x} / n (x^3 + 3 x^2 / n + 6 x / n^2 + 6 / n^3)``, ``x = c2 / (lambda T)``.
@@ -476,7 +483,7 @@ def blackbody_fraction(lambda_t_um_k, *, terms: int = 200) -> np.ndarray:
 
 
 @lru_cache(maxsize=8)
-def band_radiance_table(band_um=THERMAL_BAND_UM, t_min_k: float = 150.0, t_max_k: float = 450.0,
+def band_radiance_table(band_um: tuple[float, float] = THERMAL_BAND_UM, t_min_k: float = 150.0, t_max_k: float = 450.0,
                         step_k: float = 0.05) -> tuple[np.ndarray, float, float]:
     """Lookup table of :func:`band_radiance` on ``[t_min_k, t_max_k]`` every ``step_k`` (for the renderer).
 
@@ -499,7 +506,8 @@ def convective_coefficient_w_m2_k(wind_speed_m_s: float) -> float:
     return 2.8 + 3.0 * _positive("wind_speed_m_s", wind_speed_m_s, allow_zero=True, high=40.0, unit=" m/s")
 
 
-def surface_temperature_k(*, air_temperature_k, sky_temperature_k, absorbed_w_m2, emissivity, sky_view_factor,
+def surface_temperature_k(*, air_temperature_k: npt.ArrayLike, sky_temperature_k: npt.ArrayLike,
+                          absorbed_w_m2: npt.ArrayLike, emissivity: npt.ArrayLike, sky_view_factor: npt.ArrayLike,
                           wind_speed_m_s: float) -> np.ndarray:
     """Steady-state surface temperature of the module docstring's energy balance.
 
@@ -536,7 +544,7 @@ class ThermalSensor:
     span_k: tuple[float, float] = (253.15, 323.15)
     bit_depth: int = 14
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         _positive("netd_k", self.netd_k, allow_zero=True, high=10.0, unit=" K")
         lo, hi = self.span_k
         if not (0.0 < lo < hi):
@@ -563,12 +571,12 @@ class ThermalSensor:
 FLIR_PATHFINDIR = ThermalSensor(name="flir-pathfindir")
 
 
-def thermal_sensor_for(spec) -> ThermalSensor:
+def thermal_sensor_for(spec: CameraSpec) -> ThermalSensor:
     """The :class:`ThermalSensor` of a thermal :class:`~railcert.sensors.camera.model.CameraSpec` (PathFindIR figures)."""
     return replace(FLIR_PATHFINDIR, name=spec.model, bit_depth=int(spec.bit_depth))
 
 
-def thermal_digitise(radiance, *, sensor: ThermalSensor, rng: np.random.Generator | None,
+def thermal_digitise(radiance: npt.ArrayLike, *, sensor: ThermalSensor, rng: np.random.Generator | None,
                      noise: bool = True) -> np.ndarray:
     """Digital values of a band-radiance image: NETD noise, linear span, rounding, clipping (uint16)."""
     l = np.asarray(radiance, dtype=np.float64)

@@ -102,6 +102,7 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
+import numpy.typing as npt
 
 from railcert.harness.errors import RailcertError
 
@@ -296,7 +297,8 @@ def solar_position(*, day_of_year: float = DEFAULT_DAY_OF_YEAR, time_of_day_h: f
 
 # --- sky radiance ----------------------------------------------------------------------------
 
-def cie_relative_radiance(cos_zenith, cos_sun_angle, params) -> np.ndarray:
+def cie_relative_radiance(cos_zenith: npt.ArrayLike, cos_sun_angle: npt.ArrayLike,
+                          params: tuple[float, float, float, float, float]) -> np.ndarray:
     """``f(chi) phi(Z)`` of the CIE general sky (module docstring), unnormalised.
 
     Parameters
@@ -408,7 +410,7 @@ class SunSky:
         """``(w_clear, w_overcast)``: ``L = w_clear F_12 + w_overcast F_1`` (F: :func:`cie_relative_radiance`)."""
         return self._weights
 
-    def sky_radiance_world(self, directions) -> np.ndarray:
+    def sky_radiance_world(self, directions: npt.ArrayLike) -> np.ndarray:
         """Broadband short-wave sky radiance (W m^-2 sr^-1) towards world ``directions (N, 3)``.
 
         Directions below the horizon get :attr:`far_ground_radiance`.  The

@@ -15,6 +15,8 @@ from railcert.detectors.track import (BUILTIN_TRACK_DETECTORS, TRACK_ENTRY_POINT
 @pytest.fixture
 def clean_registry(monkeypatch):
     monkeypatch.setattr(track.TRACK_DETECTORS, "_registered", dict(track.TRACK_DETECTORS._registered))
+    # the registry caches the entry points per sys.path: forget them, so a test's own entry points are read
+    monkeypatch.setattr(track.TRACK_DETECTORS, "_entry_points", None)
 
 
 def test_builtins(spec, mount):
