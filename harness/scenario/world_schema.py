@@ -11,17 +11,18 @@ import math
 import os
 from typing import Any
 
-from railcert.harness import catalog
+from railcert.harness import catalog, images
 from railcert.harness.scenario import model
 from railcert.harness.scenario.campaign_schema import EXPECT, loop_inputs, remember_world
 from railcert.harness.scenario.fields import KMH, NAME
 from railcert.harness.scenario.fields import default_of as _default
-from railcert.harness.scenario.nodes import Node
+from railcert.harness.scenario.nodes import MapNode, Node
 from railcert.harness.scenario.schema import (
     INVALID, Bool, ByKey, Checker, Enum, Field, Float, Int, ListOf, MapOf, Record, Str, Tagged, Vector, describe,
     suggest,
 )
 from railcert.harness.scenario.sensor_schema import MOUNT, SENSOR, SENSORS, laser_count, sensor_rate_range_hz
+from railcert.harness.scenario.validators import Validator
 from railcert.harness.scenario.validators import path_exists as _path_exists
 from railcert.harness.sensor_model import IMAGE, find_sensor_model
 
@@ -235,29 +236,27 @@ _PROCEDURAL_TEXTURE = Record(
 
 
 #: Checker context key of the image-texture size limit in megapixels (the loader's ``max_texture_mpixel=``);
-#: absent: :data:`railcert.harness.world.materials.DEFAULT_MAX_TEXTURE_MPIXEL`.
+#: absent: :data:`railcert.harness.images.DEFAULT_MAX_TEXTURE_MPIXEL`.
 MAX_TEXTURE_MPIXEL_KEY = "max_texture_mpixel"
 
 
-def _image_readable(field_name: str):
-    """The image file (already found by :func:`_path_exists`) decodes with the reader the sensors use.
+def _image_readable(field_name: str) -> Validator:
+    """The image file (already found by :func:`_path_exists`) decodes with the reader the sensors use
+    (:mod:`railcert.harness.images`, which the world builder's materials read textures with).
 
     Its size comes from the header first: a file above the limit is refused
     without decoding a pixel (a 48 kB PNG can hold 20000 x 20000 pixels, 3.2 GB
     of float64 energy); then the pixels are decoded, so a damaged file fails
     here and not in a sensor during a run.
     """
-    def validator(values, node, path, checker):
+    def validator(values: dict[str, Any], node: MapNode, path: str, checker: Checker) -> None:
         value = values.get(field_name)
         if value is None or not os.path.isabs(value) or not os.path.isfile(value):
             return  # _path_exists reported it
-        # the world builder (numpy geometry, Pillow) loads only when a file names an image texture
-        from railcert.harness.world import materials
-
         file_node = node.items[field_name]
-        limit = checker.context.get(MAX_TEXTURE_MPIXEL_KEY, materials.DEFAULT_MAX_TEXTURE_MPIXEL)
+        limit = checker.context.get(MAX_TEXTURE_MPIXEL_KEY, images.DEFAULT_MAX_TEXTURE_MPIXEL)
         try:
-            width, height = materials.texture_size(value)
+            width, height = images.texture_size(value)
         except ValueError:
             checker.bad_value(file_node, f"{path}.{field_name}",
                               f"cannot be read as an image ({', '.join(catalog.IMAGE_TEXTURE_SUFFIXES)}: "
@@ -270,8 +269,8 @@ def _image_readable(field_name: str):
                               "scale the image down, or raise the limit with --max-texture-mpixel")
             return
         try:
-            materials.check_texture_file(value, max_mpixel=None)
-        except materials.TextureFileError as error:
+            images.check_texture_file(value, max_mpixel=None)
+        except images.TextureFileError as error:
             if error.decoder_limit:
                 checker.bad_value(file_node, f"{path}.{field_name}",
                                   f"the image is {width} x {height} = {width * height / 1e6:.1f} Mpixel, more than "

@@ -131,8 +131,6 @@ from __future__ import annotations
 import functools
 import math
 import os
-import struct
-import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from types import MappingProxyType
@@ -141,6 +139,10 @@ from typing import Any
 import numpy as np
 
 from railcert.harness import catalog
+from railcert.harness.images import (  # the image files' reader, shared with the scenario schema; public here too
+    DECODE_ERRORS, DEFAULT_MAX_TEXTURE_MPIXEL, TextureFileError, TextureTooLargeError, check_size, check_texture_file,
+    file_key, open_image, texture_size,
+)
 from railcert.harness.scenario.model import FrozenMapping, MaterialSpec
 
 __all__ = ["AMBIENT_TEMPERATURE_K", "TEXTURE_KINDS", "ALL_TEXTURE_KINDS", "Material", "MATERIALS", "material",
@@ -156,10 +158,6 @@ TEXTURE_KINDS = catalog.PROCEDURAL_TEXTURE_KINDS
 ALL_TEXTURE_KINDS = catalog.TEXTURE_KINDS
 _TEXTURE_KEYS = ("kind", "scale_m", "amplitude", "seed")
 _IMAGE_TEXTURE_KEYS = ("kind", "file", "colorspace", "scale_uv")
-#: Largest image texture (megapixels, 10^6 pixels) a scenario may name unless it raises the limit.  Decoding
-#: holds about 20 bytes per pixel (the 8-bit image and two float64 planes), so 64 Mpixel is about 1.3 GB;
-#: an 8000 x 8000 texture is already finer than a millimetre on any object a sensor here resolves.
-DEFAULT_MAX_TEXTURE_MPIXEL = 64.0
 
 
 @dataclass(frozen=True)
@@ -335,171 +333,6 @@ def srgb8_to_linear(srgb) -> np.ndarray:
     return np.where(c <= 0.04045, c / 12.92, np.power((c + 0.055) / 1.055, 2.4))
 
 
-def _texture_file_key(path: str) -> tuple[str, int, int]:
-    try:
-        stat = os.stat(path)
-    except OSError as error:
-        raise ValueError(f"texture file {path!r} cannot be read: {error.strerror or error}") from None
-    return path, stat.st_mtime_ns, stat.st_size
-
-
-class TextureFileError(ValueError):
-    """An image texture file that cannot be read or decoded; ``reason`` says why without the path."""
-
-    def __init__(self, path: str, reason: str, *, decoder_limit: bool = False):
-        self.path, self.reason = path, reason
-        self.decoder_limit = decoder_limit  #: True: intact, but larger than Pillow decodes (about 179 Mpixel)
-        super().__init__(f"texture file {path!r} is not a readable image: {reason}")
-
-
-class TextureTooLargeError(ValueError):
-    """An image texture has more pixels than the limit; ``width``, ``height`` and ``limit_mpixel`` say by how much."""
-
-    def __init__(self, path: str, width: int, height: int, limit_mpixel: float):
-        self.path, self.width, self.height, self.limit_mpixel = path, width, height, limit_mpixel
-        super().__init__(f"texture file {path!r} is {width} x {height} = {width * height / 1e6:.1f} Mpixel, more "
-                         f"than the limit of {limit_mpixel:g} Mpixel")
-
-
-_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-#: JPEG start-of-frame markers (ITU-T T.81 Table B.1: baseline, extended, progressive, lossless; not DHT,
-#: JPG and DAC, which share the C4, C8 and CC codes).
-_JPEG_SOF = frozenset({0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF})
-#: Markers without a length field (T.81 B.1.1.3): TEM, RST0-7, SOI, EOI.
-_JPEG_STANDALONE = frozenset({0x01, *range(0xD0, 0xDA)})
-
-
-def _png_size(head: bytes) -> tuple[int, int]:
-    # the IHDR chunk must come first (PNG spec 11.2.2): length 13, type, width, height, ..., CRC
-    if len(head) < 33 or head[12:16] != b"IHDR" or struct.unpack(">I", head[8:12])[0] != 13:
-        raise ValueError("a PNG file must start with its IHDR chunk")
-    if zlib.crc32(head[12:29]) & 0xFFFFFFFF != struct.unpack(">I", head[29:33])[0]:
-        raise ValueError("the PNG header (IHDR chunk) fails its CRC check")
-    return struct.unpack(">II", head[16:24])
-
-
-def _jpeg_size(handle) -> tuple[int, int]:
-    handle.seek(2)
-    while True:
-        byte = handle.read(1)
-        if not byte:
-            raise ValueError("the JPEG file ends before its frame header (SOF marker)")
-        if byte != b"\xff":
-            raise ValueError("the JPEG file has data outside a marker segment before its frame header")
-        marker = handle.read(1)
-        while marker == b"\xff":  # fill bytes (T.81 B.1.1.2)
-            marker = handle.read(1)
-        if not marker:
-            raise ValueError("the JPEG file ends before its frame header (SOF marker)")
-        code = marker[0]
-        if code in _JPEG_STANDALONE:
-            continue
-        if code == 0xDA:
-            raise ValueError("the JPEG file has no frame header (SOF marker) before its scan data")
-        length_bytes = handle.read(2)
-        if len(length_bytes) < 2 or struct.unpack(">H", length_bytes)[0] < 2:
-            raise ValueError("the JPEG file has a truncated marker segment")
-        length = struct.unpack(">H", length_bytes)[0]
-        if code in _JPEG_SOF:
-            frame = handle.read(5)
-            if len(frame) < 5:
-                raise ValueError("the JPEG frame header (SOF marker) is truncated")
-            height, width = struct.unpack(">HH", frame[1:5])
-            return width, height
-        handle.seek(length - 2, os.SEEK_CUR)
-
-
-def texture_size(path: str) -> tuple[int, int]:
-    """``(width, height)`` in pixels of a PNG or JPEG file, read from its header only.
-
-    Nothing is decoded, so a file whose pixels would not fit in memory (a
-    "decompression bomb": a 20000 x 20000 single-colour PNG is about 50 kB)
-    costs a few hundred bytes of reading.
-
-    Raises
-    ------
-    ValueError
-        The file is missing, not a PNG or JPEG, or its header is damaged; the message names it.
-    """
-    try:
-        with open(path, "rb") as handle:
-            head = handle.read(33)
-            if head.startswith(_PNG_SIGNATURE):
-                width, height = _png_size(head)
-            elif head.startswith(b"\xff\xd8"):
-                width, height = _jpeg_size(handle)
-            else:
-                raise ValueError("not a PNG or JPEG file")
-    except OSError as error:
-        raise ValueError(f"texture file {path!r} cannot be read: {error.strerror or error}") from None
-    except ValueError as error:
-        raise TextureFileError(path, str(error)) from None
-    if width == 0 or height == 0:
-        raise TextureFileError(path, f"its header gives {width} x {height} pixels")
-    return int(width), int(height)
-
-
-def _check_size(path: str, max_mpixel: float | None) -> tuple[int, int]:
-    width, height = texture_size(path)
-    if max_mpixel is not None and width * height > max_mpixel * 1e6:
-        raise TextureTooLargeError(path, width, height, max_mpixel)
-    return width, height
-
-
-def _open_image(path: str):
-    """Pillow's image of a file, decoded, with every decoding failure as a ValueError that names the file."""
-    from PIL import Image, UnidentifiedImageError  # optional heavy dependency: only image textures need it
-
-    try:
-        image = Image.open(path)
-        try:
-            image.load()
-        except BaseException:
-            image.close()
-            raise
-        return image
-    except Image.DecompressionBombError as error:
-        raise TextureFileError(path, f"the image decoder refuses it as too large ({error})",
-                               decoder_limit=True) from None
-    except MemoryError:
-        raise TextureFileError(path, "its pixels do not fit in memory") from None
-    # Pillow reports damaged data as any of these (a broken chunk is a SyntaxError, a short file an OSError)
-    except (OSError, UnidentifiedImageError, ValueError, SyntaxError, EOFError, struct.error, zlib.error) as error:
-        raise TextureFileError(path, str(error) or type(error).__name__) from None
-
-
-def check_texture_file(path: str, *, max_mpixel: float | None = DEFAULT_MAX_TEXTURE_MPIXEL) -> tuple[int, int]:
-    """Check that an image texture file decodes, without building its energy; ``(width, height)``.
-
-    The size comes from the header first, so a file above ``max_mpixel``
-    megapixels (None: no limit) is refused before any pixel is decoded; then
-    every pixel is decoded (8 bits per channel in memory), so a damaged file
-    fails here, at validation, and not in a sensor during a run.
-
-    Raises
-    ------
-    TextureTooLargeError
-        More than ``max_mpixel`` megapixels.
-    ValueError
-        Missing, not a PNG or JPEG, or damaged; the message names the file.
-    """
-    key = _texture_file_key(os.path.abspath(path))
-    _check_size(key[0], max_mpixel)
-    return _decoded_size(key)
-
-
-@functools.lru_cache(maxsize=64)
-def _decoded_size(key: tuple[str, int, int]) -> tuple[int, int]:
-    # cached per (path, modification time, size): validation resolves a world once per combination
-    path = key[0]
-    size = texture_size(path)
-    with _open_image(path) as image:
-        if image.size != size:
-            raise TextureFileError(path, f"the header says {size[0]} x {size[1]} pixels, the decoder "
-                                         f"{image.size[0]} x {image.size[1]}")
-    return size
-
-
 def load_texture_energy(path: str, colorspace: str = "srgb", *, max_mpixel: float | None = None) -> np.ndarray:
     """The colour energy (:func:`reflectivity_from_rgb`) of every pixel of an image file, cached.
 
@@ -533,8 +366,8 @@ def load_texture_energy(path: str, colorspace: str = "srgb", *, max_mpixel: floa
     """
     if colorspace not in catalog.TEXTURE_COLORSPACES:
         raise ValueError(f"colorspace={colorspace!r}; allowed: {', '.join(catalog.TEXTURE_COLORSPACES)}")
-    key = _texture_file_key(os.path.abspath(path))
-    _check_size(key[0], max_mpixel)
+    key = file_key(os.path.abspath(path))
+    check_size(key[0], max_mpixel)
     return _load_texture_energy(key, colorspace)
 
 
@@ -550,7 +383,7 @@ def _channel_table(colorspace: str) -> np.ndarray:
 @functools.lru_cache(maxsize=32)
 def _load_texture_energy(key: tuple[str, int, int], colorspace: str) -> np.ndarray:
     path = key[0]
-    with _open_image(path) as image:
+    with open_image(path) as image:
         mode = image.mode
         try:
             if mode in ("I;16", "I;16B", "I;16L", "I"):
@@ -560,7 +393,7 @@ def _load_texture_energy(key: tuple[str, int, int], colorspace: str) -> np.ndarr
                 # 8 bits per channel stay 8 bits: a table lookup per channel, not float copies of the image
                 codes = np.asarray(image.convert("L" if mode in ("1", "L", "LA") else "RGB"))
                 values = None
-        except (OSError, ValueError, SyntaxError, EOFError, struct.error, zlib.error) as error:
+        except DECODE_ERRORS as error:
             raise TextureFileError(path, str(error) or type(error).__name__) from None
     if (values if values is not None else codes).size == 0:
         raise ValueError(f"texture file {path!r} has no pixels")
