@@ -340,7 +340,7 @@ def camera_spec(model: str = "basler-sca1300", **options: Any) -> CameraSpec:
 
 @lru_cache(maxsize=8)
 def _osdar23_scene(path: str):
-    import raillabel  # the OSDaR23 devkit (Deutsche Bahn), Apache-2.0
+    import raillabel  # lazy: the OSDaR23 devkit (Deutsche Bahn, Apache-2.0), read only for osdar23: cameras
 
     return raillabel.load(path)
 
