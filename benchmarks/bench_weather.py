@@ -2,8 +2,9 @@
 
 The world and rig are those of ``benchmarks/bench_lidar.py`` (the first case
 of ``scenarios/person_on_track.yaml``, full 360° rotation, train moving,
-noise on).  The rotation's ``simulate`` call is captured once from
-``railcert.harness.scan.scan_case`` and then repeated with ``weather=`` (railcert.sensors.weather):
+noise on).  The rotation's ``simulate`` call is built once as
+``railcert.harness.scan.scan_case`` makes it and then repeated with ``request.weather``
+(railcert.sensors.weather):
 
 * ``none``: ``weather=None`` (today's model, the baseline);
 * ``clear``: ``{kind: clear}`` through the weather path (the same frame);
@@ -22,6 +23,7 @@ line is one JSON object ``{"engine", "rays", "results": [{"weather",
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import pathlib
@@ -35,8 +37,11 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from railcert.harness import expand, load_scenario  # noqa: E402
-from railcert.harness.scan import build_case_world, scan_case  # noqa: E402
+from railcert.harness.scan import build_case_world, scan_case, scene_optics  # noqa: E402
 from railcert.sensors.engines import available_engines, make_engine  # noqa: E402
+from railcert.sensors.lidar import draw_laser_bias  # noqa: E402
+from railcert.sensors.range import FrameRequest  # noqa: E402
+from railcert.sensors.rig import sensor_model_of  # noqa: E402
 
 WEATHERS = {
     "none": None,
@@ -61,9 +66,11 @@ world:
 
 
 def capture_rotation(engine_name: str, workdir: pathlib.Path):
-    """The velodyne.simulate call that scan_case makes for the roof LiDAR: (function, args, kwargs, rays)."""
-    import railcert.sensors.lidar as lidar
+    """The roof LiDAR's rotation as ``scan_case`` simulates it: (simulate, args, scene, request, rays, triangles).
 
+    The call is rebuilt from the sensor-model registry and the scan's per-world scene (the same descriptor,
+    spec, scene and instance bias ``scan_case`` uses), so it is timed without scan_case's own work.
+    """
     # extends are confined to the scenario's folder: the benchmark's file sits in a copy of scenarios/
     shutil.copytree(ROOT / "scenarios", workdir / "scenarios", dirs_exist_ok=True)
     path = workdir / "scenarios" / "bench_weather.yaml"
@@ -72,33 +79,29 @@ def capture_rotation(engine_name: str, workdir: pathlib.Path):
     case = expand(spec)[0]
     world = build_case_world(spec, case)
     engine = make_engine(engine_name, world.to_mesh_instances())
-    captured = {}
-    original = lidar.simulate
+    frame = scan_case(spec, case, "roof_lidar", world=world, engine=engine)
+    sensor = world.spec.sensor("roof_lidar")
+    descriptor = sensor_model_of(sensor)
+    model = descriptor.spec_for(sensor)
+    bias = draw_laser_bias(model, case.rng("sensor/roof_lidar/bias")) if model.noise else None
+    request = FrameRequest(start_time_s=0.0, laser_bias_m=bias)
 
-    def recorder(*args, **kwargs):
-        captured["args"], captured["kwargs"] = args, dict(kwargs)
-        return original(*args, **kwargs)
+    def pose(times: np.ndarray) -> np.ndarray:
+        return world.sensor_pose_at("roof_lidar", times)
 
-    lidar.simulate = recorder
-    try:
-        frame = scan_case(spec, case, "roof_lidar", world=world, engine=engine)
-    finally:
-        lidar.simulate = original
-    if "args" not in captured:
-        raise RuntimeError("scan_case did not call railcert.sensors.lidar.simulate for roof_lidar")
-    return original, captured["args"], captured["kwargs"], frame.n_rays, int(world.triangle_count)
+    return (descriptor.simulate, (model, engine, pose), scene_optics(world), request, frame.n_rays,
+            int(world.triangle_count))
 
 
 def measure(engine_name: str, repeat: int, workdir: pathlib.Path) -> dict:
-    simulate, args, kwargs, rays, triangles = capture_rotation(engine_name, workdir)
-    kwargs.pop("weather", None)
-    kwargs.pop("rng", None)
+    simulate, args, scene, request, rays, triangles = capture_rotation(engine_name, workdir)
     results = []
     for name, weather in WEATHERS.items():
         times = []
         for i in range(repeat + 1):
             start = time.perf_counter()
-            frame = simulate(*args, rng=np.random.default_rng(1234), weather=weather, **kwargs)
+            frame = simulate(*args, scene=scene,
+                             request=dataclasses.replace(request, rng=np.random.default_rng(1234), weather=weather))
             times.append(time.perf_counter() - start)
         kinds = np.bincount(frame.points["return_kind"], minlength=4)
         results.append({"weather": name, "simulate_s": float(np.median(times[1:])), "first_s": float(times[0]),

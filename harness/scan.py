@@ -34,6 +34,7 @@ import dataclasses
 import io
 import json
 import math
+import os
 import weakref
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -42,27 +43,30 @@ from typing import Any
 
 import numpy as np
 
-from railcert.harness import catalog
 from railcert.harness.errors import RailcertError
 from railcert.harness.expand import Case
 from railcert.harness.fileio import atomic_write_bytes
 from railcert.harness.scenario import ScenarioSpec
+from railcert.harness.scenario.model import FailureSpec
 from railcert.harness.scene import ObjectEntry, SceneOptics
+from railcert.harness.sensor_model import DEPTH_IMAGE, POINT_CLOUD, SensorModel
 from railcert.harness.world.world import World, build_world
 from railcert.sensors import optics
-from railcert.sensors.depth import kinect, tof
-from railcert.sensors.depth.frame import DepthFrame, DepthSequence, frame_slice_bounds, merge_sequences, simulate_frames
+from railcert.sensors.depth import kinect
+from railcert.sensors.depth.frame import DepthFrame, DepthSequence, merge_sequences, simulate_frames
 from railcert.sensors.engines import Engine, make_engine
 from railcert.sensors.failures import CONTENT_MODES, FailurePlan
-from railcert.sensors.lidar import LidarFrame, draw_laser_bias, ibeo, merge_frames, velodyne
+from railcert.sensors.lidar import LidarFrame, draw_laser_bias, merge_frames
 from railcert.sensors.range import FrameRequest
-from railcert.sensors.rig import is_lidar, sensor_spec_for
+from railcert.sensors.rig import sensor_model_of
 
 __all__ = ["ScanError", "build_case_world", "scan_case", "merge_scan_slices", "frame_noise_stream",
            "lidar_materials", "scene_optics", "DeliveredScan", "scan_case_delivered", "describe_failure",
            "annotate_scan_outputs", "FAILURES_METADATA_KEY"]
 
 PoseFn = Callable[[np.ndarray], np.ndarray]
+#: The family whose sensor instance projects one fixed speckle pattern (``sensor/<name>/speckle``), thesis §6.3.4.
+STRUCTURED_LIGHT_FAMILY = "structured-light"
 
 
 class ScanError(RailcertError, ValueError):
@@ -144,6 +148,24 @@ def _instance_draw(lookups: dict[str, Any], case: Case, sensor_name: str, what: 
     return draw
 
 
+def _range_model(sensor: Any) -> SensorModel:
+    """The registered descriptor of a scenario sensor that :func:`scan_case` simulates (a point cloud or depth image).
+
+    Raises
+    ------
+    ScanError
+        The model's frames are neither point clouds nor depth images (a camera: ``railcert render``).
+    railcert.sensors.rig.SensorNotSimulated
+        The model is not registered.
+    """
+    descriptor = sensor_model_of(sensor)
+    if descriptor.frame_kind not in (POINT_CLOUD, DEPTH_IMAGE) or descriptor.simulate is None:
+        raise ScanError(f"sensor {sensor.name!r}: model {sensor.model!r} gives frames of kind "
+                        f"{descriptor.frame_kind!r}; scan_case simulates range sensors ({POINT_CLOUD}, "
+                        f"{DEPTH_IMAGE}): render a camera with railcert render")
+    return descriptor
+
+
 def _slice_of(time_slice: tuple[int, int] | None, bounds: Callable[[int], list[tuple[int, int]]],
               ) -> tuple[int, int] | None:
     """The scan units ``(first, last)`` of the ``k``-th of ``n`` slices ``time_slice = (k, n)``; None: the whole scan."""
@@ -205,8 +227,9 @@ def scan_case(spec: ScenarioSpec, case: Case, sensor_name: str, *, time_s: float
     if world is None:
         world = build_case_world(spec, case)
     sensor = world.spec.sensor(sensor_name)
-    model = sensor_spec_for(sensor)
-    lidar = is_lidar(sensor)
+    descriptor = _range_model(sensor)  # the sensor-model registry: simulate, slice_bounds
+    model = descriptor.spec_for(sensor)
+    lidar = descriptor.frame_kind == POINT_CLOUD
     if isinstance(n_frames, bool) or not isinstance(n_frames, int) or n_frames < 1 or (lidar and n_frames != 1):
         raise ScanError(f"n_frames={n_frames!r}: must be an int >= 1 for a depth camera and 1 for a LiDAR "
                         f"(sensor {sensor_name!r} is a {sensor.model})")
@@ -221,23 +244,21 @@ def scan_case(spec: ScenarioSpec, case: Case, sensor_name: str, *, time_s: float
         pose = pose_wrapper(pose)
     request = FrameRequest(start_time_s=time_s, rng=case.rng(frame_noise_stream(sensor_name, time_s)))
     if lidar:
-        family = ibeo if sensor.model in catalog.LINE_LIDAR_MODELS else velodyne
         # world.weather acts on every LiDAR return (railcert.sensors.weather): extinction, fog backscatter, drops, flakes
         request = dataclasses.replace(
-            request, part=_slice_of(time_slice, lambda n: family.slice_bounds(model, n)),
+            request, part=_slice_of(time_slice, lambda n: descriptor.slice_bounds(model, n)),
             weather=world.spec.weather if world.spec.weather.kind != "clear" else None,
             laser_bias_m=_instance_draw(lookups, case, sensor_name, "bias", model) if model.noise else None)
-        return family.simulate(model, engine, pose, scene=lookups["scene"], request=request)
-    depth = tof
-    if sensor.model in catalog.STRUCTURED_LIGHT_MODELS:
-        depth = kinect
+        return descriptor.simulate(model, engine, pose, scene=lookups["scene"], request=request)
+    if descriptor.family == STRUCTURED_LIGHT_FAMILY:
         # the projected pattern belongs to the sensor instance: one map for all its frames
         request = dataclasses.replace(request, speckle_map=_instance_draw(lookups, case, sensor_name, "speckle",
                                                                           model))
     if n_frames == 1 and time_slice is None:
-        return depth.simulate(model, engine, pose, scene=lookups["scene"], request=request)
-    return simulate_frames(depth.simulate, model, engine, pose, scene=lookups["scene"], request=request,
-                           n_frames=n_frames, frames=_slice_of(time_slice, lambda n: frame_slice_bounds(n_frames, n)),
+        return descriptor.simulate(model, engine, pose, scene=lookups["scene"], request=request)
+    # a depth camera is sliced by the frames of its sequence: slice_bounds(n_frames, n_slices)
+    return simulate_frames(descriptor.simulate, model, engine, pose, scene=lookups["scene"], request=request,
+                           n_frames=n_frames, frames=_slice_of(time_slice, lambda n: descriptor.slice_bounds(n_frames, n)),
                            rng_for_frame=lambda k, t: case.rng(frame_noise_stream(sensor_name, t)))
 
 
@@ -266,7 +287,7 @@ def merge_scan_slices(parts: Iterable[LidarFrame | DepthSequence]) -> LidarFrame
 FAILURES_METADATA_KEY = "railcert.failures"
 
 
-def describe_failure(failure) -> str:
+def describe_failure(failure: FailureSpec) -> str:
     """One failure entry in words: ``"roof_lidar lasers_dead lasers=[0, 31] from 0 s for 2 s"``."""
     options = " ".join(f"{key}={list(value) if isinstance(value, tuple) else value!r}"
                        for key, value in failure.options.items())
@@ -332,8 +353,9 @@ def _acts_on(failure, start_s: float, completed_s: float) -> bool:
 
 
 def scan_case_delivered(spec: ScenarioSpec, case: Case, sensor_name: str, *, time_s: float = 0.0,
-                        failures: bool = True, engine=None, engine_name: str | None = None, world=None,
-                        time_slice: tuple[int, int] | None = None, n_frames: int = 1) -> DeliveredScan:
+                        failures: bool = True, engine: Engine | None = None, engine_name: str | None = None,
+                        world: World | None = None, time_slice: tuple[int, int] | None = None,
+                        n_frames: int = 1) -> DeliveredScan:
     """The frame of ``sensor_name`` starting at ``time_s`` as the detector receives it, with ``world.failures``.
 
     The failures act as in a campaign (``railcert.harness.runner.run_case``):
@@ -365,7 +387,7 @@ def scan_case_delivered(spec: ScenarioSpec, case: Case, sensor_name: str, *, tim
     if world is None:
         world = build_case_world(spec, case)
     plan = FailurePlan.for_sensor(world.spec, sensor_name)
-    lidar = is_lidar(world.spec.sensor(sensor_name))
+    lidar = _range_model(world.spec.sensor(sensor_name)).frame_kind == POINT_CLOUD
     period = 1.0 / float(plan.model_spec.rate_hz)
 
     def completion(start: float) -> float:
@@ -414,7 +436,7 @@ def scan_case_delivered(spec: ScenarioSpec, case: Case, sensor_name: str, *, tim
                          repeated_from_s=repeated_from if delivery.repeated else None, **common)
 
 
-def annotate_scan_outputs(paths, scan: DeliveredScan) -> list[Path]:
+def annotate_scan_outputs(paths: Iterable[str | os.PathLike[str]], scan: DeliveredScan) -> list[Path]:
     """Record :meth:`DeliveredScan.metadata` in the files ``railcert scan`` wrote; returns the sidecars written.
 
     Parquet: schema metadata key :data:`FAILURES_METADATA_KEY` (JSON), beside

@@ -81,6 +81,7 @@ import math
 from collections.abc import Callable
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from railcert.harness.frames import OPTICAL_FROM_BODY, rotate_components_f32
 from railcert.harness.scene import SceneOptics
@@ -187,7 +188,7 @@ def _wrap(d: np.ndarray, r: float):
     return folded, wraps
 
 
-def phase_wrap(distance_m, modulation_frequency_hz: float) -> np.ndarray:
+def phase_wrap(distance_m: ArrayLike, modulation_frequency_hz: float) -> np.ndarray:
     """Range a CW ToF camera reports for a true range: ``d mod (c / (2 f_mod))``.
 
     The general back-folding: the measured phase ``4 pi f_mod d / c`` is known
@@ -211,7 +212,7 @@ def phase_wrap(distance_m, modulation_frequency_hz: float) -> np.ndarray:
     return _wrap(d.reshape(-1), non_ambiguity_range_m(modulation_frequency_hz))[0].reshape(d.shape)
 
 
-def backfold_eq63(distance_m, max_distance_m: float) -> np.ndarray:
+def backfold_eq63(distance_m: ArrayLike, max_distance_m: float) -> np.ndarray:
     """Thesis eq. 6.3 (BlenSor's ToF back-folding), exactly as printed.
 
     .. math::
@@ -242,13 +243,13 @@ def backfold_eq63(distance_m, max_distance_m: float) -> np.ndarray:
     return np.where(d < half, d, d - half).astype(dtype, copy=False)
 
 
-def phase_of_range(distance_m, modulation_frequency_hz: float) -> np.ndarray:
+def phase_of_range(distance_m: ArrayLike, modulation_frequency_hz: float) -> np.ndarray:
     """Measured phase delay ``phi = (4 pi f_mod d / c) mod 2 pi`` of a target at range ``d`` (rad)."""
     d = np.asarray(distance_m, dtype=np.float64)
     return np.mod(4.0 * math.pi * float(modulation_frequency_hz) * d / SPEED_OF_LIGHT_M_S, 2.0 * math.pi)
 
 
-def range_from_phase(phase_rad, modulation_frequency_hz: float, n_wraps=0) -> np.ndarray:
+def range_from_phase(phase_rad: ArrayLike, modulation_frequency_hz: float, n_wraps: ArrayLike = 0) -> np.ndarray:
     """Range of a phase measurement with ``n`` whole wraps: ``d = c (phi + 2 pi n) / (4 pi f_mod)``.
 
     The thesis (§6.3.3) prints ``c (phi + n 2 pi) / omega`` "where omega is the
@@ -265,7 +266,7 @@ def range_from_phase(phase_rad, modulation_frequency_hz: float, n_wraps=0) -> np
 # ---------------------------------------------------------------------------------------------
 
 
-def amplitude(distance_m, reflectivity, cos_incidence=1.0) -> np.ndarray:
+def amplitude(distance_m: ArrayLike, reflectivity: ArrayLike, cos_incidence: ArrayLike = 1.0) -> np.ndarray:
     """Returned modulation amplitude, relative to a white Lambertian target facing the camera at 1 m.
 
     .. math::
