@@ -257,8 +257,9 @@ def scan_case(spec: ScenarioSpec, case: Case, sensor_name: str, *, time_s: float
     if n_frames == 1 and time_slice is None:
         return descriptor.simulate(model, engine, pose, scene=lookups["scene"], request=request)
     # a depth camera is sliced by the frames of its sequence: slice_bounds(n_frames, n_slices)
+    frames = _slice_of(time_slice, lambda n: descriptor.slice_bounds(n_frames, n))
     return simulate_frames(descriptor.simulate, model, engine, pose, scene=lookups["scene"], request=request,
-                           n_frames=n_frames, frames=_slice_of(time_slice, lambda n: descriptor.slice_bounds(n_frames, n)),
+                           n_frames=n_frames, frames=frames,
                            rng_for_frame=lambda k, t: case.rng(frame_noise_stream(sensor_name, t)))
 
 
