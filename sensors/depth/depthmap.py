@@ -47,14 +47,17 @@ from __future__ import annotations
 
 import io
 import math
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from railcert.harness.fileio import atomic_write_bytes
 from railcert.harness.frames import OPTICAL_FROM_BODY
+from railcert.sensors.engines.base import Engine
 
 __all__ = [
     "DepthMap",
@@ -168,7 +171,7 @@ def _check_pose(pose) -> np.ndarray:
     return pose
 
 
-def render_depth_map(engine, pose_world, *, width_px: int, height_px: int, fov_h_deg: float,
+def render_depth_map(engine: Engine, pose_world: ArrayLike, *, width_px: int, height_px: int, fov_h_deg: float,
                      fov_v_deg: float | None = None, time_s: float = 0.0,
                      max_distance_m: float = math.inf) -> DepthMap:
     """Render the ground-truth depth map seen from ``pose_world`` (thesis §6.3.7, mode 4).
@@ -257,7 +260,7 @@ def render_depth_map(engine, pose_world, *, width_px: int, height_px: int, fov_h
 _NPZ_FIELDS = ("depth_m", "range_m", "object_id", "normal_world", "intrinsics", "pose_world")
 
 
-def write_npz(depth_map: DepthMap, path) -> Path:
+def write_npz(depth_map: DepthMap, path: str | os.PathLike[str]) -> Path:
     """Every field of ``depth_map`` as an uncompressed ``.npz`` (atomic)."""
     buffer = io.BytesIO()
     arrays = {name: np.asarray(getattr(depth_map, name)) for name in _NPZ_FIELDS}
@@ -266,14 +269,14 @@ def write_npz(depth_map: DepthMap, path) -> Path:
     return atomic_write_bytes(path, buffer.getvalue())
 
 
-def read_npz(path) -> DepthMap:
+def read_npz(path: str | os.PathLike[str]) -> DepthMap:
     """Read a file written by :func:`write_npz`."""
     with np.load(path, allow_pickle=False) as data:
         fields = {name: data[name] for name in _NPZ_FIELDS}
         return DepthMap(**fields, time_s=float(data["time_s"]), max_distance_m=float(data["max_distance_m"]))
 
 
-def write_png16(depth_map: DepthMap, path, *, max_distance_m: float | None = None) -> Path:
+def write_png16(depth_map: DepthMap, path: str | os.PathLike[str], *, max_distance_m: float | None = None) -> Path:
     """16-bit grey-scale PNG of :meth:`DepthMap.depth16` (thesis §6.3.7; atomic)."""
     from PIL import Image
 
@@ -283,7 +286,7 @@ def write_png16(depth_map: DepthMap, path, *, max_distance_m: float | None = Non
     return atomic_write_bytes(path, buffer.getvalue())
 
 
-def read_png16(path, max_distance_m: float | None = None) -> np.ndarray:
+def read_png16(path: str | os.PathLike[str], max_distance_m: float | None = None) -> np.ndarray:
     """Read a 16-bit PNG: the raw uint16 values (H, W), or depths in metres (0 -> inf) if ``max_distance_m`` is given."""
     from PIL import Image
 
@@ -298,7 +301,7 @@ def read_png16(path, max_distance_m: float | None = None) -> np.ndarray:
     return depth
 
 
-def write_pfm(depth_map_or_array, path) -> Path:
+def write_pfm(depth_map_or_array: DepthMap | np.ndarray, path: str | os.PathLike[str]) -> Path:
     """Float32 depth (``DepthMap.depth_m`` or an (H, W) array) as greyscale little-endian PFM (atomic, exact)."""
     depth = depth_map_or_array.depth_m if isinstance(depth_map_or_array, DepthMap) else depth_map_or_array
     depth = np.asarray(depth, dtype="<f4")
@@ -309,7 +312,7 @@ def write_pfm(depth_map_or_array, path) -> Path:
     return atomic_write_bytes(path, header + np.ascontiguousarray(depth[::-1]).tobytes())
 
 
-def read_pfm(path) -> np.ndarray:
+def read_pfm(path: str | os.PathLike[str]) -> np.ndarray:
     """Read a greyscale PFM (either byte order) into an (H, W) float32 array, top row first."""
     data = Path(path).read_bytes()
     header = re.match(rb"(\S+)\s+(\d+)\s+(\d+)\s+(\S+)\s", data[:256])
