@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
+import numpy.typing as npt
 
 from railcert.harness.errors import RailcertError
 from railcert.harness.frames import invert_pose
@@ -135,7 +136,7 @@ class TrackKnowledge:
     atlas: Any = None
 
     @classmethod
-    def from_world(cls, world) -> "TrackKnowledge":
+    def from_world(cls, world: Any) -> "TrackKnowledge":
         """The knowledge a detector gets in a case (the map track and the scenario's clearance settings)."""
         from railcert.detectors import clearance
 
@@ -156,7 +157,7 @@ class TrackKnowledge:
                    epsilon_m=settings.epsilon_m if settings else 0.10,
                    test=settings.test if settings else "swept", atlas=atlas)
 
-    def to_track(self, points_m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def to_track(self, points_m: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Track coordinates of world points.
 
         Parameters
@@ -181,8 +182,8 @@ class TrackKnowledge:
         """How far ahead of the train the obstacle space reaches: stopping distance plus the margin."""
         return self.stopping_distance_m(speed_mps) + self.margin_m
 
-    def in_clearance(self, s_m, lateral_m, height_m, *, test: str | None = None,
-                     s_range_m: tuple[float, float] | None = None) -> np.ndarray:
+    def in_clearance(self, s_m: npt.ArrayLike, lateral_m: npt.ArrayLike, height_m: npt.ArrayLike, *,
+                     test: str | None = None, s_range_m: tuple[float, float] | None = None) -> np.ndarray:
         """Which points in track coordinates lie in the obstacle space (thesis ch. 4).
 
         ``test`` ``"swept"`` sweeps the 2-D loading-gauge profile, widened in
@@ -281,7 +282,7 @@ class DetectorInput:
 DETECTORS: Registry[Callable] = Registry("detector", ENTRY_POINT_GROUP, error=DetectorError)
 
 
-def register_detector(name: str, detector: Callable | None = None):
+def register_detector(name: str, detector: Callable | None = None) -> Any:
     """Register ``detector`` under ``name`` (usable as a decorator).
 
     Raises

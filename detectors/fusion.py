@@ -29,7 +29,9 @@ sensor beside the fused system.
 
 from __future__ import annotations
 
+from typing import Any
 import numpy as np
+import numpy.typing as npt
 
 from railcert.detectors.api import Detection, DetectorInput
 from railcert.harness.frames import invert_pose, transform_points
@@ -51,8 +53,8 @@ def _lidar_frames(inp: DetectorInput) -> dict:
             hasattr(frame, "block_pose_world")}
 
 
-def covers(frame, point_world, *, azimuth_deg: float = COVER_AZIMUTH_DEG, depth_m: float = DEFAULT_MATCH_M,
-           elevation_margin_deg: float = COVER_ELEVATION_MARGIN_DEG) -> bool:
+def covers(frame: Any, point_world: npt.ArrayLike, *, azimuth_deg: float = COVER_AZIMUTH_DEG,
+           depth_m: float = DEFAULT_MATCH_M, elevation_margin_deg: float = COVER_ELEVATION_MARGIN_DEG) -> bool:
     """Whether a LiDAR frame shows that its sensor could see ``point_world`` (module docstring).
 
     Parameters
@@ -151,7 +153,7 @@ class FusionDetector:
         The reference detector's detections on each LiDAR alone at the last call.
     """
 
-    def __init__(self, *, match_m: float = DEFAULT_MATCH_M):
+    def __init__(self, *, match_m: float = DEFAULT_MATCH_M) -> None:
         self.match_m = float(match_m)
         self.per_sensor: dict = {}
 

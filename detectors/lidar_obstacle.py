@@ -63,11 +63,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from railcert.detectors.api import Detection, DetectorError, DetectorInput
 from railcert.detectors.clearance import DEFAULT_EPSILON_M
+from railcert.detectors.coarse_crop import coarse_candidates
 from railcert.harness.frames import transform_points
 
 __all__ = [
@@ -126,17 +129,9 @@ DEFAULT_AXIS_SCALE = (0.5, 1.0, 1.0)
 #: yet a person at 60 m (~10 returns) is a cluster.
 DEFAULT_MIN_POINTS = 3
 
-#: Spacing of the along-track table used by the coarse crop (linear
-#: interpolation error of the centreline ~ kappa * step^2 / 8 < 1 mm for r >= 150 m).
-_TABLE_STEP_M = 1.0
-#: Fixed slack of the coarse crop beyond its computed error bounds (float32 rounding of
-#: sensor coordinates up to 120 m is ~1e-5 m; the rest is margin).
-_COARSE_SLACK_M = 0.02
-
-
 # --- 1. points --------------------------------------------------------------
 
-def noisy_sensor_xyz(frame) -> np.ndarray:
+def noisy_sensor_xyz(frame: Any) -> np.ndarray:
     """The noisy point coordinates of a frame in the sensor frame, without copying.
 
     Parameters
@@ -163,7 +158,7 @@ def noisy_sensor_xyz(frame) -> np.ndarray:
     return np.stack([points[n].astype(np.float32) for n in names], axis=1)
 
 
-def world_points(frame, indices=None) -> np.ndarray:
+def world_points(frame: Any, indices: npt.ArrayLike | None = None) -> np.ndarray:
     """Noisy points in the world frame, through each point's block pose (exact).
 
     Parameters
@@ -209,7 +204,7 @@ class RegionOfInterest:
     from_brake: bool
 
 
-def front_overhang_m(track) -> float:
+def front_overhang_m(track: Any) -> float:
     """Distance from P_zero (above the front bogie pivot) to the front of the train, ``(L - a) / 2``.
 
     For a vehicle of length ``L`` over its ends with bogie pivots ``a``
@@ -269,7 +264,7 @@ def region_of_interest(inp: DetectorInput, *, fallback_length_m: float = DEFAULT
 
 # --- 3. track bed -----------------------------------------------------------
 
-def height_threshold_m(depression_sin, *, floor_m: float = DEFAULT_FLOOR_M,
+def height_threshold_m(depression_sin: npt.ArrayLike, *, floor_m: float = DEFAULT_FLOOR_M,
                        range_sigma_m: float = DEFAULT_RANGE_SIGMA_M, k_sigma: float = DEFAULT_K_SIGMA) -> np.ndarray:
     """Height above the top of rail below which a return is taken for the track bed.
 
@@ -309,7 +304,7 @@ def height_threshold_m(depression_sin, *, floor_m: float = DEFAULT_FLOOR_M,
     return float(floor_m) + float(k_sigma) * float(range_sigma_m) * np.abs(np.asarray(depression_sin, dtype=np.float64))
 
 
-def above_track_bed(height_m, depression_sin, *, floor_m: float = DEFAULT_FLOOR_M,
+def above_track_bed(height_m: npt.ArrayLike, depression_sin: npt.ArrayLike, *, floor_m: float = DEFAULT_FLOOR_M,
                     range_sigma_m: float = DEFAULT_RANGE_SIGMA_M, k_sigma: float = DEFAULT_K_SIGMA) -> np.ndarray:
     """Which returns are above the track bed (``height > height_threshold_m``).
 
@@ -352,147 +347,15 @@ class CroppedPoints:
         return len(self.index)
 
 
-def _rotation_slack(poses):
-    """Middle-block rotation and per block bounds on ``|(R_b - R_mid) p| / |p|``: all rows, and the z row."""
-    rot = poses[:, :3, :3]
-    mid = rot[len(rot) // 2]
-    diff = rot - mid
-    return mid, np.sqrt(np.einsum("nij,nij->n", diff, diff)), np.linalg.norm(diff[:, 2, :], axis=1)
+def _coarse_candidates(frame: Any, alignment: Any, roi: RegionOfInterest, max_height_m: float | None,
+                       **bed: float) -> np.ndarray:
+    """:func:`railcert.detectors.coarse_crop.coarse_candidates` with the track-bed options of :func:`crop_frame`."""
+    return coarse_candidates(frame, noisy_sensor_xyz(frame), alignment, roi.s_range_m, roi.half_width_m,
+                             max_height_m, floor_m=float(bed.get("floor_m", DEFAULT_FLOOR_M)),
+                             threshold=lambda depression: height_threshold_m(depression, **bed))
 
 
-def _coarse_candidates(frame, alignment, roi: RegionOfInterest, max_height_m, **bed) -> np.ndarray:
-    """Indices of a superset of the frame's points in the ROI above ``floor_m`` (cheap, conservative).
-
-    Stage A (every point, one dot product): a point in the corridor at
-    ``floor_m`` above the rail plane has a world height of at least
-    ``z(s) + (floor_m - w |sin roll|) / cos roll`` (``w`` the corridor
-    half-width; a gradient only lowers the true height); over the range that
-    is bounded below by a line ``a + b u`` in the along-track direction ``u``
-    at the range start (fitted to the table at the corridor's edges and
-    centre; exact for a constant gradient).  The point's ``z - b u`` is a
-    dot product of its sensor coordinates with the middle block's rotation
-    rows, plus the block translation (bounded by its maximum over the
-    blocks) and the rotation error ``|R_b - R_mid| |p|`` (bounded per block;
-    zero on a level straight, and in any level curve since yaw leaves the z
-    row alone).  Points below the line cannot pass: this drops the ground.
-
-    Stage B (the survivors): local coordinates ``(u, v, z)`` along the
-    track's direction at the range start (middle-block rotation, exact block
-    translation, the rotation error bounded as above); the centreline's
-    ``v``, ``z``, heading and roll at ``u`` come from a 1 m table by linear
-    interpolation; lateral and height are estimated from them and the point
-    is kept unless it is outside the corridor or below the track-bed
-    threshold (:func:`height_threshold_m` with the options ``bed``) by more
-    than the error bound of these approximations (curvature, gradient and
-    cant change over the lateral offset).  Where the track turns by more
-    than ~70 degrees within the sensor's reach the table is not monotone in
-    ``u`` and stage B is skipped (the exact test then sees every stage-A survivor).
-    """
-    xyz = noisy_sensor_xyz(frame)
-    if len(xyz) == 0:
-        return np.zeros(0, dtype=np.int64)
-    poses = frame.block_pose_world
-    half = roi.half_width_m
-    s0, s1 = roi.s_range_m
-    floor_m = float(bed.get("floor_m", DEFAULT_FLOOR_M))
-    pad = 3.0 * half + 10.0
-    step = max(_TABLE_STEP_M, (s1 - s0 + 2.0 * pad) / 4000.0)
-    s_tab = np.linspace(s0 - pad, s1 + pad, max(2, int(math.ceil((s1 - s0 + 2.0 * pad) / step)) + 1))
-    tab = alignment.evaluate(s_tab)
-    sin_r, cos_r = np.sin(tab.roll_rad), np.cos(tab.roll_rad)
-    mid, slack_all, slack_z = _rotation_slack(poses)
-
-    # Stage A.  height > floor  =>  dz > (floor - |lateral| |sin r|) / cos r (a gradient only shrinks height);
-    # that bound of the world z over the corridor is bounded below by a line a + b u in the along-track
-    # direction u at the range start (exact for a constant gradient), so one dot product per point decides.
-    in_range = (s_tab >= s0 - step) & (s_tab <= s1 + step)
-    wide = half + 0.5
-    z_low = tab.position_m[in_range, 2] + (floor_m - wide * np.abs(sin_r[in_range])) / cos_r[in_range]
-    first = int(np.argmax(in_range))
-    origin, theta0 = tab.position_m[first], float(tab.heading_rad[first])
-    e_u = np.array([math.cos(theta0), math.sin(theta0), 0.0])
-    heading = tab.heading_rad[in_range]
-    normal_u = -np.sin(heading) * e_u[0] + np.cos(heading) * e_u[1]  # e_u . left normal
-    u_centre = (tab.position_m[in_range] - origin) @ e_u
-    u_s = np.concatenate([u_centre - wide * normal_u, u_centre, u_centre + wide * normal_u])
-    z_s = np.tile(z_low - origin[2], 3)
-    var = float(np.var(u_s))
-    slope = float(np.mean((u_s - u_s.mean()) * (z_s - z_s.mean())) / var) if var > 0 else 0.0
-    rho = None
-    keep = None
-    # A1 (all points): the level bound min(z_low); A2 (its survivors): the sloped line.
-    for b in (0.0, slope) if slope != 0.0 else (0.0,):
-        intercept = float(np.min(z_s - b * u_s))
-        row = mid[2] - b * (e_u @ mid)
-        shift = (poses[:, 2, 3] - origin[2]) - b * ((poses[:, :3, 3] - origin) @ e_u)
-        threshold = intercept - float(np.max(shift)) - _COARSE_SLACK_M
-        turn = float(np.max(slack_z + abs(b) * slack_all))
-        pts = xyz if keep is None else xyz[keep]
-        w = pts @ row.astype(np.float32)
-        if turn > 0.0:  # the rows turn within the rotation (cant ramp, gradient joint; curves when b != 0)
-            if rho is None:
-                rho = frame.points["distance_noisy_m"]
-            r = (rho if keep is None else rho[keep]).astype(np.float32) + np.float32(0.5)  # + laser offsets
-            ok = np.flatnonzero(w + np.float32(turn) * r > threshold)
-        else:
-            ok = np.flatnonzero(w > threshold)
-        keep = ok if keep is None else keep[ok]
-        if len(keep) == 0:
-            return keep.astype(np.int64)
-
-    # Stage B.  Trim the table to the survivors' reach (arc length <= 2 x chord + the corridor).
-    p = xyz[keep].astype(np.float64)
-    b = frame.block_index[keep]
-    rho = np.sqrt(np.einsum("ni,ni->n", p, p))
-    sensors = poses[[0, -1], :3, 3]
-    gap = np.linalg.norm(tab.position_m[None, :, :] - sensors[:, None, :], axis=2)
-    nearest = np.argmin(gap, axis=1)
-    reach = 2.0 * (float(rho.max()) + float(gap[[0, 1], nearest].max()) + half) + step
-    inside = (s_tab >= s_tab[nearest].min() - reach - pad) & (s_tab <= s_tab[nearest].max() + reach + pad)
-    if np.count_nonzero(inside) < 2:
-        return keep.astype(np.int64)
-    s_t = s_tab[inside]
-    position = tab.position_m[inside]
-    origin = position[0]
-    theta0 = float(tab.heading_rad[inside][0])
-    c0, n0 = math.cos(theta0), math.sin(theta0)
-    rel = position - origin
-    u_tab = c0 * rel[:, 0] + n0 * rel[:, 1]
-    v_tab = -n0 * rel[:, 0] + c0 * rel[:, 1]
-    z_tab = rel[:, 2]
-    dtheta = tab.heading_rad[inside] - theta0
-    roll = tab.roll_rad[inside]
-    if not (np.all(np.abs(dtheta) < 1.2) and np.all(np.diff(u_tab) > 0)):
-        return keep.astype(np.int64)
-    rot_l = np.array([[c0, n0, 0.0], [-n0, c0, 0.0], [0.0, 0.0, 1.0]])
-    local = p @ (rot_l @ mid).T + ((poses[:, :3, 3] - origin) @ rot_l.T)[b]
-    err = slack_all[b] * rho
-    u, v, z = local[:, 0], local[:, 1], local[:, 2]
-    tan_max = float(np.max(np.abs(np.tan(dtheta))))
-    grad_max = float(np.max(np.abs(tab.gradient[inside])))
-    kappa_max = float(np.max(np.abs(tab.curvature_1pm[inside])))
-    roll_rate = float(np.max(np.abs(np.diff(roll)) / np.diff(s_t)))
-    dt = np.interp(u, u_tab, dtheta)
-    lat_plan = (v - np.interp(u, u_tab, v_tab)) * np.cos(dt)
-    dz = z - np.interp(u, u_tab, z_tab)
-    r = np.interp(u, u_tab, roll)
-    sr, cr = np.sin(r), np.cos(r)
-    lateral = lat_plan * cr + dz * sr
-    height = dz * cr - lat_plan * sr
-    wide = half + 1.0
-    curve = kappa_max * (wide * wide + step * step / 8.0)
-    slack_lat = _COARSE_SLACK_M + err + 2.0 * curve + roll_rate * wide * wide
-    slack_h = _COARSE_SLACK_M + err + curve + wide * tan_max * (grad_max + wide * roll_rate)
-    depression = np.maximum(np.abs(z - (poses[b, 2, 3] - origin[2])) / np.maximum(rho, 1e-9)
-                            - slack_z[b], 0.0)  # |sin| of the beam, minus its error bound
-    ok = (np.abs(lateral) <= half + slack_lat) & (height > height_threshold_m(depression, **bed) - slack_h)
-    ok &= (u > u_tab[0]) & (u < u_tab[-1])  # the table spans the range with `pad` to spare
-    if max_height_m is not None:
-        ok &= height <= max_height_m + slack_h
-    return keep[ok].astype(np.int64)
-
-
-def crop_frame(frame, inp: DetectorInput, roi: RegionOfInterest, *, floor_m: float = DEFAULT_FLOOR_M,
+def crop_frame(frame: Any, inp: DetectorInput, roi: RegionOfInterest, *, floor_m: float = DEFAULT_FLOOR_M,
                range_sigma_m: float = DEFAULT_RANGE_SIGMA_M, k_sigma: float = DEFAULT_K_SIGMA,
                max_height_m: float | None = None, coarse: bool = True) -> CroppedPoints:
     """The points of one frame in the region of interest and above the track bed.
@@ -541,7 +404,7 @@ def crop_frame(frame, inp: DetectorInput, roi: RegionOfInterest, *, floor_m: flo
 
 # --- 4. clustering ----------------------------------------------------------
 
-def voxel_downsample(points_m, voxel_m: float = DEFAULT_VOXEL_M) -> tuple[np.ndarray, np.ndarray]:
+def voxel_downsample(points_m: npt.ArrayLike, voxel_m: float = DEFAULT_VOXEL_M) -> tuple[np.ndarray, np.ndarray]:
     """Voxel-grid downsampling that remembers which voxel every point fell in.
 
     Parameters
@@ -572,8 +435,9 @@ def voxel_downsample(points_m, voxel_m: float = DEFAULT_VOXEL_M) -> tuple[np.nda
     return centroids, inverse
 
 
-def cluster_points(points_m, *, voxel_m: float = DEFAULT_VOXEL_M, eps_m: float = DEFAULT_EPS_M,
-                   min_points: int = DEFAULT_MIN_POINTS, axis_scale=DEFAULT_AXIS_SCALE) -> np.ndarray:
+def cluster_points(points_m: npt.ArrayLike, *, voxel_m: float = DEFAULT_VOXEL_M, eps_m: float = DEFAULT_EPS_M,
+                   min_points: int = DEFAULT_MIN_POINTS, axis_scale: tuple[float, float, float] = DEFAULT_AXIS_SCALE
+                  ) -> np.ndarray:
     """DBSCAN cluster labels of every point (Open3D ``cluster_dbscan`` on voxel centroids).
 
     Parameters
@@ -646,7 +510,8 @@ class ClusterBoxes:
         return self.hi_m - self.lo_m
 
 
-def cluster_boxes(s_m, lateral_m, height_m, labels) -> ClusterBoxes:
+def cluster_boxes(s_m: npt.ArrayLike, lateral_m: npt.ArrayLike, height_m: npt.ArrayLike, labels: np.ndarray
+                 ) -> ClusterBoxes:
     """Track-aligned bounding boxes of the clusters (vectorised over clusters).
 
     Parameters
@@ -680,7 +545,7 @@ def cluster_boxes(s_m, lateral_m, height_m, labels) -> ClusterBoxes:
     return ClusterBoxes(lo, hi, count)
 
 
-def box_poses(alignment, boxes: ClusterBoxes) -> tuple[np.ndarray, np.ndarray]:
+def box_poses(alignment: Any, boxes: ClusterBoxes) -> tuple[np.ndarray, np.ndarray]:
     """World centres and yaws of track-aligned boxes.
 
     Parameters
@@ -739,8 +604,9 @@ def _box_probes(track, boxes: ClusterBoxes, s_range_m):
     return ss, ll, hh
 
 
-def clearance_verdicts(inp: DetectorInput, s_m, lateral_m, height_m, labels, boxes: ClusterBoxes, *,
-                       s_range_m, test: str | None = None, use_box: bool = True) -> np.ndarray:
+def clearance_verdicts(inp: DetectorInput, s_m: npt.ArrayLike, lateral_m: npt.ArrayLike, height_m: npt.ArrayLike,
+                       labels: np.ndarray, boxes: ClusterBoxes, *, s_range_m: tuple[float, float],
+                       test: str | None = None, use_box: bool = True) -> np.ndarray:
     """Which clusters are in the obstacle space (thesis §4.2).
 
     Parameters
@@ -818,8 +684,8 @@ def detect(inp: DetectorInput, *, fallback_length_m: float = DEFAULT_FALLBACK_LE
            corridor_margin_m: float = DEFAULT_CORRIDOR_MARGIN_M, floor_m: float = DEFAULT_FLOOR_M,
            range_sigma_m: float = DEFAULT_RANGE_SIGMA_M, k_sigma: float = DEFAULT_K_SIGMA,
            max_height_m: float | None = None, voxel_m: float = DEFAULT_VOXEL_M, eps_m: float = DEFAULT_EPS_M,
-           min_points: int = DEFAULT_MIN_POINTS, axis_scale=DEFAULT_AXIS_SCALE, test: str | None = None,
-           use_box: bool = True, coarse: bool = True) -> list[Detection]:
+           min_points: int = DEFAULT_MIN_POINTS, axis_scale: tuple[float, float, float] = DEFAULT_AXIS_SCALE,
+           test: str | None = None, use_box: bool = True, coarse: bool = True) -> list[Detection]:
     """Obstacles and objects in the LiDAR frames of one time step.
 
     Parameters

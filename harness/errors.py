@@ -8,6 +8,7 @@ issues found in a file at once, not just the first.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 __all__ = [
@@ -52,7 +53,7 @@ class ScenarioError(RailcertError):
     one line per issue, ready to print.
     """
 
-    def __init__(self, issues):
+    def __init__(self, issues) -> None:
         self.issues = tuple(sorted(issues, key=_issue_order))
         super().__init__("\n".join(str(issue) for issue in self.issues))
 
@@ -91,7 +92,7 @@ def _issue_order(issue: Issue):
     return (loc.file, loc.line, loc.col) if loc is not None else ("", 0, 0), issue.path, issue.message
 
 
-def raise_issues(issues) -> None:
+def raise_issues(issues: Iterable[Issue]) -> None:
     """Raise the most specific :class:`ScenarioError` subclass for ``issues`` (if any)."""
     unique = list(dict.fromkeys(issues))
     if not unique:

@@ -15,7 +15,7 @@ from pathlib import Path
 __all__ = ["atomic_write_bytes", "sha256_file"]
 
 
-def atomic_write_bytes(path, data: bytes) -> Path:
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     """Write ``data`` to ``path`` through a temporary file in the same folder and an atomic rename.
 
     The folder is created if needed; the file gets the usual permissions
@@ -44,7 +44,7 @@ def atomic_write_bytes(path, data: bytes) -> Path:
     return path
 
 
-def sha256_file(path) -> str:
+def sha256_file(path: str | os.PathLike) -> str:
     """Hex SHA-256 of a file's bytes (read in 1 MiB blocks)."""
     digest = hashlib.sha256()
     with open(path, "rb") as handle:

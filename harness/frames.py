@@ -19,6 +19,7 @@ given in the child frame into the parent frame.  Stacks of poses have shape
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 __all__ = [
     "OPTICAL_FROM_BODY",
@@ -44,7 +45,7 @@ OPTICAL_FROM_BODY = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0
 THESIS_FROM_REP103 = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
 
 
-def rotation_rpy(roll_rad, pitch_rad, yaw_rad) -> np.ndarray:
+def rotation_rpy(roll_rad: npt.ArrayLike, pitch_rad: npt.ArrayLike, yaw_rad: npt.ArrayLike) -> np.ndarray:
     """Rotation matrix ``Rz(yaw) @ Ry(pitch) @ Rx(roll)`` (REP 103).
 
     Parameters
@@ -76,7 +77,7 @@ def rotation_rpy(roll_rad, pitch_rad, yaw_rad) -> np.ndarray:
     return rotation
 
 
-def pose_matrix(rotation, translation) -> np.ndarray:
+def pose_matrix(rotation: npt.ArrayLike, translation: npt.ArrayLike) -> np.ndarray:
     """Homogeneous pose from ``rotation (..., 3, 3)`` and ``translation (..., 3)``."""
     rotation = np.asarray(rotation, dtype=np.float64)
     translation = np.asarray(translation, dtype=np.float64)
@@ -88,19 +89,21 @@ def pose_matrix(rotation, translation) -> np.ndarray:
     return pose
 
 
-def mount_pose_rad(*, x_m=0.0, y_m=0.0, z_m=0.0, roll_rad=0.0, pitch_rad=0.0, yaw_rad=0.0) -> np.ndarray:
+def mount_pose_rad(*, x_m: float = 0.0, y_m: float = 0.0, z_m: float = 0.0, roll_rad: float = 0.0,
+                   pitch_rad: float = 0.0, yaw_rad: float = 0.0) -> np.ndarray:
     """Pose ``T_train_sensor`` of a sensor mounted on the train (angles in radians, as a MountSpec holds them)."""
     return pose_matrix(rotation_rpy(roll_rad, pitch_rad, yaw_rad), [x_m, y_m, z_m])
 
 
-def mount_pose(*, x_m=0.0, y_m=0.0, z_m=0.0, roll_deg=0.0, pitch_deg=0.0, yaw_deg=0.0) -> np.ndarray:
+def mount_pose(*, x_m: float = 0.0, y_m: float = 0.0, z_m: float = 0.0, roll_deg: float = 0.0, pitch_deg: float = 0.0,
+               yaw_deg: float = 0.0) -> np.ndarray:
     """Pose ``T_train_sensor`` from angles in degrees (poses written by hand; a scenario's MountSpec is in
     radians already: :func:`mount_pose_rad`)."""
     return mount_pose_rad(x_m=x_m, y_m=y_m, z_m=z_m, roll_rad=np.radians(roll_deg), pitch_rad=np.radians(pitch_deg),
                           yaw_rad=np.radians(yaw_deg))
 
 
-def invert_pose(pose) -> np.ndarray:
+def invert_pose(pose: npt.ArrayLike) -> np.ndarray:
     """Inverse of a rigid pose (or a stack of poses) without a general matrix inverse."""
     pose = np.asarray(pose, dtype=np.float64)
     rotation_t = np.swapaxes(pose[..., :3, :3], -1, -2)
@@ -108,7 +111,7 @@ def invert_pose(pose) -> np.ndarray:
     return pose_matrix(rotation_t, translation)
 
 
-def transform_points(pose, points) -> np.ndarray:
+def transform_points(pose: npt.ArrayLike, points: npt.ArrayLike) -> np.ndarray:
     """Apply ``pose (4, 4)`` or per-point poses ``(N, 4, 4)`` to ``points (N, 3)``."""
     pose = np.asarray(pose, dtype=np.float64)
     points = np.asarray(points, dtype=np.float64)
@@ -117,7 +120,7 @@ def transform_points(pose, points) -> np.ndarray:
     return np.einsum("nij,nj->ni", pose[:, :3, :3], points) + pose[:, :3, 3]
 
 
-def transform_directions(pose, directions) -> np.ndarray:
+def transform_directions(pose: npt.ArrayLike, directions: npt.ArrayLike) -> np.ndarray:
     """Rotate ``directions (N, 3)`` by ``pose`` (translation ignored)."""
     pose = np.asarray(pose, dtype=np.float64)
     directions = np.asarray(directions, dtype=np.float64)
@@ -126,7 +129,7 @@ def transform_directions(pose, directions) -> np.ndarray:
     return np.einsum("nij,nj->ni", pose[:, :3, :3], directions)
 
 
-def rotate_components_f32(rotation, x, y, z) -> np.ndarray:
+def rotate_components_f32(rotation: npt.ArrayLike, x: npt.ArrayLike, y: npt.ArrayLike, z: npt.ArrayLike) -> np.ndarray:
     """``rotation @ v`` for the vectors ``v = (x[i], y[i], z[i])``, in float32, without BLAS.
 
     Parameters
@@ -161,12 +164,12 @@ def rotate_components_f32(rotation, x, y, z) -> np.ndarray:
     return out
 
 
-def rep103_from_thesis(vectors) -> np.ndarray:
+def rep103_from_thesis(vectors: npt.ArrayLike) -> np.ndarray:
     """Convert thesis train coordinates (X right, Y up, Z forward) to REP 103 (x fwd, y left, z up)."""
     return np.asarray(vectors, dtype=np.float64) @ THESIS_FROM_REP103
 
 
-def quaternion_from_rotation(rotation) -> np.ndarray:
+def quaternion_from_rotation(rotation: npt.ArrayLike) -> np.ndarray:
     """Unit quaternion ``[w, x, y, z]`` of rotation matrices (Shepperd's method, vectorised).
 
     Parameters

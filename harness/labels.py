@@ -11,6 +11,11 @@ from __future__ import annotations
 
 import math
 import re
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # annotations only: not imported at run time
+    from railcert.harness.expand import Case
+    from railcert.harness.scenario.loader import ScenarioSpec
 
 __all__ = ["case_label", "case_markers", "case_keywords", "marker_name"]
 
@@ -20,7 +25,7 @@ _ABBREVIATIONS = {"height": "h", "lateral": "lat", "distance": "d", "radius": "r
 _TRAILING_UNITS = ("kmh", "mps", "hz", "mm_h")
 
 
-def case_label(spec, case) -> str:
+def case_label(spec: ScenarioSpec, case: Case) -> str:
     """A readable, stable item name from the case's axis values and repeat."""
     parts = []
     for axis in spec.axes:
@@ -55,7 +60,7 @@ def marker_name(text: str) -> str:
     return re.sub(r"\W", "_", text).strip("_") or "value"
 
 
-def case_markers(spec, case) -> list[str]:
+def case_markers(spec: ScenarioSpec, case: Case) -> list[str]:
     """Marker names of a case's axis values (``standing``, ``speed_kmh_50``)."""
     markers = []
     for axis in spec.axes:
@@ -77,7 +82,7 @@ def _value_text(value) -> str:
     return str(value)
 
 
-def case_keywords(spec, case) -> list[str]:
+def case_keywords(spec: ScenarioSpec, case: Case) -> list[str]:
     """Keywords of a case: its id, the axis markers, and ``<parameter>_<value>`` for every parameter."""
     keywords = [case.case_id, *case_markers(spec, case)]
     for name, value in case.params.items():

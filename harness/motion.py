@@ -41,13 +41,20 @@ then every sensor; ``names`` selects any of these or any world object by name
 from __future__ import annotations
 
 import io
+import os
 from collections.abc import Iterable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from railcert.harness.fileio import atomic_write_bytes
 from railcert.harness.frames import quaternion_from_rotation
+
+if TYPE_CHECKING:  # annotations only: not imported at run time
+    from railcert.harness.world.world import World
+    import pyarrow as pa
 
 __all__ = ["MOTION_COLUMNS", "TRAIN_NAME", "SENSOR_PREFIX", "object_motion_table", "write_motion_parquet",
            "static_object_pose"]
@@ -60,7 +67,7 @@ TRAIN_NAME = "train"
 SENSOR_PREFIX = "sensor:"
 
 
-def static_object_pose(vertices_world) -> np.ndarray:
+def static_object_pose(vertices_world: npt.ArrayLike) -> np.ndarray:
     """Pose (4, 4) of a static object: identity rotation at its footprint centre (module docstring)."""
     v = np.asarray(vertices_world, dtype=np.float64)
     if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
@@ -102,7 +109,7 @@ def _entry_poses(world, name: str, times: np.ndarray) -> tuple[int, str, np.ndar
     return obj.object_id, obj.kind, poses
 
 
-def object_motion_table(world, times, *, names: Iterable[str] | None = None):
+def object_motion_table(world: World, times: npt.ArrayLike, *, names: Iterable[str] | None = None) -> pa.Table:
     """Poses of scenario objects, the train and the sensors at ``times`` (thesis §6.4.3).
 
     Parameters
@@ -168,7 +175,7 @@ def object_motion_table(world, times, *, names: Iterable[str] | None = None):
     return pa.table(columns).replace_schema_metadata(metadata)
 
 
-def write_motion_parquet(table, path) -> Path:
+def write_motion_parquet(table: pa.Table, path: str | os.PathLike) -> Path:
     """Write a motion table to Parquet atomically (temporary file in the same folder, then rename)."""
     import pyarrow.parquet as pq
 

@@ -32,13 +32,30 @@ same case always gives the same file.
 from __future__ import annotations
 
 import math
+import os
 import uuid
+from collections.abc import Sequence
 from decimal import Decimal
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from railcert.harness import __version__
+from railcert.harness.fileio import atomic_write_bytes
 from railcert.harness.frames import invert_pose, quaternion_from_rotation, transform_points
+from railcert.harness.scan import scan_case
+from railcert.harness.track_eval import render_case_camera, sun_for
+from railcert.sensors.camera.model import project_points
+from railcert.sensors.camera.render import camera_scene, write_frame
+from railcert.sensors.engines import make_engine
+from railcert.sensors.lidar.io import write_pcd
+from railcert.sensors.rig import camera_spec_for, is_camera, is_lidar
+
+if TYPE_CHECKING:  # annotations only: not imported at run time
+    from railcert.harness.expand import Case
+    from railcert.harness.scenario.loader import ScenarioSpec
+    from railcert.harness.world.world import World
 
 __all__ = ["OSDAR23_CLASS_OF_KIND", "OSDAR23_POSE_OF_POSTURE", "case_scene", "write_case_openlabel",
            "write_case_data", "RAIL_SAMPLE_STEP_M"]
@@ -59,7 +76,7 @@ def _uuid(case_id: str, *names) -> uuid.UUID:
 
 
 def _transform(pose):
-    from raillabel.format import Point3d, Quaternion, Transform
+    from raillabel.format import Point3d, Quaternion, Transform  # heavy: raillabel (2 s)
 
     w, x, y, z = quaternion_from_rotation(pose[:3, :3])
     t = pose[:3, 3]
@@ -95,7 +112,110 @@ def _labelled_objects(world):
     return out
 
 
-def case_scene(world, case_id: str, *, times_s, sensors=None, rail_range_m=(0.0, 150.0)):
+def _chosen_sensors(world: Any, sensors: Sequence[str] | None) -> list:
+    """The rig's LiDARs and cameras to export (``sensors``: by name, each must be one)."""
+    chosen = [s for s in world.spec.sensors if (is_lidar(s) or is_camera(s))
+              and (sensors is None or s.name in sensors)]
+    if sensors is not None:
+        missing = sorted(set(sensors) - {s.name for s in chosen})
+        if missing:
+            known = [s.name for s in world.spec.sensors if is_lidar(s) or is_camera(s)]
+            raise KeyError(f"sensor(s) {missing} are not LiDARs or cameras of this world; exportable: {known}")
+    return chosen
+
+
+def _scene_sensors(world: Any, chosen: list, cameras: dict) -> dict:
+    """OpenLABEL sensors: extrinsics (the mount pose) of every sensor, pinhole intrinsics of the cameras."""
+    from raillabel.format import Camera, IntrinsicsPinhole, Lidar  # heavy: raillabel (2 s)
+
+    scene_sensors = {}
+    for s in chosen:
+        extrinsics = _transform(world.mount_pose(s.name))
+        if s.name in cameras:
+            spec = cameras[s.name]
+            k = spec.camera_matrix
+            matrix = (k[0, 0], 0.0, k[0, 2], 0.0, 0.0, k[1, 1], k[1, 2], 0.0, 0.0, 0.0, 1.0, 0.0)
+            scene_sensors[s.name] = Camera(
+                intrinsics=IntrinsicsPinhole(camera_matrix=tuple(float(v) for v in matrix),
+                                             distortion=tuple(float(d) for d in spec.distortion),
+                                             width_px=spec.width_px, height_px=spec.height_px),
+                extrinsics=extrinsics, uri=s.name, description=f"railcert {s.model}")
+        else:
+            scene_sensors[s.name] = Lidar(extrinsics=extrinsics, uri=s.name, description=f"railcert {s.model}")
+    return scene_sensors
+
+
+def _scene_objects(case_id: str, labelled: list) -> tuple[dict, dict, uuid.UUID]:
+    """OpenLABEL objects (numbered per kind, plus the track), the UUID of each labelled object, the track's UUID."""
+    from raillabel.format import Object  # heavy: raillabel (2 s)
+
+    counters: dict[str, int] = {}
+    objects = {}
+    object_uuid = {}
+    for obj, kind, _ in labelled:
+        counters[kind] = counters.get(kind, 0) + 1
+        object_uuid[obj.object_id] = _uuid(case_id, "object", obj.name)
+        objects[object_uuid[obj.object_id]] = Object(name=f"{kind}{counters[kind]:04d}", type=kind)
+    track_uuid = _uuid(case_id, "object", "track")
+    objects[track_uuid] = Object(name="track0001", type="track")
+    return objects, object_uuid, track_uuid
+
+
+def _lidar_annotations(case_id: str, index: int, name: str, sensor_from_world: np.ndarray, labelled: list,
+                       boxes: dict, rails: np.ndarray, object_uuid: dict, track_uuid: uuid.UUID) -> dict:
+    """One LiDAR's labels of a frame: a cuboid per object and a 3-D polyline per rail, in the sensor frame."""
+    from raillabel.format import Cuboid, Point3d, Poly3d, Quaternion, Size3d  # heavy: raillabel (2 s)
+
+    annotations = {}
+    for obj, kind, attributes in labelled:
+        centre, size, yaw = boxes[obj.object_id]
+        world_box = np.eye(4)
+        world_box[:3, :3] = [[math.cos(yaw), -math.sin(yaw), 0.0], [math.sin(yaw), math.cos(yaw), 0.0],
+                             [0.0, 0.0, 1.0]]
+        world_box[:3, 3] = centre
+        box = _transform(sensor_from_world @ world_box)
+        annotations[_uuid(case_id, index, name, obj.name, "cuboid")] = Cuboid(
+            pos=box.pos, quat=Quaternion(x=box.quat.x, y=box.quat.y, z=box.quat.z, w=box.quat.w),
+            size=Size3d(x=float(size[0]), y=float(size[1]), z=float(size[2])),
+            object_id=object_uuid[obj.object_id], sensor_id=name, attributes=dict(attributes))
+    for side, rail in zip(("leftRail", "rightRail"), rails):
+        local = transform_points(sensor_from_world, rail)
+        annotations[_uuid(case_id, index, name, side)] = Poly3d(
+            points=[Point3d(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in local], closed=False,
+            object_id=track_uuid, sensor_id=name, attributes={"railSide": side, "trackID": "0"})
+    return annotations
+
+
+def _camera_annotations(case_id: str, index: int, name: str, spec: Any, sensor_from_world: np.ndarray, t: float,
+                        labelled: list, rails: np.ndarray, object_uuid: dict, track_uuid: uuid.UUID) -> dict:
+    """One camera's labels of a frame: a 2-D box per visible object and a 2-D polyline per visible rail."""
+    from raillabel.format import Bbox, Point2d, Poly2d, Size2d  # heavy: raillabel (2 s)
+
+    annotations = {}
+    for obj, kind, attributes in labelled:
+        uv, _, inside = project_points(spec, transform_points(sensor_from_world, obj.vertices_at(t)))
+        if not inside.any():
+            continue
+        lo = np.clip(uv[inside].min(axis=0), -0.5, [spec.width_px - 0.5, spec.height_px - 0.5])
+        hi = np.clip(uv[inside].max(axis=0), -0.5, [spec.width_px - 0.5, spec.height_px - 0.5])
+        truncated = bool((~inside).any())
+        annotations[_uuid(case_id, index, name, obj.name, "bbox")] = Bbox(
+            pos=Point2d(x=float((lo[0] + hi[0]) / 2), y=float((lo[1] + hi[1]) / 2)),
+            size=Size2d(x=float(hi[0] - lo[0]), y=float(hi[1] - lo[1])),
+            object_id=object_uuid[obj.object_id], sensor_id=name,
+            attributes={**attributes, "isTruncated": truncated})
+    for side, rail in zip(("leftRail", "rightRail"), rails):
+        uv, _, inside = project_points(spec, transform_points(sensor_from_world, rail))
+        if inside.sum() < 2:
+            continue
+        annotations[_uuid(case_id, index, name, side)] = Poly2d(
+            points=[Point2d(x=float(p[0]), y=float(p[1])) for p in uv[inside]], closed=False,
+            object_id=track_uuid, sensor_id=name, attributes={"railSide": side, "trackID": "0"})
+    return annotations
+
+
+def case_scene(world: Any, case_id: str, *, times_s: Sequence[float], sensors: Sequence[str] | None = None,
+               rail_range_m: tuple[float, float] = (0.0, 150.0)) -> Any:
     """The OpenLABEL scene (a ``raillabel.Scene``) of one case.
 
     Parameters
@@ -115,50 +235,14 @@ def case_scene(world, case_id: str, *, times_s, sensors=None, rail_range_m=(0.0,
     -------
     raillabel.Scene
     """
-    from raillabel import Scene
-    from raillabel.format import (
-        Bbox, Camera, Cuboid, Frame, IntrinsicsPinhole, Lidar, Metadata, Object, Point2d, Point3d, Poly2d, Poly3d,
-        Quaternion, SensorReference, Size2d, Size3d,
-    )
+    from raillabel import Scene  # heavy: raillabel (2 s)
+    from raillabel.format import Frame, Metadata, SensorReference  # heavy: raillabel (2 s)
 
-    from railcert.harness import __version__
-    from railcert.sensors.camera.model import project_points
-    from railcert.sensors.rig import camera_spec_for, is_camera, is_lidar
-
-    chosen = [s for s in world.spec.sensors if (is_lidar(s) or is_camera(s))
-              and (sensors is None or s.name in sensors)]
-    if sensors is not None:
-        missing = sorted(set(sensors) - {s.name for s in chosen})
-        if missing:
-            known = [s.name for s in world.spec.sensors if is_lidar(s) or is_camera(s)]
-            raise KeyError(f"sensor(s) {missing} are not LiDARs or cameras of this world; exportable: {known}")
+    chosen = _chosen_sensors(world, sensors)
     cameras = {s.name: camera_spec_for(s) for s in chosen if is_camera(s)}
-    scene_sensors = {}
-    for s in chosen:
-        extrinsics = _transform(world.mount_pose(s.name))
-        if s.name in cameras:
-            spec = cameras[s.name]
-            k = spec.camera_matrix
-            matrix = (k[0, 0], 0.0, k[0, 2], 0.0, 0.0, k[1, 1], k[1, 2], 0.0, 0.0, 0.0, 1.0, 0.0)
-            scene_sensors[s.name] = Camera(
-                intrinsics=IntrinsicsPinhole(camera_matrix=tuple(float(v) for v in matrix),
-                                             distortion=tuple(float(d) for d in spec.distortion),
-                                             width_px=spec.width_px, height_px=spec.height_px),
-                extrinsics=extrinsics, uri=s.name, description=f"railcert {s.model}")
-        else:
-            scene_sensors[s.name] = Lidar(extrinsics=extrinsics, uri=s.name, description=f"railcert {s.model}")
-
+    scene_sensors = _scene_sensors(world, chosen, cameras)
     labelled = _labelled_objects(world)
-    counters: dict[str, int] = {}
-    objects = {}
-    object_uuid = {}
-    for obj, kind, _ in labelled:
-        counters[kind] = counters.get(kind, 0) + 1
-        object_uuid[obj.object_id] = _uuid(case_id, "object", obj.name)
-        objects[object_uuid[obj.object_id]] = Object(name=f"{kind}{counters[kind]:04d}", type=kind)
-    track_uuid = _uuid(case_id, "object", "track")
-    objects[track_uuid] = Object(name="track0001", type="track")
-
+    objects, object_uuid, track_uuid = _scene_objects(case_id, labelled)
     frames = {}
     for index, t in enumerate(float(t) for t in times_s):
         annotations = {}
@@ -169,48 +253,15 @@ def case_scene(world, case_id: str, *, times_s, sensors=None, rail_range_m=(0.0,
         boxes = {obj.object_id: _track_box(world, obj.vertices_at(t)) for obj, _, _ in labelled}
         references = {}
         for s in chosen:
-            world_from_sensor = world.sensor_pose_at(s.name, np.array([t]))[0]
-            sensor_from_world = invert_pose(world_from_sensor)
+            sensor_from_world = invert_pose(world.sensor_pose_at(s.name, np.array([t]))[0])
             suffix = "png" if s.name in cameras else "pcd"
             references[s.name] = SensorReference(timestamp=Decimal(repr(t)), uri=f"{s.name}/{index:06d}.{suffix}")
-            if s.name not in cameras:
-                for obj, kind, attributes in labelled:
-                    centre, size, yaw = boxes[obj.object_id]
-                    world_box = np.eye(4)
-                    world_box[:3, :3] = [[math.cos(yaw), -math.sin(yaw), 0.0], [math.sin(yaw), math.cos(yaw), 0.0],
-                                         [0.0, 0.0, 1.0]]
-                    world_box[:3, 3] = centre
-                    box = _transform(sensor_from_world @ world_box)
-                    annotations[_uuid(case_id, index, s.name, obj.name, "cuboid")] = Cuboid(
-                        pos=box.pos, quat=Quaternion(x=box.quat.x, y=box.quat.y, z=box.quat.z, w=box.quat.w),
-                        size=Size3d(x=float(size[0]), y=float(size[1]), z=float(size[2])),
-                        object_id=object_uuid[obj.object_id], sensor_id=s.name, attributes=dict(attributes))
-                for side, rail in zip(("leftRail", "rightRail"), rails):
-                    local = transform_points(sensor_from_world, rail)
-                    annotations[_uuid(case_id, index, s.name, side)] = Poly3d(
-                        points=[Point3d(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in local], closed=False,
-                        object_id=track_uuid, sensor_id=s.name, attributes={"railSide": side, "trackID": "0"})
-                continue
-            spec = cameras[s.name]
-            for obj, kind, attributes in labelled:
-                uv, _, inside = project_points(spec, transform_points(sensor_from_world, obj.vertices_at(t)))
-                if not inside.any():
-                    continue
-                lo = np.clip(uv[inside].min(axis=0), -0.5, [spec.width_px - 0.5, spec.height_px - 0.5])
-                hi = np.clip(uv[inside].max(axis=0), -0.5, [spec.width_px - 0.5, spec.height_px - 0.5])
-                truncated = bool((~inside).any())
-                annotations[_uuid(case_id, index, s.name, obj.name, "bbox")] = Bbox(
-                    pos=Point2d(x=float((lo[0] + hi[0]) / 2), y=float((lo[1] + hi[1]) / 2)),
-                    size=Size2d(x=float(hi[0] - lo[0]), y=float(hi[1] - lo[1])),
-                    object_id=object_uuid[obj.object_id], sensor_id=s.name,
-                    attributes={**attributes, "isTruncated": truncated})
-            for side, rail in zip(("leftRail", "rightRail"), rails):
-                uv, _, inside = project_points(spec, transform_points(sensor_from_world, rail))
-                if inside.sum() < 2:
-                    continue
-                annotations[_uuid(case_id, index, s.name, side)] = Poly2d(
-                    points=[Point2d(x=float(p[0]), y=float(p[1])) for p in uv[inside]], closed=False,
-                    object_id=track_uuid, sensor_id=s.name, attributes={"railSide": side, "trackID": "0"})
+            if s.name in cameras:
+                annotations.update(_camera_annotations(case_id, index, s.name, cameras[s.name], sensor_from_world, t,
+                                                       labelled, rails, object_uuid, track_uuid))
+            else:
+                annotations.update(_lidar_annotations(case_id, index, s.name, sensor_from_world, labelled, boxes,
+                                                      rails, object_uuid, track_uuid))
         frames[index] = Frame(timestamp=Decimal(repr(t)), sensors=references, annotations=annotations)
     metadata = Metadata(schema_version="1.0.0", name=case_id, exporter_version=f"railcert {__version__}",
                         annotator="railcert (synthetic ground truth)",
@@ -218,11 +269,10 @@ def case_scene(world, case_id: str, *, times_s, sensors=None, rail_range_m=(0.0,
     return Scene(metadata=metadata, sensors=scene_sensors, objects=objects, frames=frames)
 
 
-def write_case_openlabel(world, case_id: str, path, *, times_s, sensors=None) -> Path:
+def write_case_openlabel(world: World, case_id: str, path: str | os.PathLike, *, times_s: Sequence[float],
+                         sensors: Sequence[str] | None = None) -> Path:
     """Write :func:`case_scene` to ``path`` (JSON) with ``raillabel.save``; returns the path."""
-    import raillabel
-
-    from railcert.harness.fileio import atomic_write_bytes
+    import raillabel  # heavy: raillabel (2 s)
 
     path = Path(path)
     scene = case_scene(world, case_id, times_s=times_s, sensors=sensors)
@@ -235,7 +285,9 @@ def write_case_openlabel(world, case_id: str, path, *, times_s, sensors=None) ->
     return path
 
 
-def write_case_data(spec, case, world, directory, *, times_s, sensors=None, engine_name: str | None = None) -> list:
+def write_case_data(spec: ScenarioSpec, case: Case, world: World, directory: str | os.PathLike, *,
+                    times_s: Sequence[float], sensors: Sequence[str] | None = None, engine_name: str | None = None
+                   ) -> list:
     """Write the sensor data the scene's frames reference: ``<sensor>/<frame:06d>.pcd`` and ``.png``.
 
     LiDAR frames are simulated with :func:`railcert.harness.scan.scan_case` (frame
@@ -248,13 +300,6 @@ def write_case_data(spec, case, world, directory, *, times_s, sensors=None, engi
     -------
     list of Path
     """
-    from railcert.harness.scan import scan_case
-    from railcert.harness.track_eval import render_case_camera, sun_for
-    from railcert.sensors.camera.render import camera_scene, write_frame
-    from railcert.sensors.engines import make_engine
-    from railcert.sensors.lidar.io import write_pcd
-    from railcert.sensors.rig import is_camera, is_lidar
-
     directory = Path(directory)
     chosen = [s for s in world.spec.sensors if (is_lidar(s) or is_camera(s)) and (sensors is None or s.name in sensors)]
     engine = make_engine(engine_name, world.to_mesh_instances())

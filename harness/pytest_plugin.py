@@ -25,9 +25,12 @@ For tests written in Python::
 
 from __future__ import annotations
 
+import os
 import re
 import tempfile
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import pytest
 
@@ -36,6 +39,10 @@ from railcert.harness.errors import ScenarioError
 from railcert.harness.junit import failure_message
 from railcert.harness.labels import case_keywords, case_label, case_markers
 
+if TYPE_CHECKING:  # annotations only: not imported at run time
+    from railcert.harness.expand import Case
+    from railcert.harness.scenario.loader import ScenarioSpec
+
 _CAMPAIGN_FILE = re.compile(r"^railcert\s*:", re.MULTILINE)
 _CAMPAIGN_KEY = re.compile(r"^campaign\s*:", re.MULTILINE)
 
@@ -43,7 +50,7 @@ __all__ = ["campaign_cases", "case_label", "ScenarioFile", "CaseItem"]
 
 # --- options and collection --------------------------------------------------------------
 
-def pytest_addoption(parser):
+def pytest_addoption(parser: pytest.Parser) -> None:
     group = parser.getgroup("railcert", "railcert scenario campaigns")
     group.addoption("--railcert-report", metavar="DIR", default=None,
                     help="write results, report and manifest of the cases that ran into DIR")
@@ -53,12 +60,12 @@ def pytest_addoption(parser):
                     help="detector under test (default: reference)")
 
 
-def pytest_configure(config):
+def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "railcert_case: a case of a railcert campaign (added to every case item)")
     config._railcert_specs = {}
 
 
-def pytest_collect_file(file_path: Path, parent):
+def pytest_collect_file(file_path: Path, parent: pytest.Collector) -> ScenarioFile | None:
     if file_path.suffix not in (".yaml", ".yml"):
         return None
     try:
@@ -76,7 +83,7 @@ class ScenarioCollectionError(Exception):
 
 
 class ScenarioFile(pytest.File):
-    def collect(self):
+    def collect(self) -> Iterator[pytest.Item]:
         from railcert.harness.expand import expand  # lazy: the plugin loads in every pytest session
         from railcert.harness.scenario import load_scenario  # lazy: the plugin loads in every pytest session
 
@@ -96,7 +103,7 @@ class ScenarioFile(pytest.File):
             _mark_case_item(item, spec, case)
             yield item
 
-    def repr_failure(self, excinfo):
+    def repr_failure(self, excinfo: pytest.ExceptionInfo[BaseException]) -> Any:
         if excinfo.errisinstance(ScenarioCollectionError):
             return str(excinfo.value)
         return super().repr_failure(excinfo)
@@ -119,7 +126,7 @@ def _mark_case_item(item, spec, case) -> None:
     item.user_properties.append(("requirements", ",".join(case.requirements)))
 
 
-def case_message(spec, case, row) -> str:
+def case_message(spec: ScenarioSpec, case: Case, row: Mapping[str, Any]) -> str:
     """What a case's outcome means, in one message: each failed requirement with its cause and text, or the
     crash, with the distances that decide and the command that replays the case."""
     own = {req: spec.requirements[req] for req in case.requirements if req in spec.requirements}
@@ -155,20 +162,20 @@ def _judge(item, spec, case, row) -> None:
 
 
 class CaseItem(pytest.Item):
-    def __init__(self, *, spec, case, **kwargs):
+    def __init__(self, *, spec, case, **kwargs) -> None:
         super().__init__(**kwargs)
         self.spec, self.case = spec, case
 
-    def runtest(self):
+    def runtest(self) -> None:
         record = _run_case_record(self.config, self.spec, self.case)
         _judge(self, self.spec, self.case, record["row"])
 
-    def repr_failure(self, excinfo, style=None):
+    def repr_failure(self, excinfo: pytest.ExceptionInfo[BaseException], style: Any = None) -> Any:
         if excinfo.errisinstance(CaseFailed):
             return str(excinfo.value)
         return super().repr_failure(excinfo, style=style)
 
-    def reportinfo(self):
+    def reportinfo(self) -> tuple[Any, None, str]:
         return self.path, None, f"{self.spec.campaign} case {self.case.case_id} ({self.name})"
 
 
@@ -209,7 +216,7 @@ def _run_case_record(config, spec, case, *, engine=None, detector=None) -> dict:
                    scenario_root=spec.scenario_root)
 
 
-def pytest_sessionfinish(session, exitstatus):
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
     config = session.config
     if config.getoption("railcert_report") is None or hasattr(config, "workerinput"):
         return  # xdist workers leave the gathering to the controller
@@ -237,7 +244,8 @@ def pytest_sessionfinish(session, exitstatus):
 
 # --- the Python-test form -----------------------------------------------------------------
 
-def campaign_cases(path, *, case_ids=None, repeats=None, limit=None):
+def campaign_cases(path: str | os.PathLike, *, case_ids: Iterable[str] | None = None, repeats: int | None = None,
+                   limit: int | None = None) -> pytest.MarkDecorator:
     """Parametrize a test over a campaign's cases (argument name ``case``), the case labels as ids.
 
     The items get the same markers, keywords and JUnit properties as the
@@ -257,7 +265,7 @@ def campaign_cases(path, *, case_ids=None, repeats=None, limit=None):
 _SPECS_BY_CASE: dict = {}
 
 
-def pytest_collection_modifyitems(session, config, items):
+def pytest_collection_modifyitems(session: pytest.Session, config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
         case = getattr(getattr(item, "callspec", None), "params", {}).get("case")
         spec = _SPECS_BY_CASE.get(getattr(case, "case_id", None))
@@ -271,7 +279,7 @@ class CaseResult(dict):
     each failed requirement, its cause and the replay command, so ``assert result["passed"], result.message``
     says why (a plain dict would be printed truncated)."""
 
-    def __init__(self, row, *, spec, case):
+    def __init__(self, row, *, spec, case) -> None:
         super().__init__(row)
         self.spec, self.case = spec, case
 
@@ -286,7 +294,7 @@ class CaseResult(dict):
 
 
 @pytest.fixture
-def railcert_run(request):
+def railcert_run(request: pytest.FixtureRequest) -> Callable[..., CaseResult]:
     """``run(case, detector=None, engine=None) -> CaseResult``: runs a case and returns its result row.
 
     With ``--railcert-report DIR`` the case is written there like any case of a scenario file (so the report

@@ -36,13 +36,16 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-from typing import Any, Iterable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Iterable, Mapping, Sequence
 
 import pyarrow as pa
 
 from railcert.harness import outcomes
 from railcert.harness.catalog import WEATHER_KINDS
 from railcert.harness.errors import RailcertError
+
+if TYPE_CHECKING:  # annotations only: not imported at run time
+    from railcert.harness.scenario.loader import ScenarioSpec
 
 __all__ = [
     "Column", "ColumnPattern", "ResultSchemaError", "COLUMNS", "CONDITION_COLUMNS", "TRACK_COLUMNS", "LOOP_COLUMNS",
@@ -345,7 +348,7 @@ def parameter_column(name: str, values: Iterable[Any], *, outputs: Sequence[str]
     return Column(name, arrow_type, unit_of_name(name), f"Scenario parameter {name}", tuple(outputs))
 
 
-def parameter_columns(spec, *, outputs: Sequence[str] = (RESULTS, CASES, REPORT)) -> tuple[Column, ...]:
+def parameter_columns(spec: ScenarioSpec, *, outputs: Sequence[str] = (RESULTS, CASES, REPORT)) -> tuple[Column, ...]:
     """One column per parameter of a scenario (``spec.parameters``: defaults; ``spec.axes``: levels), in the
     order of the cases' ``params``."""
     levels: dict[str, list] = {name: [value] for name, value in spec.parameters.items()}
@@ -366,7 +369,7 @@ def _lidar_names(spec) -> list[str]:
     return [sensor.name for sensor in world.sensors if sensor.name != camera]
 
 
-def result_schema(spec, *, rows: Iterable[Mapping] = ()) -> pa.Schema:
+def result_schema(spec: ScenarioSpec, *, rows: Iterable[Mapping] = ()) -> pa.Schema:
     """The schema of results.parquet for a campaign, with field metadata (``description``, ``unit``).
 
     Parameters
@@ -395,7 +398,7 @@ def result_schema(spec, *, rows: Iterable[Mapping] = ()) -> pa.Schema:
     return pa.schema([c.field() for c in columns], metadata={b"railcert.schema": b"results 1"})
 
 
-def cases_schema(spec=None, *, cases: Iterable = ()) -> pa.Schema:
+def cases_schema(spec: ScenarioSpec | None = None, *, cases: Iterable = ()) -> pa.Schema:
     """The schema of cases.parquet: case id, repeat, seed, requirements, then the parameters (typed from
     ``spec`` when given, else from the values of ``cases``)."""
     if spec is not None:

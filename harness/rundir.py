@@ -28,7 +28,7 @@ import tempfile
 from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Any, Callable, Iterator
 
 from railcert.harness.errors import RailcertError
 from railcert.harness.fileio import atomic_write_bytes
@@ -56,7 +56,7 @@ class RunWriteError(RailcertError):
 
     exit_code = EXIT_WRITE_FAILED
 
-    def __init__(self, path, error_number: int = errno.ENOSPC):
+    def __init__(self, path, error_number: int = errno.ENOSPC) -> None:
         self.path, self.errno = str(path), error_number
         reason = "no space left on device" if error_number != errno.EDQUOT else \
             "no space left on device (disk quota exceeded)"
@@ -82,7 +82,7 @@ def _no_space_errno(exc: OSError) -> int | None:
 
 
 @contextmanager
-def writing(path) -> Iterator[None]:
+def writing(path: str | os.PathLike) -> Iterator[None]:
     """Turn a full disk while writing ``path`` into :class:`RunWriteError`; other errors pass unchanged."""
     try:
         yield
@@ -93,13 +93,13 @@ def writing(path) -> Iterator[None]:
         raise RunWriteError(path, code) from exc
 
 
-def write_file(path, data: bytes) -> Path:
+def write_file(path: str | os.PathLike, data: bytes) -> Path:
     """:func:`railcert.harness.fileio.atomic_write_bytes` that raises :class:`RunWriteError` on a full disk."""
     with writing(path):
         return atomic_write_bytes(path, data)
 
 
-def make_run_dir(out) -> Path:
+def make_run_dir(out: str | os.PathLike) -> Path:
     """Create the run directory ``out`` (with its parents) and prove that files can be written in it.
 
     Raises
@@ -137,7 +137,7 @@ def make_run_dir(out) -> Path:
 
 # --- case records -----------------------------------------------------------------
 
-def canonical_json(value) -> bytes:
+def canonical_json(value: Any) -> bytes:
     """The one serialisation a checksum is taken of: sorted keys, no spaces, strict JSON, UTF-8."""
     return json.dumps(value, sort_keys=True, separators=(",", ":"), ensure_ascii=False, allow_nan=False).encode()
 
@@ -153,7 +153,7 @@ def seal_record(content: dict) -> bytes:
                       allow_nan=False).encode() + b"\n"
 
 
-def open_record(path, *, object_hook: Callable | None = None) -> dict:
+def open_record(path: str | os.PathLike, *, object_hook: Callable | None = None) -> dict:
     """The content of a sealed case record (without its checksum).
 
     Raises
@@ -213,7 +213,7 @@ class RunLock:
     Use as ``with RunLock(out, notice=print):``.
     """
 
-    def __init__(self, out_dir, *, notice: Callable[[str], None] | None = None, program: str = "railcert run"):
+    def __init__(self, out_dir, *, notice: Callable[[str], None] | None = None, program: str = "railcert run") -> None:
         self.out_dir, self.path = Path(out_dir), Path(out_dir) / LOCK_NAME
         self.notice, self.program = notice, program
         self._fd: int | None = None

@@ -1,4 +1,4 @@
-"""Test support: scenario files written next to a copy of the shipped rig.
+"""Test support: scenario files written next to a copy of the shipped rig; toy plug-in distributions.
 
 ``extends:`` and ``include:`` are confined to the scenario root (the top
 file's folder), so a test's scenario in a temporary directory cannot name
@@ -11,9 +11,10 @@ next to their own campaigns.
 from __future__ import annotations
 
 import shutil
+import textwrap
 from pathlib import Path
 
-__all__ = ["SHIPPED_SCENARIOS", "RIG", "copy_rig", "write_scenario"]
+__all__ = ["SHIPPED_SCENARIOS", "RIG", "copy_rig", "write_scenario", "toy_distribution"]
 
 #: The repository's shipped scenario folder.
 SHIPPED_SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
@@ -37,3 +38,19 @@ def write_scenario(path: str | Path, text: str) -> Path:
     copy_rig(path.parent)
     path.write_text(text)
     return path
+
+
+def toy_distribution(folder: str | Path, name: str, module_text: str, entry_points: str) -> Path:
+    """A real installed distribution in ``folder`` (to put on ``PYTHONPATH``): module ``name`` and a ``.dist-info``.
+
+    ``module_text`` is the module's source and ``entry_points`` its ``entry_points.txt`` (both dedented), so a
+    plug-in recipe is proved the way a third-party package would be installed.  Returns the ``.dist-info``.
+    """
+    folder = Path(folder)
+    (folder / f"{name}.py").write_text(textwrap.dedent(module_text))
+    info = folder / f"{name}-1.0.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {name}\nVersion: 1.0\n")
+    (info / "entry_points.txt").write_text(textwrap.dedent(entry_points))
+    (info / "RECORD").write_text("")
+    return info

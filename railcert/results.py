@@ -26,6 +26,7 @@ read from the Parquet field metadata.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pandas as pd
@@ -93,7 +94,7 @@ def to_dataframe(table: pa.Table, *, nullable: bool = True) -> pd.DataFrame:
     return frame
 
 
-def load(run_dir) -> pd.DataFrame:
+def load(run_dir: str | os.PathLike) -> pd.DataFrame:
     """``RUN_DIR/results.parquet``: one row per case, every fixed column present and typed.
 
     Parameters
@@ -121,7 +122,7 @@ def load(run_dir) -> pd.DataFrame:
     return to_dataframe(results_schema.conform(table, results_schema.complete_schema(table.schema)))
 
 
-def load_cases(run_dir) -> pd.DataFrame:
+def load_cases(run_dir: str | os.PathLike) -> pd.DataFrame:
     """``RUN_DIR/cases.parquet``: the expanded cases (``case_id``, ``repeat``, ``seed``, ``requirements`` as
     lists, the parameters)."""
     table = _read(Path(run_dir) / CASES)
@@ -131,14 +132,14 @@ def load_cases(run_dir) -> pd.DataFrame:
     return to_dataframe(results_schema.conform(table, pa.schema(fields)))
 
 
-def load_timings(run_dir) -> pd.DataFrame:
+def load_timings(run_dir: str | os.PathLike) -> pd.DataFrame:
     """``RUN_DIR/timings.parquet``: wall-clock seconds per case and stage (``Float64``; not reproducible)."""
     table = _read(Path(run_dir) / TIMINGS)
     schema = results_schema.timings_schema([dict.fromkeys(table.column_names[1:])] if table.num_columns else ())
     return to_dataframe(results_schema.conform(table, schema))
 
 
-def load_frames(path) -> pd.DataFrame:
+def load_frames(path: str | os.PathLike) -> pd.DataFrame:
     """A LiDAR frame Parquet (``railcert scan --out frame.parquet``): one row per point.
 
     Returns

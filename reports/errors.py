@@ -18,7 +18,7 @@ class ReportError(RailcertError):
         The column or manifest key concerned, where there is one.
     """
 
-    def __init__(self, message: str, *, path=None, column: str | None = None):
+    def __init__(self, message: str, *, path=None, column: str | None = None) -> None:
         super().__init__(message)
         self.path = None if path is None else str(path)
         self.column = column

@@ -39,9 +39,12 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -236,7 +239,7 @@ class MappingLevel(tuple):
     def __new__(cls, mapping):
         return super().__new__(cls, tuple(sorted((str(k), _clean(v)) for k, v in mapping.items())))
 
-    def get(self, key, default=None):
+    def get(self, key: Any, default: Any = None) -> Any:
         return dict(self).get(key, default)
 
     def __str__(self) -> str:
@@ -281,7 +284,7 @@ def _clean(value):
     return value
 
 
-def load_manifest(run_dir) -> dict:
+def load_manifest(run_dir: str | os.PathLike) -> dict:
     """``DIR/manifest.json`` checked for the keys the report needs (``campaign``, ``requirements``).
 
     Raises
@@ -312,7 +315,7 @@ def load_manifest(run_dir) -> dict:
     return manifest
 
 
-def load_cases(run_dir) -> dict | None:
+def load_cases(run_dir: str | os.PathLike) -> dict | None:
     """``DIR/cases.parquet`` as ``{case_id: (requirement ids)}`` in expansion order, or ``None`` if absent.
 
     Raises
@@ -346,7 +349,7 @@ def _case_parameters(run_dir) -> list | None:
     return [name for name in pq.read_schema(path).names if name not in _CASE_META]
 
 
-def load_results(run_dir, requirement_ids=()) -> tuple[list, list]:
+def load_results(run_dir: str | os.PathLike, requirement_ids: Sequence[str] = ()) -> tuple[list, list]:
     """``DIR/results.parquet`` checked against the contract.
 
     Parameters
@@ -409,7 +412,7 @@ def _level_key(value):
             if value is not None else 0)
 
 
-def load_run(run_dir) -> Run:
+def load_run(run_dir: str | os.PathLike) -> Run:
     """Read and check a campaign run directory.
 
     Raises
@@ -507,7 +510,7 @@ def tallies(run: Run) -> tuple:
     return outcomes.tally_run(run.requirement_ids, rows_by_case(run), run.expanded)
 
 
-def case_outcome(row: dict | None, requirement_outcomes) -> str:
+def case_outcome(row: dict | None, requirement_outcomes: Mapping[str, str]) -> str:
     """One case's outcome over all its requirements: ``not_run`` without a row, ``crashed`` if the case or any
     requirement crashed, else ``failed`` if any failed, ``passed`` if any passed, else ``not_applicable``."""
     found = set(requirement_outcomes)
@@ -521,7 +524,7 @@ def case_outcome(row: dict | None, requirement_outcomes) -> str:
     return outcomes.NOT_APPLICABLE
 
 
-def requirement_evidence(run: Run, *, alpha: float = 0.05, targets=DEFAULT_TARGETS) -> tuple:
+def requirement_evidence(run: Run, *, alpha: float = 0.05, targets: Sequence[float] = DEFAULT_TARGETS) -> tuple:
     """Counts, verdict, Clopper-Pearson bound, failure causes and runs needed for each requirement of a run.
 
     Parameters
@@ -580,7 +583,7 @@ def _requirement(run: Run, tally, *, alpha: float, targets) -> RequirementEviden
         not_run_cases=tally.cases(outcomes.NOT_RUN), tally=tally)
 
 
-def run_evidence(run: Run, *, alpha: float = 0.05, targets=DEFAULT_TARGETS) -> RunEvidence:
+def run_evidence(run: Run, *, alpha: float = 0.05, targets: Sequence[float] = DEFAULT_TARGETS) -> RunEvidence:
     """Everything the report counts, from one :func:`tallies` of the run.
 
     Parameters
@@ -641,7 +644,7 @@ def _manifest_files(manifest: dict) -> list:
     return [(str(entry.get("path", "")), str(entry.get("sha256", ""))) for entry in files if isinstance(entry, dict)]
 
 
-def check_files(run, *, skip=REPORT_FILES) -> list:
+def check_files(run: Run, *, skip: Iterable[str] = REPORT_FILES) -> list:
     """Compare the SHA-256 of each file the manifest lists with the file on disk.
 
     Parameters
@@ -680,7 +683,7 @@ def check_files(run, *, skip=REPORT_FILES) -> list:
     return checks
 
 
-def modified_files(checks) -> list:
+def modified_files(checks: Iterable[FileCheck]) -> list:
     """The checks of :func:`check_files` that failed: missing, modified or outside the run directory."""
     return [check for check in checks if check.status not in ("ok", THIS_DOCUMENT)]
 

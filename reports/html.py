@@ -39,7 +39,9 @@ from __future__ import annotations
 import base64
 import importlib.metadata
 import json
+import os
 import re
+from collections.abc import Sequence
 from pathlib import Path
 from urllib.parse import quote
 
@@ -197,8 +199,64 @@ def _timeout_text(value) -> str:
     return str(value)
 
 
-def report_context(run_dir, *, alpha: float = 0.05, targets=ev.DEFAULT_TARGETS, max_birdseye: int | None = None
-                   ) -> dict:
+def _requirement(i: int, e: ev.RequirementEvidence) -> dict:
+    """One requirement's row of the report: verdict, counts, bound, runs needed, causes and its cases."""
+    return {
+        "id": e.requirement, "anchor": "req-" + _slug(i, e.requirement), "text": e.text, "rules": e.rules,
+        "verdict": e.verdict, "cases": e.cases, "passed": e.passed, "failed": e.failed,
+        "not_applicable": e.not_applicable, "crashed": e.crashed, "not_run": e.not_run, "n": e.with_verdict,
+        "k": e.k, "upper_bound": _bound(e.upper_bound),
+        "upper_bound_value": "" if e.upper_bound is None else repr(float(e.upper_bound)),
+        "targets": [{"rate": _rate(t.rate), "rate_value": repr(t.rate), "zero_failure_runs": t.zero_failure_runs,
+                     "runs_needed": t.runs_needed, "further_runs": t.further_runs, "shown": t.shown}
+                    for t in e.targets],
+        "causes": list(e.causes),
+        "failed_cases": [(cid, _case_anchor(cid)) for cid in e.failed_cases],
+        "crashed_cases": [(cid, _case_anchor(cid)) for cid in e.crashed_cases],
+        "not_run_cases": [(cid, _case_anchor(cid)) for cid in e.not_run_cases],
+    }
+
+
+def _rig(manifest: dict) -> tuple[list[dict], list[dict], str]:
+    """The run's scenario files (path, hash), its sensors (name, model, options) and their forward sectors."""
+    scenario_files = [{"path": str(f.get("path", "")), "sha256": str(f.get("sha256", ""))}
+                      for f in manifest.get("scenario_files", []) if isinstance(f, dict)]
+    sensors = [{"name": str(x.get("name", "")), "model": str(x.get("model", "")),
+                "options": ", ".join(f"{k}={v}" for k, v in sorted(dict(x.get("options") or {}).items())) or "defaults"}
+               for x in manifest.get("sensors", []) if isinstance(x, dict)]
+    sectors = "; ".join(f"{x.get('name')}: {list(x['options']['sector_deg'])} deg"
+                        for x in manifest.get("sensors", [])
+                        if isinstance(x, dict) and isinstance(x.get("options"), dict) and x["options"].get("sector_deg"))
+    return scenario_files, sensors, sectors
+
+
+def _clearance_counts(run: ev.Run) -> dict[str, int]:
+    """Cases with an obstacle in the clearance by each test, where the two tests disagree, and known objects."""
+    clearance = {"swept": 0, "birdseye": 0, "disagree": 0, "known_objects": 0}
+    for row in run.rows:
+        swept, birdseye = row.get("obstacle_in_clearance_swept"), row.get("obstacle_in_clearance_birdseye")
+        clearance["swept"] += swept is True
+        clearance["birdseye"] += birdseye is True
+        clearance["disagree"] += swept is not None and birdseye is not None and swept != birdseye
+        clearance["known_objects"] += int(row.get("known_objects") or 0)
+    return clearance
+
+
+def _summary(run: ev.Run, evidence: ev.RunEvidence) -> dict:
+    """The case counts of the summary table ("—" where the run has no expanded-cases file)."""
+    return {
+        "expanded": "—" if evidence.expanded is None else evidence.expanded,
+        "results": evidence.results,
+        "passed": evidence.case_counts[outcomes.PASSED],
+        "failed": evidence.case_counts[outcomes.FAILED],
+        "not_applicable": evidence.case_counts[outcomes.NOT_APPLICABLE],
+        "crashed": evidence.case_counts[outcomes.CRASHED],
+        "not_run": evidence.case_counts[outcomes.NOT_RUN] if run.expanded is not None else "—",
+    }
+
+
+def report_context(run_dir: str | os.PathLike, *, alpha: float = 0.05, targets: Sequence[float] = ev.DEFAULT_TARGETS,
+                   max_birdseye: int | None = None) -> dict:
     """Everything the template shows, computed from a run directory.
 
     Parameters
@@ -233,22 +291,7 @@ def report_context(run_dir, *, alpha: float = 0.05, targets=ev.DEFAULT_TARGETS, 
     not_run = [cid for cid, outcome in evidence.case_outcomes.items() if outcome == outcomes.NOT_RUN]
     file_checks = ev.check_files(run)
 
-    requirements = []
-    for i, e in enumerate(evidence.requirements):
-        requirements.append({
-            "id": e.requirement, "anchor": "req-" + _slug(i, e.requirement), "text": e.text, "rules": e.rules,
-            "verdict": e.verdict, "cases": e.cases, "passed": e.passed, "failed": e.failed,
-            "not_applicable": e.not_applicable, "crashed": e.crashed, "not_run": e.not_run, "n": e.with_verdict,
-            "k": e.k, "upper_bound": _bound(e.upper_bound),
-            "upper_bound_value": "" if e.upper_bound is None else repr(float(e.upper_bound)),
-            "targets": [{"rate": _rate(t.rate), "rate_value": repr(t.rate), "zero_failure_runs": t.zero_failure_runs,
-                         "runs_needed": t.runs_needed, "further_runs": t.further_runs, "shown": t.shown}
-                        for t in e.targets],
-            "causes": list(e.causes),
-            "failed_cases": [(cid, _case_anchor(cid)) for cid in e.failed_cases],
-            "crashed_cases": [(cid, _case_anchor(cid)) for cid in e.crashed_cases],
-            "not_run_cases": [(cid, _case_anchor(cid)) for cid in e.not_run_cases],
-        })
+    requirements = [_requirement(i, e) for i, e in enumerate(evidence.requirements)]
 
     budget = [max_birdseye]
     figures = [{"name": name, "title": title, "src": _data_uri(data)}
@@ -257,21 +300,8 @@ def report_context(run_dir, *, alpha: float = 0.05, targets=ev.DEFAULT_TARGETS, 
     crashed_ctx = [_case(run, row, evidence, budget) for row in crashed]
     detailed = {c["case_id"]: c["anchor"] for c in failing_ctx + crashed_ctx}
 
-    scenario_files = [{"path": str(f.get("path", "")), "sha256": str(f.get("sha256", ""))}
-                      for f in manifest.get("scenario_files", []) if isinstance(f, dict)]
-    sensors = [{"name": str(x.get("name", "")), "model": str(x.get("model", "")),
-                "options": ", ".join(f"{k}={v}" for k, v in sorted(dict(x.get("options") or {}).items())) or "defaults"}
-               for x in manifest.get("sensors", []) if isinstance(x, dict)]
-    sectors = "; ".join(f"{x.get('name')}: {list(x['options']['sector_deg'])} deg"
-                        for x in manifest.get("sensors", [])
-                        if isinstance(x, dict) and isinstance(x.get("options"), dict) and x["options"].get("sector_deg"))
-    clearance = {"swept": 0, "birdseye": 0, "disagree": 0, "known_objects": 0}
-    for row in run.rows:
-        swept, birdseye = row.get("obstacle_in_clearance_swept"), row.get("obstacle_in_clearance_birdseye")
-        clearance["swept"] += swept is True
-        clearance["birdseye"] += birdseye is True
-        clearance["disagree"] += swept is not None and birdseye is not None and swept != birdseye
-        clearance["known_objects"] += int(row.get("known_objects") or 0)
+    scenario_files, sensors, sectors = _rig(manifest)
+    clearance = _clearance_counts(run)
     track = _track_summary(run)
     return {
         "track": track,
@@ -295,15 +325,7 @@ def report_context(run_dir, *, alpha: float = 0.05, targets=ev.DEFAULT_TARGETS, 
         "requirement_ids": list(run.requirement_ids),
         "axes": [(axis, ", ".join(_value(v) for v in levels)) for axis, levels in run.axes.items()],
         "parameters": list(run.parameters),
-        "summary": {
-            "expanded": "—" if evidence.expanded is None else evidence.expanded,
-            "results": evidence.results,
-            "passed": evidence.case_counts[outcomes.PASSED],
-            "failed": evidence.case_counts[outcomes.FAILED],
-            "not_applicable": evidence.case_counts[outcomes.NOT_APPLICABLE],
-            "crashed": evidence.case_counts[outcomes.CRASHED],
-            "not_run": evidence.case_counts[outcomes.NOT_RUN] if run.expanded is not None else "—",
-        },
+        "summary": _summary(run, evidence),
         "not_run": [(cid, _case_anchor(cid)) for cid in not_run],
         "have_cases_file": run.expanded is not None,
         "overall": evidence.verdict,
@@ -502,7 +524,7 @@ def _track_summary(run) -> dict | None:
     }
 
 
-def css_string(text) -> markupsafe.Markup:
+def css_string(text: str) -> markupsafe.Markup:
     """``text`` as a quoted CSS string for the style sheet (``@page`` margin boxes), every character outside
     a small safe set written as a CSS escape: the HTML parser does not decode entities inside ``<style>``, so
     Jinja2's HTML escaping cannot protect it."""
@@ -523,8 +545,8 @@ def _environment() -> jinja2.Environment:
     return env
 
 
-def render_report(run_dir, *, alpha: float = 0.05, targets=ev.DEFAULT_TARGETS, max_birdseye: int | None = None
-                  ) -> str:
+def render_report(run_dir: str | os.PathLike, *, alpha: float = 0.05, targets: Sequence[float] = ev.DEFAULT_TARGETS,
+                  max_birdseye: int | None = None) -> str:
     """The HTML certification report of a campaign run directory.
 
     Parameters
@@ -561,7 +583,7 @@ def render_report(run_dir, *, alpha: float = 0.05, targets=ev.DEFAULT_TARGETS, m
     return _environment().get_template(TEMPLATE).render(**context)
 
 
-def check_run_files(run_dir, *, allow_modified: bool = False) -> list:
+def check_run_files(run_dir: str | os.PathLike, *, allow_modified: bool = False) -> list:
     """Check a run directory against its manifest's file hashes before a report is written.
 
     Parameters
@@ -600,8 +622,8 @@ def check_run_files(run_dir, *, allow_modified: bool = False) -> list:
     return modified
 
 
-def write_report(run_dir, *, alpha: float = 0.05, targets=ev.DEFAULT_TARGETS, max_birdseye: int | None = None,
-                 allow_modified: bool = False) -> Path:
+def write_report(run_dir: str | os.PathLike, *, alpha: float = 0.05, targets: Sequence[float] = ev.DEFAULT_TARGETS,
+                 max_birdseye: int | None = None, allow_modified: bool = False) -> Path:
     """Check the run against its manifest, render the report and write it to ``DIR/report.html`` atomically.
 
     Parameters

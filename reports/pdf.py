@@ -16,6 +16,8 @@ PDF is asked for.
 
 from __future__ import annotations
 
+import os
+from collections.abc import Sequence
 from pathlib import Path
 
 from railcert.harness.fileio import atomic_write_bytes
@@ -41,8 +43,8 @@ def _weasyprint():
     return weasyprint
 
 
-def render_pdf(run_dir, *, alpha: float = 0.05, targets=ev.DEFAULT_TARGETS, max_birdseye: int | None = None
-               ) -> bytes:
+def render_pdf(run_dir: str | os.PathLike, *, alpha: float = 0.05, targets: Sequence[float] = ev.DEFAULT_TARGETS,
+               max_birdseye: int | None = None) -> bytes:
     """The PDF certification report of a campaign run directory.
 
     Parameters
@@ -70,8 +72,8 @@ def render_pdf(run_dir, *, alpha: float = 0.05, targets=ev.DEFAULT_TARGETS, max_
     return document.write_pdf()
 
 
-def write_pdf(run_dir, *, alpha: float = 0.05, targets=ev.DEFAULT_TARGETS, max_birdseye: int | None = None,
-              allow_modified: bool = False) -> Path:
+def write_pdf(run_dir: str | os.PathLike, *, alpha: float = 0.05, targets: Sequence[float] = ev.DEFAULT_TARGETS,
+              max_birdseye: int | None = None, allow_modified: bool = False) -> Path:
     """Check the run against its manifest and write ``DIR/report.pdf`` atomically (temp file + ``os.replace``).
 
     Parameters

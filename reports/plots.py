@@ -26,24 +26,18 @@ to the end (no error) with an obstacle in the clearance and a known
 
 from __future__ import annotations
 
-import io
-import json
-import math
-from collections.abc import Mapping, Sequence
+import os
+from collections.abc import Sequence
 from pathlib import Path
 
-import matplotlib
-import matplotlib.style
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
-from matplotlib.lines import Line2D
-from matplotlib.patches import Patch, Polygon
 
 from railcert.harness.fileio import atomic_write_bytes
 from railcert.reports import stats
-from railcert.reports.errors import ReportError
-from railcert.reports.evidence import birdseye_path, failing_cases, is_crashed, load_run
+from railcert.reports.birdseye import check_birdseye, load_birdseye, plot_birdseye
+from railcert.reports.evidence import Run, birdseye_path, failing_cases, is_crashed, load_run
+from railcert.reports.figures import (FORMATS, _AXIS_FIGSIZE, _BRAKING, _IN, _as_float, _check_fmt, _check_lengths,
+                                      _label, _levels, _no_data, _positions, _render, _width)
 
 __all__ = [
     "plot_detection_probability", "plot_detection_distance", "plot_detection_distance_histogram",
@@ -54,120 +48,11 @@ __all__ = [
 
 #: The track-detection target of the camera families (issue: 97.5 % of detections within 0.10 m at 40 m).
 TRACK_ERROR_TARGET = (40.0, 0.10)
-#: Image formats the functions encode.
-FORMATS = ("png", "svg")
-
-DPI = 100
-_AXIS_FIGSIZE = (6.4, 3.6)
-_BIRDSEYE_FIGSIZE = (11.0, 4.8)
-
-_RC = {
-    "font.size": 9.0,
-    "axes.titlesize": 10.0,
-    "axes.grid": True,
-    "grid.alpha": 0.3,
-    "figure.dpi": DPI,
-    "savefig.dpi": DPI,
-    "svg.hashsalt": "railcert",
-    "svg.fonttype": "path",
-    "path.simplify": True,
-}
-
-_IN = "#d62728"      # obstacle / in clearance
-_OUT = "#1f77b4"     # outside the clearance
-_POINT = "#9a9a9a"
-_OBSTACLE_POINT = "#ff7f0e"
-_DETECTION_IN = "#c000c0"
-_DETECTION_OUT = "#6a3d9a"
-_BRAKING = "#d62728"
-
-
-# --- common -------------------------------------------------------------------------
-
-def _figure(figsize) -> Figure:
-    fig = Figure(figsize=figsize, dpi=DPI, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def _encode(fig: Figure, fmt: str) -> bytes:
-    buffer = io.BytesIO()
-    if fmt == "png":
-        fig.savefig(buffer, format="png", dpi=DPI, metadata={"Software": None})
-    else:
-        fig.savefig(buffer, format="svg", dpi=DPI, metadata={"Date": None, "Creator": None})
-    return buffer.getvalue()
-
-
-def _check_fmt(fmt: str) -> str:
-    if fmt not in FORMATS:
-        raise ValueError(f"fmt must be one of {', '.join(FORMATS)}; got fmt={fmt!r}")
-    return fmt
-
-
-def _render(figsize, fmt, draw) -> bytes:
-    """Draw with ``draw(fig)`` on a fresh figure under the fixed style and encode it."""
-    _check_fmt(fmt)
-    with matplotlib.style.context(["default", _RC]):
-        fig = _figure(figsize)
-        draw(fig)
-        return _encode(fig, fmt)
-
-
-def _is_number(value) -> bool:
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
-
-
-def _label(value) -> str:
-    if isinstance(value, (float, np.floating)):
-        return f"{float(value):g}"
-    return str(value)
-
-
-def _levels(values, levels):
-    present = [v for v in values if v is not None]
-    if levels is None:
-        unique = list(dict.fromkeys(present))
-        if all(_is_number(v) for v in unique):
-            return sorted(unique)
-        return sorted(unique, key=lambda v: (type(v).__name__, str(v)))
-    levels = list(levels)
-    return levels + sorted({v for v in present if v not in levels}, key=lambda v: (type(v).__name__, str(v)))
-
-
-def _positions(levels):
-    """Numeric axes keep their spacing; other axes are categories 0, 1, 2 ..."""
-    if levels and all(_is_number(v) for v in levels) and len(set(levels)) == len(levels):
-        return np.array([float(v) for v in levels]), True
-    return np.arange(len(levels), dtype=float), False
-
-
-def _width(positions) -> float:
-    if len(positions) < 2:
-        return 0.5
-    return 0.5 * float(np.min(np.diff(np.sort(positions))))
-
-
-def _no_data(ax, text):
-    ax.text(0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center", color="0.4")
-    ax.set_xticks([])
-    ax.set_yticks([])
-
-
-def _as_float(values) -> np.ndarray:
-    return np.array([np.nan if v is None else float(v) for v in values], dtype=float)
-
-
-def _check_lengths(where, **sequences):
-    lengths = {name: len(seq) for name, seq in sequences.items() if seq is not None}
-    if len(set(lengths.values())) > 1:
-        got = ", ".join(f"len({name})={n}" for name, n in lengths.items())
-        raise ValueError(f"{where}: sequences must have the same length; got {got}")
 
 
 # --- axis plots ----------------------------------------------------------------------
 
-def plot_detection_probability(values: Sequence, detected: Sequence, *, axis: str, levels=None,
+def plot_detection_probability(values: Sequence, detected: Sequence, *, axis: str, levels: Sequence | None = None,
                                alpha: float = 0.05, fmt: str = "png") -> bytes:
     """Detection probability at each level of an axis, with Clopper-Pearson error bars.
 
@@ -204,7 +89,7 @@ def plot_detection_probability(values: Sequence, detected: Sequence, *, axis: st
         flags = [bool(d) for v, d in zip(values, detected) if v is not None and d is not None and v == level]
         counts.append((sum(flags), len(flags)))
 
-    def draw(fig):
+    def draw(fig) -> None:
         ax = fig.add_subplot()
         ax.set_title(f"Detection probability by {axis}")
         keep = [i for i, (_, n) in enumerate(counts) if n > 0]
@@ -236,7 +121,7 @@ def plot_detection_probability(values: Sequence, detected: Sequence, *, axis: st
     return _render(_AXIS_FIGSIZE, fmt, draw)
 
 
-def plot_detection_distance(values: Sequence, first_detection_m: Sequence, *, axis: str, levels=None,
+def plot_detection_distance(values: Sequence, first_detection_m: Sequence, *, axis: str, levels: Sequence | None = None,
                             braking_point_m: Sequence | None = None, fmt: str = "png") -> bytes:
     """Box plots of the first-detection distance at each level of an axis.
 
@@ -276,7 +161,7 @@ def plot_detection_distance(values: Sequence, first_detection_m: Sequence, *, ax
         b = b[np.isfinite(b)]
         brakes.append(float(b.max()) if b.size else None)
 
-    def draw(fig):
+    def draw(fig) -> None:
         ax = fig.add_subplot()
         ax.set_title(f"First-detection distance by {axis}")
         keep = [i for i, g in enumerate(groups) if g.size]
@@ -333,7 +218,7 @@ def plot_detection_distance_histogram(first_detection_m: Sequence, *, braking_po
         braking = _as_float(braking_point_m)
         braking = np.sort(braking[np.isfinite(braking)])
 
-    def draw(fig):
+    def draw(fig) -> None:
         ax = fig.add_subplot()
         ax.set_title("First-detection distances")
         if not distance.size:
@@ -415,7 +300,7 @@ def plot_first_visible(first_visible_m: Sequence, first_detection_m: Sequence, *
     misses = np.sort(visible[missed])
     distinct = sorted({float(r) for r in required[seen] if np.isfinite(r)})
 
-    def draw(fig):
+    def draw(fig) -> None:
         top, band = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [5, 1]})
         top.set_title("First visible against first detected, per case")
         if not points and not misses.size:
@@ -454,7 +339,7 @@ def plot_first_visible(first_visible_m: Sequence, first_detection_m: Sequence, *
     return _render(_FIRST_VISIBLE_FIGSIZE, fmt, draw)
 
 
-def required_detection_m(run) -> tuple[str, float] | None:
+def required_detection_m(run: Run) -> tuple[str, float] | None:
     """``(label, margin_m)`` of the run's ``detected_before_braking_point`` rule (the first, if several), or
     ``None`` when the run has none: the required distance of a case is its braking point plus the margin."""
     for entry in run.manifest.get("expect", []):
@@ -463,273 +348,6 @@ def required_detection_m(run) -> tuple[str, float] | None:
             margin = float(options.get("margin_m", entry.get("margin_m", 0.0)) or 0.0)
             return f"braking point + {margin:g} m ({entry.get('requirement', '?')})", margin
     return None
-
-
-# --- bird's-eye ----------------------------------------------------------------------
-
-_BIRDSEYE_KEYS = ("centreline_xy", "clearance_left_xy", "clearance_right_xy", "train_xy", "objects",
-                  "points_xy", "point_is_obstacle", "detections")
-
-
-def _xy(source, key, value, *, allow_empty=True) -> np.ndarray:
-    try:
-        array = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ReportError(f"{source}: {key} must be a list of [x, y] pairs", path=source, column=key) from None
-    if array.size == 0 and allow_empty:
-        return np.zeros((0, 2))
-    if array.ndim != 2 or array.shape[1] != 2 or not np.all(np.isfinite(array)):
-        raise ReportError(f"{source}: {key} must be a list of finite [x, y] pairs (got shape {array.shape})",
-                          path=source, column=key)
-    return array
-
-
-def _vector(source, key, value, length) -> np.ndarray:
-    try:
-        array = np.asarray(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        raise ReportError(f"{source}: {key} must be {length} numbers", path=source, column=key) from None
-    if array.size < length or not np.all(np.isfinite(array)):
-        raise ReportError(f"{source}: {key} must be {length} finite numbers (got {value!r})", path=source,
-                          column=key)
-    return array
-
-
-def check_birdseye(data: Mapping, *, source: str = "birdseye") -> dict:
-    """Check a bird's-eye record and return it with numpy arrays.
-
-    Parameters
-    ----------
-    data : mapping
-        The contents of ``birdseye.json`` (see :func:`plot_birdseye`).
-    source : str
-        Where it came from, for error messages.
-
-    Returns
-    -------
-    dict
-        ``case_id`` (str or None), ``frame_time_s`` (float or None), the three
-        polylines ``(N, 2)``, ``train_xy (2,)``, ``points_xy (P, 2)``,
-        ``point_is_obstacle (P,)`` bool, ``objects`` and ``detections`` as lists
-        of dicts with arrays.
-
-    Raises
-    ------
-    ReportError
-        Naming the missing or malformed key (``objects[2].footprint_xy`` ...).
-    """
-    if not isinstance(data, Mapping):
-        raise ReportError(f"{source}: must be a JSON object", path=source)
-    for key in _BIRDSEYE_KEYS:
-        if key not in data:
-            raise ReportError(f"{source}: key {key!r} is missing", path=source, column=key)
-    out = {
-        "case_id": None if data.get("case_id") is None else str(data["case_id"]),
-        "frame_time_s": None,
-        "centreline_xy": _xy(source, "centreline_xy", data["centreline_xy"]),
-        "clearance_left_xy": _xy(source, "clearance_left_xy", data["clearance_left_xy"]),
-        "clearance_right_xy": _xy(source, "clearance_right_xy", data["clearance_right_xy"]),
-        "train_xy": _vector(source, "train_xy", data["train_xy"], 2)[:2],
-        "points_xy": _xy(source, "points_xy", data["points_xy"]),
-    }
-    if data.get("frame_time_s") is not None:
-        out["frame_time_s"] = float(_vector(source, "frame_time_s", data["frame_time_s"], 1)[0])
-    flags = data["point_is_obstacle"]
-    if isinstance(flags, np.ndarray):
-        flags = flags.tolist()
-    if not isinstance(flags, Sequence) or not all(isinstance(f, (bool, np.bool_)) for f in flags):
-        raise ReportError(f"{source}: point_is_obstacle must be a list of true/false", path=source,
-                          column="point_is_obstacle")
-    if len(flags) != len(out["points_xy"]):
-        raise ReportError(f"{source}: point_is_obstacle has {len(flags)} entries but points_xy has "
-                          f"{len(out['points_xy'])}", path=source, column="point_is_obstacle")
-    out["point_is_obstacle"] = np.asarray(flags, dtype=bool).reshape(-1)
-    objects = []
-    if not isinstance(data["objects"], Sequence):
-        raise ReportError(f"{source}: objects must be a list", path=source, column="objects")
-    for i, obj in enumerate(data["objects"]):
-        where = f"objects[{i}]"
-        if not isinstance(obj, Mapping) or "footprint_xy" not in obj:
-            raise ReportError(f"{source}: {where}.footprint_xy is missing", path=source, column=where)
-        objects.append({"name": str(obj.get("name", f"object {i}")), "kind": str(obj.get("kind", "")),
-                        "footprint_xy": _xy(source, f"{where}.footprint_xy", obj["footprint_xy"]),
-                        "in_clearance": bool(obj.get("in_clearance", False))})
-    out["objects"] = objects
-    detections = []
-    if not isinstance(data["detections"], Sequence):
-        raise ReportError(f"{source}: detections must be a list", path=source, column="detections")
-    for i, det in enumerate(data["detections"]):
-        where = f"detections[{i}]"
-        if not isinstance(det, Mapping):
-            raise ReportError(f"{source}: {where} must be an object", path=source, column=where)
-        for key in ("centre_xy", "size_m"):
-            if key not in det:
-                raise ReportError(f"{source}: {where}.{key} is missing", path=source, column=f"{where}.{key}")
-        detections.append({"centre_xy": _vector(source, f"{where}.centre_xy", det["centre_xy"], 2)[:2],
-                           "size_m": _vector(source, f"{where}.size_m", det["size_m"], 2),
-                           "yaw_rad": float(_vector(source, f"{where}.yaw_rad", det.get("yaw_rad", 0.0), 1)[0]),
-                           "in_clearance": bool(det.get("in_clearance", False)),
-                           "label": str(det.get("label", ""))})
-    out["detections"] = detections
-    return out
-
-
-def load_birdseye(path) -> dict:
-    """Read and check ``birdseye.json`` (:func:`check_birdseye`).
-
-    Raises
-    ------
-    ReportError
-        Naming the file, and the key where the content is malformed.
-    """
-    path = Path(path)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ReportError(f"{path}: file not found", path=path) from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ReportError(f"{path}: not valid JSON: {exc}", path=path) from exc
-    return check_birdseye(data, source=str(path))
-
-
-def _box_corners(centre, size, yaw) -> np.ndarray:
-    """Corners of a ``size[0]`` (along ``yaw``) by ``size[1]`` rectangle about ``centre``."""
-    half = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], dtype=float) * (np.asarray(size[:2]) / 2.0)
-    c, s = math.cos(yaw), math.sin(yaw)
-    return half @ np.array([[c, s], [-s, c]]) + centre
-
-
-def _bounds(arrays, pad, minimum):
-    stacked = np.vstack([a for a in arrays if len(a)])
-    low, high = stacked.min(axis=0), stacked.max(axis=0)
-    centre = (low + high) / 2.0
-    half = np.maximum((high - low) / 2.0 + pad, minimum / 2.0)
-    return centre - half, centre + half
-
-
-def _fit_ratio(low, high, ratio):
-    """Grow the box ``low``-``high`` about its centre until height / width is ``ratio``."""
-    centre = (low + high) / 2.0
-    width, height = high - low
-    width, height = max(width, height / ratio), max(height, width * ratio)
-    half = np.array([width, height]) / 2.0
-    return centre - half, centre + half
-
-
-def _draw_birdseye(ax, bird, *, labels: bool):
-    left, right = bird["clearance_left_xy"], bird["clearance_right_xy"]
-    if len(left) and len(right):
-        ax.add_patch(Polygon(np.vstack([left, right[::-1]]), closed=True, facecolor="#f2d16b", alpha=0.35,
-                             edgecolor="#b8860b", linewidth=0.8, zorder=1))
-    if len(bird["centreline_xy"]):
-        ax.plot(*bird["centreline_xy"].T, color="0.35", linestyle="-.", linewidth=0.8, zorder=2)
-    for obj in bird["objects"]:
-        colour = _IN if obj["in_clearance"] else _OUT
-        if len(obj["footprint_xy"]) >= 2:
-            ax.add_patch(Polygon(obj["footprint_xy"], closed=True, facecolor=colour, alpha=0.45, edgecolor=colour,
-                                 linewidth=1.0, zorder=3))
-            if labels:
-                x, y = obj["footprint_xy"].mean(axis=0)
-                ax.annotate(obj["name"], (x, y), textcoords="offset points", xytext=(0, 8), ha="center",
-                            fontsize=7, color=colour, zorder=7)
-    points, flags = bird["points_xy"], bird["point_is_obstacle"]
-    if len(points):
-        ax.scatter(*points[~flags].T, s=1.0, color=_POINT, linewidths=0, zorder=4)
-        ax.scatter(*points[flags].T, s=5.0, color=_OBSTACLE_POINT, linewidths=0, zorder=5)
-    for det in bird["detections"]:
-        colour = _DETECTION_IN if det["in_clearance"] else _DETECTION_OUT
-        ax.add_patch(Polygon(_box_corners(det["centre_xy"], det["size_m"], det["yaw_rad"]), closed=True,
-                             fill=False, edgecolor=colour, linewidth=1.4,
-                             linestyle="-" if det["in_clearance"] else "--", zorder=6))
-        if labels and det["label"]:
-            ax.annotate(det["label"], tuple(det["centre_xy"]), textcoords="offset points", xytext=(0, -12),
-                        ha="center", fontsize=7, color=colour, zorder=7)
-    ax.plot(*bird["train_xy"], marker="D", color="black", markersize=6, linestyle="none", zorder=8)
-    if labels:
-        ax.annotate("train", tuple(bird["train_xy"]), textcoords="offset points", xytext=(6, 6), fontsize=7)
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-
-
-def plot_birdseye(birdseye: Mapping, *, fmt: str = "png") -> bytes:
-    """A bird's-eye picture of one frame of a case: track, clearance, objects, points, detections, train.
-
-    Parameters
-    ----------
-    birdseye : mapping
-        A ``birdseye.json`` record (raw, or as returned by :func:`check_birdseye`):
-        ``centreline_xy``, ``clearance_left_xy``, ``clearance_right_xy`` (polylines
-        ``[[x, y], ...]``, world frame, metres), ``train_xy``, ``objects``
-        (``name``, ``kind``, ``footprint_xy``, ``in_clearance``), ``points_xy`` and
-        ``point_is_obstacle`` (one LiDAR frame, subsampled), ``detections``
-        (``centre_xy``, ``size_m`` = length, width, height, ``yaw_rad``,
-        ``in_clearance``, ``label``), optional ``case_id`` and ``frame_time_s``.
-    fmt : {"png", "svg"}
-
-    Returns
-    -------
-    bytes
-
-    Raises
-    ------
-    ReportError
-        Naming the malformed key.
-
-    Notes
-    -----
-    Two panels with equal axis scaling (metres, world frame, REP 103: x
-    forward, y left): an overview from the train to everything of interest, and
-    a close-up of the objects in the clearance and the detections (else the
-    points marked as obstacle, else all objects).  The clearance polygon is the left outline followed by
-    the right one reversed.  Objects are red inside the clearance and blue
-    outside; points the detector marked as obstacle are orange, others grey;
-    detections are their rotated boxes (length along ``yaw_rad``), solid when
-    in the clearance and dashed outside.
-    """
-    bird = check_birdseye(birdseye)
-    footprints = [o["footprint_xy"] for o in bird["objects"]]
-    boxes = [_box_corners(d["centre_xy"], d["size_m"], d["yaw_rad"]) for d in bird["detections"]]
-    marked = bird["points_xy"][bird["point_is_obstacle"]]
-    focus = [o["footprint_xy"] for o in bird["objects"] if o["in_clearance"]] + boxes
-    for fallback in ([marked], footprints, [bird["train_xy"][None, :]]):
-        if any(len(a) for a in focus):
-            break
-        focus = fallback
-    overview = _bounds([bird["train_xy"][None, :]] + footprints + boxes + [marked], pad=10.0, minimum=30.0)
-    close = _bounds(focus + [np.zeros((0, 2))], pad=4.0, minimum=12.0)
-
-    def draw(fig):
-        wide, zoom = fig.subplots(1, 2, width_ratios=[2, 1])
-        for ax, (low, high), ratio, labels in ((wide, overview, 0.5, False), (zoom, close, 1.0, True)):
-            _draw_birdseye(ax, bird, labels=labels)
-            low, high = _fit_ratio(low, high, ratio)
-            ax.set_box_aspect(ratio)
-            ax.set_aspect("equal", adjustable="datalim")
-            ax.set_xlim(low[0], high[0])
-            ax.set_ylim(low[1], high[1])
-        wide.set_title("overview")
-        zoom.set_title("close-up")
-        title = "Bird's-eye view"
-        if bird["case_id"]:
-            title += f" of case {bird['case_id']}"
-        if bird["frame_time_s"] is not None:
-            title += f", frame at t = {bird['frame_time_s']:.3f} s"
-        fig.suptitle(title, fontsize=10)
-        handles = [
-            Line2D([], [], color="0.35", linestyle="-.", label="track centreline"),
-            Patch(facecolor="#f2d16b", alpha=0.35, edgecolor="#b8860b", label="clearance"),
-            Patch(facecolor=_IN, alpha=0.45, label="object in clearance"),
-            Patch(facecolor=_OUT, alpha=0.45, label="object outside clearance"),
-            Line2D([], [], color=_POINT, marker="o", markersize=3, linestyle="none", label="LiDAR point"),
-            Line2D([], [], color=_OBSTACLE_POINT, marker="o", markersize=4, linestyle="none",
-                   label="point marked obstacle"),
-            Patch(fill=False, edgecolor=_DETECTION_IN, label="detection in clearance"),
-            Patch(fill=False, edgecolor=_DETECTION_OUT, linestyle="--", label="detection outside"),
-            Line2D([], [], color="black", marker="D", linestyle="none", label="train"),
-        ]
-        fig.legend(handles=handles, loc="outside lower center", ncols=5, fontsize=7, frameon=False)
-
-    return _render(_BIRDSEYE_FIGSIZE, fmt, draw)
 
 
 # --- camera track detection -----------------------------------------------------------
@@ -796,7 +414,7 @@ def plot_track_error(distances_m: Sequence, errors_m: Sequence, *, target_m: tup
     distances = np.asarray(q["distance_m"])
     table = np.array([_as_float(row) for row in errors_m], dtype=np.float64).reshape(-1, len(distances))
 
-    def draw(fig):
+    def draw(fig) -> None:
         ax = fig.add_subplot()
         ax.set_title(title)
         stats_list, positions = [], []
@@ -826,20 +444,20 @@ def plot_track_error(distances_m: Sequence, errors_m: Sequence, *, target_m: tup
     return _render(_AXIS_FIGSIZE, fmt, draw)
 
 
-def track_rows(run):
+def track_rows(run: Run) -> list[dict]:
     """Rows of a run that carry camera track detection (``track_error_m`` present and not None)."""
     return [row for row in run.rows if row.get("track_error_m") is not None and row.get("track_frames")]
 
 
 # --- a run's figures ------------------------------------------------------------------------
 
-def plot_cases(run):
+def plot_cases(run: Run) -> list[dict]:
     """The rows a run's campaign plots use: ran to the end, obstacle in the clearance, ``detected`` known."""
     return [row for row in run.rows
             if not is_crashed(row) and row.get("obstacle_in_clearance") is True and row.get("detected") is not None]
 
 
-def campaign_plots(run, *, alpha: float = 0.05, fmt: str = "png") -> list:
+def campaign_plots(run: Run, *, alpha: float = 0.05, fmt: str = "png") -> list:
     """Every campaign-level figure of a run.
 
     Parameters
@@ -906,7 +524,8 @@ def campaign_plots(run, *, alpha: float = 0.05, fmt: str = "png") -> list:
     return figures
 
 
-def write_plots(run_dir, out_dir=None, *, alpha: float = 0.05, fmt: str = "png") -> list:
+def write_plots(run_dir: str | os.PathLike, out_dir: str | os.PathLike | None = None, *, alpha: float = 0.05,
+                fmt: str = "png") -> list:
     """Write a run's figures, and the bird's-eye pictures of its failing cases, as image files.
 
     Parameters

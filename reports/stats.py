@@ -28,6 +28,7 @@ References
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 from scipy.stats import beta
 
 __all__ = ["clopper_pearson_upper", "clopper_pearson_interval", "zero_failure_runs", "runs_needed"]
@@ -102,7 +103,8 @@ def _out(array, scalar: bool, kind=float):
 
 # --- bounds -----------------------------------------------------------------------
 
-def clopper_pearson_upper(failures, runs, alpha=0.05):
+def clopper_pearson_upper(failures: npt.ArrayLike, runs: npt.ArrayLike, alpha: npt.ArrayLike = 0.05
+                         ) -> float | np.ndarray:
     r"""One-sided upper ``1 - alpha`` confidence bound on a failure probability (Clopper-Pearson).
 
     Parameters
@@ -175,7 +177,8 @@ def clopper_pearson_upper(failures, runs, alpha=0.05):
     return _out(upper, scalar)
 
 
-def clopper_pearson_interval(successes, runs, alpha=0.05):
+def clopper_pearson_interval(successes: npt.ArrayLike, runs: npt.ArrayLike, alpha: npt.ArrayLike = 0.05
+                            ) -> tuple[float | np.ndarray, float | np.ndarray]:
     r"""Two-sided ``1 - alpha`` Clopper-Pearson confidence interval on a proportion.
 
     Parameters
@@ -228,7 +231,7 @@ def clopper_pearson_interval(successes, runs, alpha=0.05):
 
 # --- sample sizes -------------------------------------------------------------------
 
-def zero_failure_runs(rate, alpha=0.05):
+def zero_failure_runs(rate: npt.ArrayLike, alpha: npt.ArrayLike = 0.05) -> int | np.ndarray:
     r"""Failure-free runs needed to show a failure probability below ``rate`` at confidence ``1 - alpha``.
 
     Parameters
@@ -296,7 +299,7 @@ def _runs_needed_one(p: float, a: float, k: int) -> int:
     return high
 
 
-def runs_needed(rate, alpha=0.05, failures=0):
+def runs_needed(rate: npt.ArrayLike, alpha: npt.ArrayLike = 0.05, failures: npt.ArrayLike = 0) -> int | np.ndarray:
     r"""Total runs needed, with ``failures`` failures among them, to show a failure probability below ``rate``.
 
     Parameters

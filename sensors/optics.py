@@ -27,8 +27,10 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from railcert.sensors.engines.base import Hits
 
@@ -107,8 +109,8 @@ def _is_mirror(object_id: np.ndarray, mirrors: np.ndarray) -> np.ndarray:
     return out
 
 
-def trace_with_mirrors(engine, origins, directions, times, *, mirror_by_object, max_bounces: int = 3,
-                       coherent: bool = False) -> MirrorTrace:
+def trace_with_mirrors(engine: Any, origins: npt.ArrayLike, directions: npt.ArrayLike, times: npt.ArrayLike, *,
+                       mirror_by_object: npt.ArrayLike, max_bounces: int = 3, coherent: bool = False) -> MirrorTrace:
     """Cast rays, reflecting those that hit a mirror, up to ``max_bounces`` reflections (thesis §6.3.5).
 
     Parameters
@@ -196,17 +198,18 @@ def trace_with_mirrors(engine, origins, directions, times, *, mirror_by_object, 
     return MirrorTrace(hits, path, first_mirror, bounces, seg_o, seg_d)
 
 
-def has_texture(materials) -> bool:
+def has_texture(materials: Sequence[Any]) -> bool:
     """Whether any of ``materials`` (sequence of Material or None) has a texture."""
     return materials is not None and any(getattr(m, "texture", None) is not None for m in materials)
 
 
-def has_image_texture(materials) -> bool:
+def has_image_texture(materials: Sequence[Any]) -> bool:
     """Whether any of ``materials`` has an image texture (it needs texture coordinates and hit barycentrics)."""
     return materials is not None and any(getattr(m, "has_image_texture", False) for m in materials)
 
 
-def interpolate_uv(faces, uv, primitive_ids, barycentric_uv) -> np.ndarray:
+def interpolate_uv(faces: np.ndarray, uv: npt.ArrayLike, primitive_ids: npt.ArrayLike | None,
+                   barycentric_uv: npt.ArrayLike | None) -> np.ndarray:
     """Texture coordinates at hits on one mesh, from its per-vertex ``uv`` and the hits' barycentrics.
 
     Parameters
@@ -237,8 +240,10 @@ def interpolate_uv(faces, uv, primitive_ids, barycentric_uv) -> np.ndarray:
     return b0[:, None] * uv[tri[:, 0]] + b[:, 0, None] * uv[tri[:, 1]] + b[:, 1, None] * uv[tri[:, 2]]
 
 
-def reflectivity_at_hits(object_ids, points_world, materials: Sequence, *, table=None, primitive_ids=None,
-                         barycentric_uv=None, texcoords=None) -> np.ndarray:
+def reflectivity_at_hits(object_ids: npt.ArrayLike, points_world: npt.ArrayLike, materials: Sequence, *,
+                         table: npt.ArrayLike | None = None, primitive_ids: npt.ArrayLike | None = None,
+                         barycentric_uv: npt.ArrayLike | None = None, texcoords: Sequence[Any] | None = None
+                        ) -> np.ndarray:
     """Reflectivity of each hit: lookup for constant materials, the texture for textured ones.
 
     Parameters

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from typing import Mapping
 
 __all__ = ["merge_options", "pop_model"]
 
 
-def merge_options(options: Mapping | None, overrides: Mapping, *, allowed, error: type[Exception]) -> dict:
+def merge_options(options: Mapping | None, overrides: Mapping, *, allowed: Iterable[str], error: type[Exception]
+                 ) -> dict:
     """``options`` updated by ``overrides``; unknown names are rejected, all of them named at once."""
     merged = dict(options or {})
     merged.update(overrides)

@@ -22,11 +22,13 @@ sources) and the detector's box error; there is no citable value, so a
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
+import numpy.typing as npt
 
 from .errors import ClearanceError
 
@@ -111,7 +113,7 @@ class TrackAtlas:
         """Kind of each entry, in order (index with :attr:`AtlasMatch.entry_index`)."""
         return tuple(e.kind for e in self.entries)
 
-    def extended(self, entries) -> "TrackAtlas":
+    def extended(self, entries: Iterable[AtlasEntry]) -> "TrackAtlas":
         """A new atlas with ``entries`` appended (thesis §7.1: remember false alarms)."""
         return TrackAtlas(self.entries + tuple(entries), self.tolerance_m)
 
@@ -147,7 +149,8 @@ def _detection_boxes(s_m, lateral_m, height_m, size_m):
     return centre - half, centre + half
 
 
-def entries_from_boxes(kind: str, s_m, lateral_m, height_m, size_m, *, names=None) -> tuple[AtlasEntry, ...]:
+def entries_from_boxes(kind: str, s_m: npt.ArrayLike, lateral_m: npt.ArrayLike, height_m: npt.ArrayLike,
+                       size_m: npt.ArrayLike, *, names: Sequence[str] | None = None) -> tuple[AtlasEntry, ...]:
     """Atlas entries from box centres and sizes (e.g. past false alarms, thesis §7.1).
 
     Parameters
@@ -172,7 +175,8 @@ def entries_from_boxes(kind: str, s_m, lateral_m, height_m, size_m, *, names=Non
                  for i in range(len(lo)))
 
 
-def match_detections(atlas: TrackAtlas, s_m, lateral_m, height_m, size_m) -> AtlasMatch:
+def match_detections(atlas: TrackAtlas, s_m: npt.ArrayLike, lateral_m: npt.ArrayLike, height_m: npt.ArrayLike,
+                     size_m: npt.ArrayLike) -> AtlasMatch:
     """Which detections are known non-obstacles of the atlas.
 
     Parameters

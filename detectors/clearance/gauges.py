@@ -85,8 +85,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from railcert.harness.catalog import LOADING_GAUGES
 
@@ -199,7 +201,7 @@ class LoadingGauge:
         above = half[last, 0]    # leaving upward (last vertex at that height)
         return heights, below, above
 
-    def half_width_at_m(self, height_m) -> np.ndarray:
+    def half_width_at_m(self, height_m: npt.ArrayLike) -> np.ndarray:
         """Half-width of the profile at given heights above top of rail.
 
         Parameters
@@ -302,7 +304,7 @@ def loading_gauge(name: str) -> LoadingGauge:
     raise ClearanceError(f"loading gauge {name!r}: not a loading gauge; allowed: {', '.join(LOADING_GAUGES)}")
 
 
-def gauge_for(track, train=None) -> LoadingGauge:
+def gauge_for(track: Any, train: Any = None) -> LoadingGauge:
     """The gauge a train runs to: ``train.loading_gauge`` if set, else ``track.loading_gauge``.
 
     Parameters
@@ -314,7 +316,7 @@ def gauge_for(track, train=None) -> LoadingGauge:
     return loading_gauge(name if name is not None else track.loading_gauge)
 
 
-def vehicle_dimensions(train, gauge: LoadingGauge) -> tuple[float, float]:
+def vehicle_dimensions(train: Any, gauge: LoadingGauge) -> tuple[float, float]:
     """``(length_m, axle_distance_m)`` for the curve outline.
 
     The train's own values win; a ``None`` falls back to the gauge's reference

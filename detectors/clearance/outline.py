@@ -73,6 +73,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+import numpy.typing as npt
 
 from .errors import ClearanceError
 
@@ -106,7 +107,7 @@ class CurveOutline(NamedTuple):
     t_outer_m: np.ndarray          #: ``(max(r_eo', r_eo'') - r) + eps``, from the centreline outward
 
 
-def radius_from_curvature_m(curvature_1pm) -> np.ndarray:
+def radius_from_curvature_m(curvature_1pm: npt.ArrayLike) -> np.ndarray:
     """Curve radius ``1/|kappa|`` (``inf`` where the curvature is 0).
 
     Parameters
@@ -120,7 +121,7 @@ def radius_from_curvature_m(curvature_1pm) -> np.ndarray:
     return np.divide(1.0, kappa, out=np.full(kappa.shape, np.inf), where=kappa > 0.0)
 
 
-def static_half_width_m(half_width_m, *, epsilon_m: float = DEFAULT_EPSILON_M) -> np.ndarray:
+def static_half_width_m(half_width_m: npt.ArrayLike, *, epsilon_m: float = DEFAULT_EPSILON_M) -> np.ndarray:
     """Static outline of thesis §4.2.1: ``G_max / 2 + epsilon``.
 
     Parameters
@@ -142,8 +143,9 @@ def static_half_width_m(half_width_m, *, epsilon_m: float = DEFAULT_EPSILON_M) -
     return half + epsilon_m
 
 
-def dynamic_outline(radius_m, *, axle_distance_m, width_m, length_m, epsilon_m: float = DEFAULT_EPSILON_M,
-                    end_offset_m: float = 0.0) -> CurveOutline:
+def dynamic_outline(radius_m: npt.ArrayLike, *, axle_distance_m: npt.ArrayLike, width_m: npt.ArrayLike,
+                    length_m: npt.ArrayLike, epsilon_m: float = DEFAULT_EPSILON_M, end_offset_m: float = 0.0
+                   ) -> CurveOutline:
     """Curve-dependent outline of thesis §4.2.2, eq. (4.1)-(4.3), vectorised over radii.
 
     Parameters
@@ -227,7 +229,7 @@ def dynamic_outline(radius_m, *, axle_distance_m, width_m, length_m, epsilon_m: 
                           (h_c, r_inner, r_outer, r_outer_2, over_in, over_out, t_inner, t_outer)))
 
 
-def inner_overthrow_small_angle_m(radius_m, *, axle_distance_m) -> np.ndarray:
+def inner_overthrow_small_angle_m(radius_m: npt.ArrayLike, *, axle_distance_m: npt.ArrayLike) -> np.ndarray:
     """Small-angle inner (mid-vehicle) overthrow ``d^2 / (8 r)``.
 
     Parameters
@@ -246,7 +248,8 @@ def inner_overthrow_small_angle_m(radius_m, *, axle_distance_m) -> np.ndarray:
     return d * d / (8.0 * r)
 
 
-def outer_overthrow_small_angle_m(radius_m, *, axle_distance_m, length_m) -> np.ndarray:
+def outer_overthrow_small_angle_m(radius_m: npt.ArrayLike, *, axle_distance_m: npt.ArrayLike, length_m: npt.ArrayLike
+                                 ) -> np.ndarray:
     """Small-angle outer (vehicle-end) overthrow ``(L^2 - d^2) / (8 r)``.
 
     Parameters

@@ -46,8 +46,10 @@ fractions of SUBSET-026 Appendix A.3.1 (``M_rotating_max = 15 %`` uphill,
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from .errors import ClearanceError
 
@@ -221,7 +223,7 @@ def etcs_passenger_brake_model(*, brake_percentage: float, train_length_m: float
                       f"train length {length:g} m, {'cm0' if target_speed_zero else 'cmt'}; no correction factors")
 
 
-def brake_model_for(brake, *, train_length_m: float | None) -> BrakeModel:
+def brake_model_for(brake: Any, *, train_length_m: float | None) -> BrakeModel:
     """The :class:`BrakeModel` of a scenario's ``train.brake``.
 
     Parameters
@@ -263,7 +265,7 @@ def _effective_decelerations(model: BrakeModel, gradient: float) -> np.ndarray:
     return np.asarray(model.deceleration_mps2) + STANDARD_GRAVITY_MPS2 * gradient / (1.0 + rotating)
 
 
-def braking_distance_m(speed_mps, model: BrakeModel, *, gradient: float = 0.0) -> np.ndarray:
+def braking_distance_m(speed_mps: npt.ArrayLike, model: BrakeModel, *, gradient: float = 0.0) -> np.ndarray:
     """Distance travelled while fully braked from ``speed_mps`` to standstill.
 
     Parameters
@@ -295,7 +297,8 @@ def braking_distance_m(speed_mps, model: BrakeModel, *, gradient: float = 0.0) -
     return np.where(cannot_stop, np.inf, per_band.sum(axis=-1))
 
 
-def stopping_distance_m(speed_mps, model: BrakeModel, *, reaction_time_s: float, gradient: float = 0.0):
+def stopping_distance_m(speed_mps: npt.ArrayLike, model: BrakeModel, *, reaction_time_s: float, gradient: float = 0.0
+                       ) -> np.ndarray:
     """Stopping distance: ``v (t_reaction + t_e) + braking distance`` (EN 14531-1, mean value).
 
     Parameters
@@ -321,8 +324,8 @@ def stopping_distance_m(speed_mps, model: BrakeModel, *, reaction_time_s: float,
     return v * (reaction_time_s + model.equivalent_response_s) + braking_distance_m(v, model, gradient=gradient)
 
 
-def clearance_length_m(speed_mps, model: BrakeModel, *, reaction_time_s: float, margin_m: float,
-                       gradient: float = 0.0):
+def clearance_length_m(speed_mps: npt.ArrayLike, model: BrakeModel, *, reaction_time_s: float, margin_m: float,
+                       gradient: float = 0.0) -> np.ndarray:
     """How far ahead the clearance reaches: stopping distance plus a margin.
 
     Parameters

@@ -49,6 +49,7 @@ Assumptions (documented limits):
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 from .errors import ClearanceError
 from .gauges import LoadingGauge
@@ -81,8 +82,9 @@ def _finite(name, values):
     return values
 
 
-def lateral_limits_m(half_width_m, curvature_1pm, *, axle_distance_m, vehicle_length_m,
-                     epsilon_m: float = DEFAULT_EPSILON_M):
+def lateral_limits_m(half_width_m: npt.ArrayLike, curvature_1pm: npt.ArrayLike, *, axle_distance_m: npt.ArrayLike,
+                     vehicle_length_m: npt.ArrayLike, epsilon_m: float = DEFAULT_EPSILON_M
+                    ) -> tuple[np.ndarray, np.ndarray]:
     """Left and right lateral limits of the clearance for given half-widths and curvatures.
 
     Parameters
@@ -135,8 +137,9 @@ def lateral_limits_m(half_width_m, curvature_1pm, *, axle_distance_m, vehicle_le
     return left, right
 
 
-def inside_swept_profile(s_m, lateral_m, height_m, curvature_1pm, *, gauge: LoadingGauge, axle_distance_m,
-                         vehicle_length_m, epsilon_m: float = DEFAULT_EPSILON_M,
+def inside_swept_profile(s_m: npt.ArrayLike, lateral_m: npt.ArrayLike, height_m: npt.ArrayLike,
+                         curvature_1pm: npt.ArrayLike, *, gauge: LoadingGauge, axle_distance_m: npt.ArrayLike,
+                         vehicle_length_m: npt.ArrayLike, epsilon_m: float = DEFAULT_EPSILON_M,
                          epsilon_top_m: float = DEFAULT_EPSILON_M, floor_m: float = 0.0,
                          s_range_m: tuple[float, float] | None = None) -> np.ndarray:
     """Which points lie inside the loading-gauge profile swept along the track.
@@ -196,7 +199,8 @@ def inside_swept_profile(s_m, lateral_m, height_m, curvature_1pm, *, gauge: Load
     return inside
 
 
-def inside_birdseye(s_m, lateral_m, curvature_1pm, *, half_width_m, axle_distance_m, vehicle_length_m,
+def inside_birdseye(s_m: npt.ArrayLike, lateral_m: npt.ArrayLike, curvature_1pm: npt.ArrayLike, *,
+                    half_width_m: npt.ArrayLike, axle_distance_m: npt.ArrayLike, vehicle_length_m: npt.ArrayLike,
                     epsilon_m: float = DEFAULT_EPSILON_M, s_range_m: tuple[float, float] | None = None) -> np.ndarray:
     """The thesis's bird's-eye test (§4.2.2, Figure 28): lateral offset only, height ignored.
 

@@ -64,7 +64,7 @@ class _PipeSafe:
     """A text stream that drops output once its reader has gone (``railcert validate X | head -1``): the
     command runs to its end and keeps its exit status instead of dying of a broken pipe."""
 
-    def __init__(self, stream):
+    def __init__(self, stream) -> None:
         self._stream, self.broken = stream, False
 
     def write(self, text: str) -> int:

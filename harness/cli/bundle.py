@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 
-def register(commands) -> None:
+def register(commands: argparse._SubParsersAction) -> None:
     from railcert.harness import bundle  # light: archives and signatures are imported when used; lazy
 
     for name, helptext in (("bundle", "pack a finished run into an audit bundle"),

@@ -4,9 +4,17 @@ scenario file, and ``FILE --case ID`` for the commands that work on one case."""
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from typing import TYPE_CHECKING
 
 from railcert.harness.errors import RailcertError
+
+if TYPE_CHECKING:  # annotations only (the CLI imports them when a command runs: `railcert --version` stays fast)
+    import numpy as np
+
+    from railcert.harness.expand import Case
+    from railcert.harness.scenario.loader import ScenarioSpec
 
 
 class UsageError(RailcertError):
@@ -17,7 +25,7 @@ def print_error(error: RailcertError) -> None:
     print(str(error), file=sys.stderr)
 
 
-def scenario_options(command) -> None:
+def scenario_options(command: argparse.ArgumentParser) -> None:
     """Options of every command that loads a scenario file."""
     command.add_argument("--scenario-root", default=None, metavar="DIR",
                          help="folder that extends/include may not leave (default: the scenario file's folder)")
@@ -25,14 +33,14 @@ def scenario_options(command) -> None:
                          help="refuse image textures above MPX megapixels, read from the file header (default 64)")
 
 
-def scenario(file, args):
+def scenario(file: str | os.PathLike, args: argparse.Namespace) -> ScenarioSpec:
     from railcert.harness.scenario import load_scenario  # lazy: only this command loads it
 
     return load_scenario(file, max_cases=args.max_cases, scenario_root=args.scenario_root,
                          max_texture_mpixel=args.max_texture_mpixel)
 
 
-def case_arguments(command) -> None:
+def case_arguments(command: argparse.ArgumentParser) -> None:
     from railcert.harness.scenario import DEFAULT_MAX_CASES  # lazy: only this command loads it
 
     command.add_argument("file", metavar="FILE", help="scenario file (YAML)")
@@ -42,14 +50,14 @@ def case_arguments(command) -> None:
     scenario_options(command)
 
 
-def load_case(args):
+def load_case(args: argparse.Namespace) -> tuple[ScenarioSpec, Case]:
     from railcert.harness.expand import expand, find_case  # lazy: only this command loads it
 
     spec = scenario(args.file, args)
     return spec, find_case(expand(spec), args.case)
 
 
-def parse_times(text: str):
+def parse_times(text: str) -> np.ndarray:
     """``START:STOP:STEP`` (seconds, stop exclusive) to an array of times."""
     import numpy as np
 

@@ -21,7 +21,7 @@ examples:
 """
 
 
-def register(commands) -> None:
+def register(commands: argparse._SubParsersAction) -> None:
     depthmap = commands.add_parser("depthmap", help="render a ground-truth depth map from a sensor's pose",
                                    epilog=_DEPTHMAP_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
                                    description="Render a floating-point depth map of one case (thesis §6.3.7).")

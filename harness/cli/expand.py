@@ -22,7 +22,7 @@ examples:
 """
 
 
-def register(commands) -> None:
+def register(commands: argparse._SubParsersAction) -> None:
     from railcert.harness.scenario import DEFAULT_MAX_CASES  # lazy: only this command loads it
 
     expand = commands.add_parser("expand", help="list the cases of a campaign", epilog=_EXPAND_EPILOG,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 
-def register(commands) -> None:
+def register(commands: argparse._SubParsersAction) -> None:
     from railcert.harness.history import cli as history_cli  # light: SQLAlchemy/SciPy load when a command runs; lazy
 
     for name, helptext in (("history", "keep the history of finished runs (SQLite or PostgreSQL)"),

@@ -19,7 +19,7 @@ examples:
 """
 
 
-def register(commands) -> None:
+def register(commands: argparse._SubParsersAction) -> None:
     motion = commands.add_parser("motion", help="export the poses of objects, train and sensors over time",
                                  epilog=_MOTION_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
                                  description="Export object, train and sensor poses of one case (thesis §6.4.3).")

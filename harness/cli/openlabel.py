@@ -21,7 +21,7 @@ examples:
 """
 
 
-def register(commands) -> None:
+def register(commands: argparse._SubParsersAction) -> None:
     openlabel = commands.add_parser("export-openlabel", help="write a case's ground truth as OSDaR23 OpenLABEL",
                                     epilog=_EXPORT_OPENLABEL_EPILOG,
                                     formatter_class=argparse.RawDescriptionHelpFormatter,

@@ -35,7 +35,7 @@ examples:
 """
 
 
-def register(commands) -> None:
+def register(commands: argparse._SubParsersAction) -> None:
     render = commands.add_parser("render", help="render a camera frame of a case and its ground truth",
                                  epilog=_RENDER_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
                                  description="Render one camera frame (Mitsuba 3) with exact ground truth.")

@@ -25,7 +25,7 @@ examples:
 """
 
 
-def register(commands) -> None:
+def register(commands: argparse._SubParsersAction) -> None:
     replay = commands.add_parser("replay", help="replay a closed-loop recording with another detector",
                                  epilog=_REPLAY_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
                                  description="Feed a recording's frames to a detector and compare the decisions.")

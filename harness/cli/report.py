@@ -16,7 +16,7 @@ examples:
 """
 
 
-def register(commands) -> None:
+def register(commands: argparse._SubParsersAction) -> None:
     report = commands.add_parser("report", help="regenerate the report of a run", epilog=_REPORT_EPILOG,
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
                                  description="Regenerate DIR/report.html.")

@@ -34,7 +34,7 @@ _SCAN_SUFFIXES = (".parquet", ".pcd", ".ply", ".evd")
 _DEPTH_SUFFIXES = (".png", ".npz", ".pcd", ".ply")
 
 
-def register(commands) -> None:
+def register(commands: argparse._SubParsersAction) -> None:
     scan = commands.add_parser("scan", help="simulate one sensor frame of a case", epilog=_SCAN_EPILOG,
                                formatter_class=argparse.RawDescriptionHelpFormatter,
                                description="Simulate one frame of a sensor in one case.")

@@ -22,7 +22,7 @@ examples:
 """
 
 
-def register(commands) -> None:
+def register(commands: argparse._SubParsersAction) -> None:
     from railcert.harness.scenario import DEFAULT_MAX_CASES  # lazy: only this command loads it
 
     validate = commands.add_parser("validate", help="check scenario files", epilog=_VALIDATE_EPILOG,

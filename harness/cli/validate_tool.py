@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 
-def register(commands) -> None:
+def register(commands: argparse._SubParsersAction) -> None:
     from railcert.harness import toolcheck  # light: its checks import the sensor stack only when they run
 
     validate_tool = commands.add_parser("validate-tool", help="validate railcert itself against analytic and "

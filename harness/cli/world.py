@@ -20,7 +20,7 @@ examples:
 """
 
 
-def register(commands) -> None:
+def register(commands: argparse._SubParsersAction) -> None:
     world = commands.add_parser("world", help="export the 3D world of a case", epilog=_WORLD_EPILOG,
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
                                 description="Build the world of one case and write it as PLY.")

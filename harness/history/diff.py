@@ -31,10 +31,12 @@ import math
 import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import jinja2
 from markupsafe import Markup
 import numpy as np
+import numpy.typing as npt
 from scipy.stats import fisher_exact, mannwhitneyu
 
 from railcert.harness import outcomes
@@ -42,6 +44,9 @@ from railcert.harness.errors import RailcertError
 from railcert.harness.history.settings import DEFAULT_ALPHA, DEFAULT_MAX_PASS_RATE_DROP
 from railcert.harness.history.store import RunData, _Borrowed, load_run, read_run
 from railcert.reports.stats import clopper_pearson_interval, clopper_pearson_upper
+
+if TYPE_CHECKING:  # annotations only: not imported at run time
+    from railcert.harness.history.store import History
 
 __all__ = ["DEFAULT_MAX_PASS_RATE_DROP", "DEFAULT_ALPHA", "BOOTSTRAP_SEED", "BOOTSTRAP_RESAMPLES", "DiffError",
            "RequirementChange", "Flip", "MetricShift", "Diff", "diff_runs", "median_shift", "load_ref",
@@ -150,7 +155,7 @@ def _json_safe(value):
     return value
 
 
-def load_ref(ref, history=None) -> RunData:
+def load_ref(ref: str | os.PathLike | RunData, history: History | str | os.PathLike | None = None) -> RunData:
     """A run directory is read directly (whether or not it is in the history); any other reference (id, prefix,
     tag, ``last-green``) is resolved in ``history``."""
     if isinstance(ref, RunData):
@@ -161,8 +166,8 @@ def load_ref(ref, history=None) -> RunData:
         return load_run(store, ref)
 
 
-def median_shift(baseline, candidate, *, alpha: float = DEFAULT_ALPHA, resamples: int = BOOTSTRAP_RESAMPLES,
-                 seed: int = BOOTSTRAP_SEED) -> tuple[float, tuple[float, float]]:
+def median_shift(baseline: npt.ArrayLike, candidate: npt.ArrayLike, *, alpha: float = DEFAULT_ALPHA,
+                 resamples: int = BOOTSTRAP_RESAMPLES, seed: int = BOOTSTRAP_SEED) -> tuple[float, tuple[float, float]]:
     """``median(candidate) - median(baseline)`` and its bootstrap percentile interval [4]_.
 
     Each sample is resampled with replacement ``resamples`` times from a
@@ -232,8 +237,9 @@ def _summary(run: RunData) -> dict:
             "commit": info.git_commit, "scenario_sha256": info.scenario_sha256, "cases": info.cases}
 
 
-def diff_runs(baseline, candidate, *, history=None, max_pass_rate_drop: float = DEFAULT_MAX_PASS_RATE_DROP,
-              alpha: float = DEFAULT_ALPHA) -> Diff:
+def diff_runs(baseline: str | os.PathLike | RunData, candidate: str | os.PathLike | RunData, *,
+              history: History | str | os.PathLike | None = None,
+              max_pass_rate_drop: float = DEFAULT_MAX_PASS_RATE_DROP, alpha: float = DEFAULT_ALPHA) -> Diff:
     """Compare ``candidate`` with ``baseline`` (run directories, ids, id prefixes or tags in ``history``).
 
     Parameters

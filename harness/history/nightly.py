@@ -39,6 +39,7 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from datetime import date as Date, datetime, timezone
 from pathlib import Path
+from typing import TextIO
 
 import jinja2
 import yaml
@@ -241,7 +242,8 @@ def _baseline(store, config: NightlyConfig, campaign: str | None, run_dir: Path)
         raise MissingBaselineError(f"{config.path}: baseline={config.baseline!r}: {error}") from None
 
 
-def run_nightly(config_path: str | os.PathLike, *, date: str | None = None, progress=sys.stderr) -> NightlyResult:
+def run_nightly(config_path: str | os.PathLike, *, date: str | None = None, progress: TextIO = sys.stderr
+               ) -> NightlyResult:
     """Run one night of ``config_path`` (module docstring); ``date`` (YYYY-MM-DD) names the night (default today).
 
     Raises

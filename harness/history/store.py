@@ -175,7 +175,7 @@ class History:
     Use :func:`open_history`; close with :meth:`close` or a ``with`` block.
     """
 
-    def __init__(self, history: str | os.PathLike = DEFAULT_HISTORY, *, create: bool = True):
+    def __init__(self, history: str | os.PathLike = DEFAULT_HISTORY, *, create: bool = True) -> None:
         url, self.name = _url_of(history)
         self.is_sqlite = url.startswith("sqlite")
         if self.is_sqlite:
@@ -189,13 +189,13 @@ class History:
             self.engine = sa.create_engine(url, connect_args={"timeout": 60}, poolclass=sa.pool.NullPool)
 
             @event.listens_for(self.engine, "connect")
-            def _no_implicit_transactions(dbapi_connection, record):
+            def _no_implicit_transactions(dbapi_connection, record) -> None:
                 # SQLAlchemy's pysqlite recipe: let the "begin" hook below start every transaction, so that
                 # all of them take the write lock up front (no deadlock of two readers upgrading to writers)
                 dbapi_connection.isolation_level = None
 
             @event.listens_for(self.engine, "begin")
-            def _begin_immediate(connection):
+            def _begin_immediate(connection) -> None:
                 connection.exec_driver_sql("BEGIN IMMEDIATE")
         else:
             self.engine = sa.create_engine(url, poolclass=sa.pool.NullPool)
@@ -272,7 +272,7 @@ def open_history(history: "History | str | os.PathLike | None" = None, *, create
 class _Borrowed:
     """``with _Borrowed(history) as h``: open it when given a path or URL (and close it after), else lend it."""
 
-    def __init__(self, history, *, create: bool = True):
+    def __init__(self, history, *, create: bool = True) -> None:
         self.given = history
         self.create = create
         self.history = None
@@ -454,7 +454,7 @@ def read_run(run_dir: str | os.PathLike) -> RunData:
 
 # --- writing and reading the history ----------------------------------------------------------------------------
 
-def add_run(history, run_dir: str | os.PathLike) -> str:
+def add_run(history: History | str | os.PathLike | None, run_dir: str | os.PathLike) -> str:
     """Add a finished run directory to the history; return its id (the run's document id).
 
     Adding a run that is already there changes nothing and returns its id.
@@ -463,7 +463,7 @@ def add_run(history, run_dir: str | os.PathLike) -> str:
     info = run.info
     superseded: list = []
     with _Borrowed(history) as store:
-        def work(connection):
+        def work(connection) -> None:
             superseded.clear()  # a retried transaction starts afresh
             present = connection.execute(sa.select(_RUNS.c.id).where(_RUNS.c.id == info.id)).first()
             if present:
@@ -522,7 +522,7 @@ def _tags_by_run(connection) -> dict:
 _ORDER = (_RUNS.c.created_utc, _RUNS.c.id)
 
 
-def list_runs(history, campaign: str | None = None) -> list[RunInfo]:
+def list_runs(history: History | str | os.PathLike | None, campaign: str | None = None) -> list[RunInfo]:
     """The runs of the history (of ``campaign`` only, if given), oldest first, with their tags."""
     with _Borrowed(history) as store:
         def work(connection):
@@ -580,7 +580,8 @@ def _match(connection, ref: str, campaign: str | None, exclude: tuple) -> str:
                            f"{' ...' if len(matches) > 5 else ''}); give more characters of the id")
 
 
-def resolve(history, ref, *, campaign: str | None = None, exclude: Iterable = ()) -> RunInfo:
+def resolve(history: History | str | os.PathLike | None, ref: str | os.PathLike, *, campaign: str | None = None,
+            exclude: Iterable = ()) -> RunInfo:
     """The run that ``ref`` names.
 
     ``ref`` is a run directory already in the history, a run id or a unique
@@ -604,7 +605,7 @@ def resolve(history, ref, *, campaign: str | None = None, exclude: Iterable = ()
         return store._run(work)
 
 
-def tag_run(history, run_id_or_dir, tag: str) -> RunInfo:
+def tag_run(history: History | str | os.PathLike | None, run_id_or_dir: str | os.PathLike, tag: str) -> RunInfo:
     """Point ``tag`` at a run (a tag names one run; tagging again moves it); return the run.
 
     A run directory not yet in the history is added first.
@@ -618,7 +619,7 @@ def tag_run(history, run_id_or_dir, tag: str) -> RunInfo:
             add_run(store, run_id_or_dir)
         run = resolve(store, run_id_or_dir)
 
-        def work(connection):
+        def work(connection) -> None:
             connection.execute(sa.delete(_TAGS).where(_TAGS.c.name == name))
             connection.execute(sa.insert(_TAGS).values(name=name, run_id=run.id, tagged_utc=_utc_now()))
 
@@ -626,7 +627,8 @@ def tag_run(history, run_id_or_dir, tag: str) -> RunInfo:
         return resolve(store, run.id)
 
 
-def load_run(history, ref, *, campaign: str | None = None, exclude: Iterable = ()) -> RunData:
+def load_run(history: History | str | os.PathLike | None, ref: str | os.PathLike, *, campaign: str | None = None,
+             exclude: Iterable = ()) -> RunData:
     """The :class:`RunData` of the run ``ref`` names (see :func:`resolve`), read from the history."""
     with _Borrowed(history) as store:
         info = resolve(store, ref, campaign=campaign, exclude=exclude)

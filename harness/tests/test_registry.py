@@ -9,7 +9,7 @@ import pytest
 from railcert.detectors.api import DETECTORS, DetectorError
 from railcert.detectors.track import TRACK_DETECTORS
 from railcert.harness.registry import Registry, RegistryError
-from railcert.harness.testing import write_scenario
+from railcert.harness.testing import toy_distribution, write_scenario
 
 
 def test_register_get_and_names():
@@ -45,21 +45,11 @@ def test_builtins_are_entry_points_of_railcert_itself():
     assert TRACK_DETECTORS.origin("thesis-hough").startswith("entry point railcert.detectors.track:thesis_hough")
 
 
-def _toy_distribution(folder, name, module_text, entry_points):
-    """A real installed distribution (a .dist-info with its entry points) on a folder that goes on sys.path."""
-    (folder / f"{name}.py").write_text(textwrap.dedent(module_text))
-    info = folder / f"{name}-1.0.dist-info"
-    info.mkdir()
-    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {name}\nVersion: 1.0\n")
-    (info / "entry_points.txt").write_text(textwrap.dedent(entry_points))
-    (info / "RECORD").write_text("")
-
-
 def test_a_detector_from_a_separate_distribution_runs_a_campaign_and_a_broken_one_is_named(tmp_path):
     """The "add a detector" recipe of docs/ARCHITECTURE.md: no edit of railcert, one entry point."""
     plugins = tmp_path / "site"
     plugins.mkdir()
-    _toy_distribution(plugins, "toy_detector", """
+    toy_distribution(plugins, "toy_detector", """
         from railcert.detectors.api import Detection
 
         def nothing_ever(inp):

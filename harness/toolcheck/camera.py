@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import cv2
+from collections.abc import Callable
+from typing import Any
 import numpy as np
 
 from railcert.harness.frames import OPTICAL_FROM_BODY
@@ -27,7 +29,7 @@ def _cameras():
 
 
 @register("camera.projection.opencv", "Camera projection against cv2.projectPoints")
-def check_projection_opencv(*, project=project_points, seed: int = 7) -> Check:
+def check_projection_opencv(*, project: Callable[..., Any] = project_points, seed: int = 7) -> Check:
     """Pixels of :func:`railcert.sensors.camera.model.project_points` against ``cv2.projectPoints``.
 
     Parameters

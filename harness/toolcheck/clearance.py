@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 from scipy import integrate
@@ -61,8 +63,8 @@ def outline_by_construction_m(radius_m: float, *, axle_distance_m: float, width_
 
 
 @register("clearance.outline.eq41-43", "Curve-dependent clearance outline (thesis eq. 4.1-4.3)")
-def check_curve_outline(*, outline_fn=dynamic_outline, radii_m=_RADII_M, epsilon_m: float = DEFAULT_EPSILON_M,
-                        gauge: str = "UIC-G1") -> Check:
+def check_curve_outline(*, outline_fn: Callable[..., Any] = dynamic_outline, radii_m: Sequence[float] = _RADII_M,
+                        epsilon_m: float = DEFAULT_EPSILON_M, gauge: str = "UIC-G1") -> Check:
     """Inner and outer thresholds of the dynamic outline against the vehicle placed in the curve by coordinates.
 
     Parameters
@@ -148,9 +150,9 @@ _EN14531_SPEEDS_MPS = (10.0, 20.0, 100.0 / 3.6)
 
 
 @register("clearance.stopping.en14531", "Stopping distance, EN 14531-1 mean-value method")
-def check_stopping_en14531(*, stopping_fn=stopping.stopping_distance_m, speeds_mps=_EN14531_SPEEDS_MPS,
-                           deceleration_mps2: float = 1.0, delay_s: float = 0.5, build_up_s: float = 2.0,
-                           reaction_time_s: float = 1.0) -> Check:
+def check_stopping_en14531(*, stopping_fn: Callable[..., Any] = stopping.stopping_distance_m,
+                           speeds_mps: Sequence[float] = _EN14531_SPEEDS_MPS, deceleration_mps2: float = 1.0,
+                           delay_s: float = 0.5, build_up_s: float = 2.0, reaction_time_s: float = 1.0) -> Check:
     """Constant-deceleration stopping distance against EN 14531-1's ``v (t_r + t_a + t_ae / 2) + v^2 / (2 a)``.
 
     Parameters
@@ -209,9 +211,9 @@ _ETCS_SPEEDS_MPS = (30.0, 45.0, 55.0)
 
 
 @register("clearance.stopping.etcs", "Stopping distance, ETCS conversion model (SUBSET-026 A.3)")
-def check_stopping_etcs(*, stopping_fn=stopping.stopping_distance_m, speeds_mps=_ETCS_SPEEDS_MPS,
-                        brake_percentage: float = 135.0, train_length_m: float = 100.0,
-                        reaction_time_s: float = 1.0) -> Check:
+def check_stopping_etcs(*, stopping_fn: Callable[..., Any] = stopping.stopping_distance_m,
+                        speeds_mps: Sequence[float] = _ETCS_SPEEDS_MPS, brake_percentage: float = 135.0,
+                        train_length_m: float = 100.0, reaction_time_s: float = 1.0) -> Check:
     """Emergency stopping distance of the ETCS lambda conversion model against the motion integrated numerically.
 
     Parameters

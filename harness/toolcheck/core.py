@@ -141,7 +141,8 @@ def _as_tuple(values) -> tuple[float, ...]:
     return tuple(float(v) for v in array)
 
 
-def compare(expected, measured, tolerance: float, comparison: str = "abs") -> tuple[bool, float]:
+def compare(expected: float | Sequence[float], measured: float | Sequence[float], tolerance: float,
+            comparison: str = "abs") -> tuple[bool, float]:
     """Whether ``measured`` agrees with ``expected`` within ``tolerance``, and the largest deviation.
 
     Parameters
@@ -181,7 +182,8 @@ def compare(expected, measured, tolerance: float, comparison: str = "abs") -> tu
     return bool(np.all(deviation <= bound)), max_deviation
 
 
-def tolerance_used(expected, measured, tolerance: float, comparison: str = "abs") -> float:
+def tolerance_used(expected: float | Sequence[float], measured: float | Sequence[float], tolerance: float,
+                   comparison: str = "abs") -> float:
     """Largest ``|measured - expected| / allowed`` over the points (0 where both are 0; NaN if not computable)."""
     e = np.asarray(_as_tuple(expected))
     m = np.asarray(_as_tuple(measured))
@@ -194,9 +196,9 @@ def tolerance_used(expected, measured, tolerance: float, comparison: str = "abs"
     return float(ratio.max()) if np.all(np.isfinite(deviation)) else math.nan
 
 
-def make_check(*, id: str, title: str, quantity: str, unit: str, reference: str, expected, measured,
-               tolerance: float, comparison: str = "abs", labels: Sequence[str] = (), method: str = "",
-               tolerance_basis: str = "", detail: str = "") -> Check:
+def make_check(*, id: str, title: str, quantity: str, unit: str, reference: str, expected: float | Sequence[float],
+               measured: float | Sequence[float], tolerance: float, comparison: str = "abs", labels: Sequence[str] = (),
+               method: str = "", tolerance_basis: str = "", detail: str = "") -> Check:
     """A :class:`Check` with its verdict from :func:`compare`.
 
     Raises
@@ -228,7 +230,8 @@ class _Entry:
 CHECKS: dict[str, _Entry] = {}
 
 
-def register(id: str, title: str, *, uses_engine: bool = False):
+def register(id: str, title: str, *, uses_engine: bool = False
+            ) -> Callable[[Callable[..., Check]], Callable[..., Check]]:
     """Decorator: add a check function to :data:`CHECKS` under ``id``.
 
     The function takes keyword arguments only (its reference values and model

@@ -3,15 +3,17 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
 from railcert.sensors.depth import kinect, tof
 from railcert.sensors.engines import MeshInstance, make_engine
 from railcert.sensors.lidar.testing import static_pose_fn, wall_x
+from railcert.sensors.range import FrameRequest, SceneOptics
 
 from .core import Check, make_check, register
-from railcert.sensors.range import FrameRequest, SceneOptics
 
 __all__ = ["SPEED_OF_LIGHT_M_S", "check_tof_phase_wrap", "check_kinect_depth_steps", "check_kinect_wall_depth"]
 
@@ -29,8 +31,8 @@ _TOF_CASES = ((30e6, 7.0), (15e6, 11.0))
 
 
 @register("depth.tof.phase-wrap", "ToF (SR4000) phase wrap at c / (2 f_mod)", uses_engine=True)
-def check_tof_phase_wrap(*, engine_name=None, speed_of_light_m_s: float = SPEED_OF_LIGHT_M_S,
-                         cases=_TOF_CASES) -> Check:
+def check_tof_phase_wrap(*, engine_name: str | None = None, speed_of_light_m_s: float = SPEED_OF_LIGHT_M_S,
+                         cases: Sequence[tuple[float, float]] = _TOF_CASES) -> Check:
     """The range a wall beyond the non-ambiguity range loses to back-folding, against ``c / (2 f_mod)``.
 
     Parameters
@@ -101,8 +103,8 @@ def _kinect_focal_baseline_px_m() -> float:
 
 
 @register("depth.kinect.depth-steps", "Kinect disparity quantisation: depth steps (eq. 6.4)")
-def check_kinect_depth_steps(*, quantize=kinect.quantize_disparity, depths_m=_KINECT_DEPTHS_M,
-                             step_px: float = 0.125) -> Check:
+def check_kinect_depth_steps(*, quantize: Callable[..., Any] = kinect.quantize_disparity,
+                             depths_m: Sequence[float] = _KINECT_DEPTHS_M, step_px: float = 0.125) -> Check:
     """Spacing of the depth levels the Kinect model reports at 1, 2 and 4 m, against ``z^2 dd / (f b)``.
 
     Parameters
@@ -159,7 +161,7 @@ def check_kinect_depth_steps(*, quantize=kinect.quantize_disparity, depths_m=_KI
 
 @register("depth.kinect.wall-depth", "Kinect depth of a wall at 2 m (eq. 6.4 through the simulation)",
           uses_engine=True)
-def check_kinect_wall_depth(*, engine_name=None, wall_m: float = 2.0, step_px: float = 0.125) -> Check:
+def check_kinect_wall_depth(*, engine_name: str | None = None, wall_m: float = 2.0, step_px: float = 0.125) -> Check:
     """A wall facing the Kinect at 2 m reports the quantised level ``f b / d_Q``, ``d_Q`` from eq. 6.4.
 
     Parameters

@@ -10,6 +10,8 @@ reference (calibration file, data sheet, thesis).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -18,9 +20,13 @@ from railcert.sensors.engines import MeshInstance, make_engine
 from railcert.sensors.lidar import detected, draw_laser_bias, fire, simulate, velodyne_spec
 from railcert.sensors.lidar.testing import quad_mesh, static_pose_fn, wall_x
 from railcert.sensors.lidar.velodyne import CALIBRATION_DIR
+from railcert.sensors.range import FrameRequest, SceneOptics
 
 from .core import Check, ToolCheckError, make_check, register
-from railcert.sensors.range import FrameRequest, SceneOptics
+
+if TYPE_CHECKING:  # annotations only: not imported at run time
+    from railcert.sensors.lidar.calibration import VelodyneCalibration
+    from railcert.sensors.lidar.velodyne_model import VelodyneSpec
 
 __all__ = [
     "ROOF_LIDAR_HEIGHT_M",
@@ -48,7 +54,7 @@ _THESIS = "M. Gschwandtner, Support Framework for Obstacle Detection on Autonomo
           "University of Salzburg, 2012"
 
 
-def expected_ring_radii_m(calibration, height_m: float):
+def expected_ring_radii_m(calibration: VelodyneCalibration, height_m: float) -> np.ndarray:
     """Ring radius on flat ground of every laser, from its calibration alone (ROS ``rawdata.cc`` geometry).
 
     A point at range ``d`` of laser ``i`` lies at ``z = vo cos v + d sin v`` and horizontally at
@@ -134,8 +140,8 @@ def _ring_radii(calibration_file: str, *, id: str, height_m: float, engine_name,
 
 
 @register("lidar.ring-radii.utexas", "Ring radii, HDL-64E S2 (64e_utexas.yaml)", uses_engine=True)
-def check_ring_radii_utexas(*, engine_name=None, height_m: float = ROOF_LIDAR_HEIGHT_M,
-                            reference_radii_m=None) -> Check:
+def check_ring_radii_utexas(*, engine_name: str | None = None, height_m: float = ROOF_LIDAR_HEIGHT_M,
+                            reference_radii_m: Sequence[float] | None = None) -> Check:
     """Ring radii on flat ground of the default HDL-64E S2 calibration (no origin offsets).
 
     Parameters
@@ -164,8 +170,8 @@ def check_ring_radii_utexas(*, engine_name=None, height_m: float = ROOF_LIDAR_HE
 
 @register("lidar.ring-radii.sztaki", "Ring radii, HDL-64E S2.1 with offsets (64e_s2.1-sztaki.yaml)",
           uses_engine=True)
-def check_ring_radii_sztaki(*, engine_name=None, height_m: float = ROOF_LIDAR_HEIGHT_M,
-                            reference_radii_m=None) -> Check:
+def check_ring_radii_sztaki(*, engine_name: str | None = None, height_m: float = ROOF_LIDAR_HEIGHT_M,
+                            reference_radii_m: Sequence[float] | None = None) -> Check:
     """Ring radii on flat ground of an S2.1 calibration with per-laser origin offsets.
 
     Parameters
@@ -212,7 +218,8 @@ def _wall_scan(engine_name, spec):
 
 
 @register("lidar.noise.sigma-ray", "Per-ray range noise sigma (eq. 6.2)", uses_engine=True)
-def check_sigma_ray(*, engine_name=None, expected_sigma_m: float = 0.02, spec=None) -> Check:
+def check_sigma_ray(*, engine_name: str | None = None, expected_sigma_m: float = 0.02, spec: VelodyneSpec | None = None
+                   ) -> Check:
     """Per-ray range noise of eq. 6.2 measured on the thesis's 3 m wall, against the data sheet's 2 cm.
 
     Parameters
@@ -256,7 +263,8 @@ def check_sigma_ray(*, engine_name=None, expected_sigma_m: float = 0.02, spec=No
 
 
 @register("lidar.noise.laser-bias", "Per-laser bias of eq. 6.2 in the returns", uses_engine=True)
-def check_laser_bias(*, engine_name=None, spec=None, bias_offset_m: float = 0.0) -> Check:
+def check_laser_bias(*, engine_name: str | None = None, spec: VelodyneSpec | None = None, bias_offset_m: float = 0.0
+                    ) -> Check:
     """Each laser's mean range error on the 3 m wall equals its drawn bias epsilon_bias,i (eq. 6.2).
 
     Parameters
@@ -299,7 +307,8 @@ def check_laser_bias(*, engine_name=None, spec=None, bias_offset_m: float = 0.0)
 
 
 @register("lidar.noise.per-laser-sigma", "Per-ray noise sigma of every laser (eq. 6.2)", uses_engine=True)
-def check_per_laser_sigma(*, engine_name=None, expected_sigma_m: float = 0.02, spec=None) -> Check:
+def check_per_laser_sigma(*, engine_name: str | None = None, expected_sigma_m: float = 0.02,
+                          spec: VelodyneSpec | None = None) -> Check:
     """Each laser's own spread of the per-ray error on the 3 m wall, against the data sheet's 2 cm.
 
     Parameters
@@ -392,9 +401,9 @@ _RANGE_STEP_M = 1e-3
 
 
 @register("lidar.eq61.max-range", "Reflectivity-limited range (eq. 6.1)")
-def check_reflectivity_range(*, reflectivities=(0.1, 0.2, 0.5, 0.8, 0.9), detected_fn=detected,
-                             d_lower_m: float = 50.0, r_lower: float = 0.10, d_upper_m: float = 120.0,
-                             r_upper: float = 0.80) -> Check:
+def check_reflectivity_range(*, reflectivities: Sequence[float] = (0.1, 0.2, 0.5, 0.8, 0.9),
+                             detected_fn: Callable[..., Any] = detected, d_lower_m: float = 50.0, r_lower: float = 0.10,
+                             d_upper_m: float = 120.0, r_upper: float = 0.80) -> Check:
     """Largest range at which a target of reflectivity rho returns, against the thesis's 10 %/50 m, 80 %/120 m.
 
     Parameters
@@ -449,8 +458,9 @@ _CUTOFF_REFLECTIVITIES = (0.2, 0.5)
 
 
 @register("lidar.eq61.wall-cutoff", "Reflectivity cut-off of eq. 6.1 in a simulated scan", uses_engine=True)
-def check_wall_cutoff(*, engine_name=None, reflectivities=_CUTOFF_REFLECTIVITIES, d_lower_m: float = 50.0,
-                      r_lower: float = 0.10, d_upper_m: float = 120.0, r_upper: float = 0.80) -> Check:
+def check_wall_cutoff(*, engine_name: str | None = None, reflectivities: Sequence[float] = _CUTOFF_REFLECTIVITIES,
+                      d_lower_m: float = 50.0, r_lower: float = 0.10, d_upper_m: float = 120.0, r_upper: float = 0.80
+                     ) -> Check:
     """Farthest return of a simulated scan of a dark wall, against eq. 6.1's cut-off on the same rays.
 
     Parameters

@@ -188,8 +188,9 @@ def _failed_check(entry, error: BaseException) -> Check:
                  detail="".join(traceback.format_exception(error)[-6:]))
 
 
-def run_tool_validation(out_dir, *, only=None, engine_name: str | None = None,
-                        overrides: Mapping[str, Mapping] | None = None) -> ToolValidation:
+def run_tool_validation(out_dir: str | os.PathLike, *, only: Iterable[str] | None = None,
+                        engine_name: str | None = None, overrides: Mapping[str, Mapping] | None = None
+                       ) -> ToolValidation:
     """Run the validation suite and write ``out_dir/tool_validation.json`` and ``out_dir/tool_validation.html``.
 
     Parameters

@@ -9,6 +9,8 @@ reflectivity it reports, ``rho e^{-2 alpha R}``, gives ``alpha`` back.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from scipy import integrate
@@ -33,7 +35,7 @@ _RANGES_M = (5.0, 10.0, 20.0, 30.0, 40.0)
 _RHO = 0.9
 
 
-def measured_extinction_per_m(weather, *, rng_seed: int = 3) -> tuple[float, int]:
+def measured_extinction_per_m(weather: Any, *, rng_seed: int = 3) -> tuple[float, int]:
     """Extinction ``alpha`` recovered from the apparent reflectivity :func:`apply_weather` reports.
 
     Rays hit a target of reflectivity 0.9 at 5-40 m; with ``echo="last"`` the
@@ -71,7 +73,7 @@ _VISIBILITIES_M = (50.0, 200.0, 1000.0)
 
 
 @register("weather.fog.koschmieder", "Fog extinction alpha = ln 20 / MOR (Koschmieder)")
-def check_koschmieder(*, visibilities_m=_VISIBILITIES_M, threshold: float = 0.05) -> Check:
+def check_koschmieder(*, visibilities_m: Sequence[float] = _VISIBILITIES_M, threshold: float = 0.05) -> Check:
     """Fog extinction applied to LiDAR returns, against Koschmieder's ``alpha = -ln(threshold) / MOR``.
 
     Parameters
@@ -124,7 +126,7 @@ def _mp_extinction_per_m(rate_mm_h: float, n0_per_m3_mm: float, lambda_coefficie
 
 
 @register("weather.rain.marshall-palmer", "Rain extinction from the Marshall-Palmer distribution")
-def check_marshall_palmer(*, rates_mm_h=_RAIN_RATES_MM_H, n0_per_m3_mm: float = 8000.0,
+def check_marshall_palmer(*, rates_mm_h: Sequence[float] = _RAIN_RATES_MM_H, n0_per_m3_mm: float = 8000.0,
                           lambda_coefficient: float = 4.1) -> Check:
     """Rain extinction applied to LiDAR returns, against the Marshall-Palmer drop-size integral.
 

@@ -57,6 +57,7 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
+import numpy.typing as npt
 from scipy.spatial import cKDTree
 
 from railcert.harness.catalog import TURNS
@@ -305,7 +306,7 @@ class Alignment:
 
     # --- evaluation ------------------------------------------------------------
 
-    def evaluate(self, s_m) -> TrackPoint:
+    def evaluate(self, s_m: npt.ArrayLike) -> TrackPoint:
         """The centreline state at arc lengths ``s_m``.
 
         Parameters
@@ -348,27 +349,27 @@ class Alignment:
         return TrackPoint(s_m=s, position_m=position, heading_rad=theta, curvature_1pm=curvature,
                           gradient=gradient, cant_m=cant, roll_rad=roll)
 
-    def position_m(self, s_m) -> np.ndarray:
+    def position_m(self, s_m: npt.ArrayLike) -> np.ndarray:
         """Centreline points, ndarray of shape (N, 3)."""
         return self.evaluate(s_m).position_m
 
-    def heading_rad(self, s_m) -> np.ndarray:
+    def heading_rad(self, s_m: npt.ArrayLike) -> np.ndarray:
         """Tangent headings in plan, ndarray of shape (N,)."""
         return self.evaluate(s_m).heading_rad
 
-    def curvature_1pm(self, s_m) -> np.ndarray:
+    def curvature_1pm(self, s_m: npt.ArrayLike) -> np.ndarray:
         """Signed curvatures, ndarray of shape (N,)."""
         return self.evaluate(s_m).curvature_1pm
 
-    def cant_m(self, s_m) -> np.ndarray:
+    def cant_m(self, s_m: npt.ArrayLike) -> np.ndarray:
         """Signed cant ``z_left_rail - z_right_rail``, ndarray of shape (N,)."""
         return self.evaluate(s_m).cant_m
 
-    def rotation_at(self, s_m) -> np.ndarray:
+    def rotation_at(self, s_m: npt.ArrayLike) -> np.ndarray:
         """Rotation of the track frame, ndarray of shape (N, 3, 3)."""
         return self.evaluate(s_m).rotation
 
-    def frame_at(self, s_m) -> np.ndarray:
+    def frame_at(self, s_m: npt.ArrayLike) -> np.ndarray:
         """Pose ``T_world_track`` of the track frame at ``s_m``.
 
         The origin is on the centreline at top-of-rail height; ``x`` along the
@@ -383,7 +384,7 @@ class Alignment:
         poses = pose_matrix(point.rotation, point.position_m)
         return poses[0] if np.ndim(s_m) == 0 else poses
 
-    def plan_point(self, s_m, lateral_m, height_m=0.0) -> np.ndarray:
+    def plan_point(self, s_m: npt.ArrayLike, lateral_m: npt.ArrayLike, height_m: float = 0.0) -> np.ndarray:
         """World points ``lateral_m`` left of the centreline in plan, ``height_m`` above it.
 
         The offset is along the horizontal left normal and the height is
@@ -408,7 +409,7 @@ class Alignment:
         out[:, 2] += height.ravel()
         return out
 
-    def track_point(self, s_m, lateral_m, height_m=0.0) -> np.ndarray:
+    def track_point(self, s_m: npt.ArrayLike, lateral_m: npt.ArrayLike, height_m: float = 0.0) -> np.ndarray:
         """World points at ``(0, lateral_m, height_m)`` in the (canted) track frame at ``s_m``.
 
         Returns
@@ -429,7 +430,7 @@ class Alignment:
         xy = self.evaluate(s).position_m[:, :2]
         return s, cKDTree(xy)
 
-    def project(self, points_m) -> tuple[np.ndarray, np.ndarray]:
+    def project(self, points_m: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Track coordinates ``(s, lateral)`` of world points (the inverse of :meth:`plan_point`).
 
         The foot point on the centreline is found in plan: a nearest-sample

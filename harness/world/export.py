@@ -25,11 +25,17 @@ written atomically (temporary file, then rename).
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from railcert.harness.fileio import atomic_write_bytes
+
+if TYPE_CHECKING:  # annotations only: world.py builds on this package's modules
+    from railcert.harness.world.world import World
 
 __all__ = ["COLOUR_MULTIPLIER", "COLOUR_OFFSET", "object_id_to_rgb", "rgb_to_object_id", "write_ply",
            "write_object_table", "write_world", "read_ply", "table_path_for"]
@@ -40,7 +46,7 @@ _MODULUS = 1 << 24
 _INVERSE = pow(COLOUR_MULTIPLIER, -1, _MODULUS)
 
 
-def object_id_to_rgb(object_ids) -> np.ndarray:
+def object_id_to_rgb(object_ids: npt.ArrayLike) -> np.ndarray:
     """Colours of object ids, ndarray of shape (N, 3) uint8.
 
     Raises
@@ -55,7 +61,7 @@ def object_id_to_rgb(object_ids) -> np.ndarray:
     return np.column_stack([code >> 16, (code >> 8) & 255, code & 255]).astype(np.uint8)
 
 
-def rgb_to_object_id(rgb) -> np.ndarray:
+def rgb_to_object_id(rgb: npt.ArrayLike) -> np.ndarray:
     """Object ids of colours ``(N, 3)``: uint8, or floats in [0, 1] as Open3D returns them.
 
     Returns
@@ -70,7 +76,7 @@ def rgb_to_object_id(rgb) -> np.ndarray:
     return ((code - COLOUR_OFFSET) % _MODULUS) * _INVERSE % _MODULUS
 
 
-def table_path_for(ply_path) -> Path:
+def table_path_for(ply_path: str | os.PathLike) -> Path:
     """Default JSON path next to a PLY: ``scene.ply`` -> ``scene.objects.json``."""
     path = Path(ply_path)
     return path.with_name(path.stem + ".objects.json")
@@ -91,7 +97,7 @@ def _ply_bytes(vertices: np.ndarray, rgb: np.ndarray, faces: np.ndarray, comment
     return ("\n".join(header) + "\n").encode("ascii") + vertex.tobytes() + face.tobytes()
 
 
-def write_ply(world, path, *, time_s: float = 0.0) -> Path:
+def write_ply(world: World, path: str | os.PathLike, *, time_s: float = 0.0) -> Path:
     """Write every object of ``world`` (moving ones at ``time_s``) into one PLY; returns the path."""
     path = Path(path)
     vertices, colours, faces = [], [], []
@@ -114,7 +120,8 @@ def write_ply(world, path, *, time_s: float = 0.0) -> Path:
     return path
 
 
-def write_object_table(world, path, *, time_s: float = 0.0, ply_name: str | None = None) -> Path:
+def write_object_table(world: World, path: str | os.PathLike, *, time_s: float = 0.0, ply_name: str | None = None
+                      ) -> Path:
     """Write the object table of ``world`` as JSON (with each object's colour); returns the path."""
     path = Path(path)
     rows = world.object_table()
@@ -136,7 +143,8 @@ def write_object_table(world, path, *, time_s: float = 0.0, ply_name: str | None
     return path
 
 
-def write_world(world, ply_path, *, time_s: float = 0.0, table_path=None) -> tuple[Path, Path]:
+def write_world(world: World, ply_path: str | os.PathLike, *, time_s: float = 0.0,
+                table_path: str | os.PathLike | None = None) -> tuple[Path, Path]:
     """Write ``scene.ply`` and its ``scene.objects.json``; returns both paths."""
     ply = write_ply(world, ply_path, time_s=time_s)
     table = write_object_table(world, table_path or table_path_for(ply), time_s=time_s, ply_name=ply.name)
@@ -148,7 +156,7 @@ _PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short":
               "float": "<f4", "float32": "<f4", "double": "<f8", "float64": "<f8"}
 
 
-def read_ply(path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def read_ply(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Read a binary little-endian triangle PLY as written by :func:`write_ply`.
 
     Returns

@@ -137,6 +137,7 @@ from types import MappingProxyType
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from railcert.harness import catalog
 from railcert.harness.images import (  # the image files' reader, shared with the scenario schema; public here too
@@ -208,7 +209,7 @@ class Material:
         """The colour as 8-bit sRGB (IEC 61966-2-1 transfer function)."""
         return tuple(int(v) for v in linear_to_srgb8(np.asarray(self.rgb_linear)))
 
-    def reflectivity_at(self, points_m) -> np.ndarray:
+    def reflectivity_at(self, points_m: npt.ArrayLike) -> np.ndarray:
         """Reflectivity at world points, with the texture applied.
 
         Parameters
@@ -234,7 +235,7 @@ class Material:
         """True when ``texture`` is an image texture (it needs texture coordinates)."""
         return self.texture is not None and self.texture["kind"] == catalog.IMAGE_TEXTURE_KIND
 
-    def reflectivity_at_uv(self, uv) -> np.ndarray:
+    def reflectivity_at_uv(self, uv: npt.ArrayLike) -> np.ndarray:
         """Reflectivity at surface points with texture coordinates ``uv``, with the image texture applied.
 
         Parameters
@@ -308,7 +309,7 @@ def _check_texture(texture: Mapping[str, Any], name: str) -> Mapping[str, Any]:
 
 # --- colour, image textures ----------------------------------------------------
 
-def reflectivity_from_rgb(rgb_linear) -> np.ndarray:
+def reflectivity_from_rgb(rgb_linear: npt.ArrayLike) -> np.ndarray:
     """BlenSor's colour-to-reflectivity rule (thesis §6.3.6): the total energy of the colour, ``(r + g + b) / 3``.
 
     Parameters
@@ -327,7 +328,7 @@ def reflectivity_from_rgb(rgb_linear) -> np.ndarray:
     return rgb.sum(axis=-1) / 3.0
 
 
-def srgb8_to_linear(srgb) -> np.ndarray:
+def srgb8_to_linear(srgb: npt.ArrayLike) -> np.ndarray:
     """8-bit (or [0, 255] float) sRGB values to linear [0, 1] (IEC 61966-2-1; inverse of :func:`linear_to_srgb8`)."""
     c = np.asarray(srgb, dtype=np.float64) / 255.0
     return np.where(c <= 0.04045, c / 12.92, np.power((c + 0.055) / 1.055, 2.4))
@@ -415,7 +416,7 @@ def _load_texture_energy(key: tuple[str, int, int], colorspace: str) -> np.ndarr
     return energy
 
 
-def sample_texture(image: np.ndarray, uv) -> np.ndarray:
+def sample_texture(image: np.ndarray, uv: npt.ArrayLike) -> np.ndarray:
     """Bilinear samples of a one-channel image at texture coordinates, wrap (repeat) addressing.
 
     Parameters
@@ -600,7 +601,7 @@ def apply_material_spec(base: Material, spec: MaterialSpec | None, *, where: str
     return replace(base, **changes) if changes else base
 
 
-def linear_to_srgb8(rgb_linear) -> np.ndarray:
+def linear_to_srgb8(rgb_linear: npt.ArrayLike) -> np.ndarray:
     """Linear RGB in [0, 1] to 8-bit sRGB (IEC 61966-2-1), ndarray of uint8 with the input's shape."""
     c = np.clip(np.asarray(rgb_linear, dtype=np.float64), 0.0, 1.0)
     srgb = np.where(c <= 0.0031308, 12.92 * c, 1.055 * np.power(c, 1.0 / 2.4) - 0.055)

@@ -86,6 +86,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from railcert.harness.catalog import OBJECT_KINDS, POSTURES, UV_OBJECT_KINDS
 from railcert.harness.frames import pose_matrix, rotation_rpy
@@ -226,19 +227,19 @@ def _scaled_to(mesh: Mesh, size_m) -> Mesh:
     return vertices * (np.asarray(size_m, dtype=np.float64) / extent), faces
 
 
-def box_mesh(size_m) -> Mesh:
+def box_mesh(size_m: npt.ArrayLike) -> Mesh:
     """A box of ``size_m = (length, width, height)``, base at ``z = 0`` (8 shared corners)."""
     size = np.asarray(size_m, dtype=np.float64)
     return box(size, [0.0, 0.0, size[2] / 2.0])
 
 
-def box_mesh_uv(size_m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def box_mesh_uv(size_m: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`box_mesh` with per-face texture coordinates (:func:`railcert.harness.world.primitives.box_uv`): ``(V, F, uv)``."""
     size = np.asarray(size_m, dtype=np.float64)
     return box_uv(size, [0.0, 0.0, size[2] / 2.0])
 
 
-def car_mesh(size_m=None) -> Mesh:
+def car_mesh(size_m: npt.ArrayLike | None = None) -> Mesh:
     """A compact hatchback (VW Golf VII proportions), optionally rescaled to ``size_m``."""
     length, width, height = 4.255, 1.799, 1.452
     wheel_r, wheel_w, track = 0.316, 0.205, 1.549
@@ -275,7 +276,7 @@ def animal_mesh(height_m: float | None = None) -> Mesh:
     return recentre_on_footprint(merge(parts))
 
 
-def fallen_tree_mesh(size_m=None) -> Mesh:
+def fallen_tree_mesh(size_m: npt.ArrayLike | None = None) -> Mesh:
     """A 10 m fallen trunk with branch stubs lying along x, optionally rescaled to ``size_m``."""
     r0, r1, half = 0.20, 0.08, 5.0
     parts = [frustum([-half, 0.0, r0], [half, 0.0, r1], r0, r1, n_around=14)]
@@ -290,7 +291,7 @@ def fallen_tree_mesh(size_m=None) -> Mesh:
     return _scaled_to(merge(parts), size_m)
 
 
-def rock_mesh(rng: np.random.Generator, size_m=None) -> Mesh:
+def rock_mesh(rng: np.random.Generator, size_m: npt.ArrayLike | None = None) -> Mesh:
     """An irregular boulder: an icosphere with seeded radial noise, scaled to ``size_m`` (default 0.9 x 0.7 x 0.5 m)."""
     vertices, faces = icosphere(2)
     radial = 1.0 + np.clip(rng.normal(0.0, 0.08, len(vertices)), -0.2, 0.2)
@@ -427,7 +428,7 @@ class TrackVelocityPose:
     half_extent_m: np.ndarray
     include_rails: bool
 
-    def track_coordinates(self, times) -> tuple[np.ndarray, np.ndarray]:
+    def track_coordinates(self, times: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """``(s, lateral)`` at ``times``, ndarrays of shape (N,)."""
         dt = np.maximum(_times(times) - self.start_s, 0.0)
         return self.s0_m + self.s_mps * dt, self.lateral0_m + self.lateral_mps * dt
@@ -451,7 +452,7 @@ class TrackWaypointPose:
     half_extent_m: np.ndarray
     include_rails: bool
 
-    def track_coordinates(self, times) -> tuple[np.ndarray, np.ndarray]:
+    def track_coordinates(self, times: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         t = _times(times)
         return np.interp(t, self.times_s, self.s_m), np.interp(t, self.times_s, self.lateral_m)
 
@@ -476,7 +477,7 @@ class WorldPathPose:
     velocity_mps: np.ndarray | None = None
     start_s: float = 0.0
 
-    def positions(self, times) -> np.ndarray:
+    def positions(self, times: npt.ArrayLike) -> np.ndarray:
         """Origins at ``times``, ndarray of shape (N, 3)."""
         t = _times(times)
         if self.velocity_mps is not None:
@@ -574,7 +575,7 @@ def build_object(spec: ObjectSpec, *, index: int, alignment: Alignment, surface:
     placement = spec.placement
     motion = spec.motion
 
-    def track_pose(s0, l0, s_rate=0.0, l_rate=0.0, start=0.0):
+    def track_pose(s0, l0, s_rate: float = 0.0, l_rate: float = 0.0, start: float = 0.0):
         return TrackVelocityPose(alignment, surface, float(s0), float(l0), float(s_rate), float(l_rate),
                                  float(start), facing, half_extent, include_rails)
 

@@ -12,9 +12,11 @@ levels or lattice corners.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from typing import NamedTuple
 
 import numpy as np
+import numpy.typing as npt
 
 from railcert.harness.frames import transform_points
 
@@ -50,7 +52,7 @@ _HEX_FACES = np.array([
 ], dtype=np.int32)
 
 
-def merge(meshes) -> Mesh:
+def merge(meshes: Iterable[Mesh]) -> Mesh:
     """Concatenate meshes into one (face indices offset accordingly)."""
     meshes = list(meshes)
     if not meshes:
@@ -61,7 +63,7 @@ def merge(meshes) -> Mesh:
     return vertices, faces
 
 
-def transform(mesh: Mesh, pose) -> Mesh:
+def transform(mesh: Mesh, pose: npt.ArrayLike) -> Mesh:
     """Apply a rigid ``pose (4, 4)`` to a mesh."""
     vertices, faces = mesh
     return transform_points(pose, vertices), faces
@@ -132,7 +134,7 @@ def hexahedron(corners: np.ndarray) -> Mesh:
     return np.asarray(corners, dtype=np.float64).reshape(8, 3), _HEX_FACES.copy()
 
 
-def box(size_m, centre_m=(0.0, 0.0, 0.0)) -> Mesh:
+def box(size_m: npt.ArrayLike, centre_m: npt.ArrayLike = (0.0, 0.0, 0.0)) -> Mesh:
     """An axis-aligned box of ``size_m = (x, y, z)`` centred at ``centre_m``."""
     half = 0.5 * np.asarray(size_m, dtype=np.float64)
     unit = np.array([[-1, -1, -1], [1, -1, -1], [1, 1, -1], [-1, 1, -1],
@@ -157,7 +159,8 @@ _BOX_FACE_CORNERS = np.array([
 _QUAD_UV = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
 
 
-def box_uv(size_m, centre_m=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def box_uv(size_m: npt.ArrayLike, centre_m: npt.ArrayLike = (0.0, 0.0, 0.0)
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`box` with per-face texture coordinates: 24 vertices (4 per face), 12 triangles.
 
     Each face maps the whole texture square ``[0, 1]^2`` (Blender's "reset"
@@ -190,7 +193,9 @@ def _basis(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return u, np.cross(axis, u)
 
 
-def rings(centres, radii, axis, *, n_around: int = 12, bottom=None, top=None, scale_uv=(1.0, 1.0)) -> Mesh:
+def rings(centres: npt.ArrayLike, radii: npt.ArrayLike, axis: npt.ArrayLike, *, n_around: int = 12,
+          bottom: npt.ArrayLike | None = None, top: npt.ArrayLike | None = None,
+          scale_uv: tuple[float, float] = (1.0, 1.0)) -> Mesh:
     """A closed surface of revolution from rings stacked along ``axis``.
 
     Parameters
@@ -238,7 +243,8 @@ def rings(centres, radii, axis, *, n_around: int = 12, bottom=None, top=None, sc
     return vertices, np.concatenate(faces).astype(np.int32)
 
 
-def frustum(p0, p1, r0: float, r1: float, *, n_around: int = 12, caps: bool = True) -> Mesh:
+def frustum(p0: npt.ArrayLike, p1: npt.ArrayLike, r0: float, r1: float, *, n_around: int = 12, caps: bool = True
+           ) -> Mesh:
     """A tapered cylinder from ``p0`` (radius ``r0``) to ``p1`` (radius ``r1``), optionally capped."""
     p0 = np.asarray(p0, dtype=np.float64)
     p1 = np.asarray(p1, dtype=np.float64)
@@ -246,7 +252,7 @@ def frustum(p0, p1, r0: float, r1: float, *, n_around: int = 12, caps: bool = Tr
                  bottom=p0 if caps else None, top=p1 if caps else None)
 
 
-def capsule(p0, p1, r0: float, r1: float, *, n_around: int = 12, n_cap: int = 3) -> Mesh:
+def capsule(p0: npt.ArrayLike, p1: npt.ArrayLike, r0: float, r1: float, *, n_around: int = 12, n_cap: int = 3) -> Mesh:
     """A tapered capsule: a frustum from ``p0`` to ``p1`` with hemispherical ends of radii ``r0``, ``r1``."""
     p0 = np.asarray(p0, dtype=np.float64)
     p1 = np.asarray(p1, dtype=np.float64)
@@ -260,7 +266,8 @@ def capsule(p0, p1, r0: float, r1: float, *, n_around: int = 12, n_cap: int = 3)
     return rings(centres, radii, axis, n_around=n_around, bottom=p0 - r0 * axis, top=p1 + r1 * axis)
 
 
-def ellipsoid(centre, semi_axes, *, rotation=None, n_around: int = 16, n_rings: int = 9) -> Mesh:
+def ellipsoid(centre: npt.ArrayLike, semi_axes: npt.ArrayLike, *, rotation: npt.ArrayLike | None = None,
+              n_around: int = 16, n_rings: int = 9) -> Mesh:
     """An ellipsoid with semi-axes ``(a, b, c)`` along the (rotated) x, y, z axes.
 
     The poles ``centre +/- c z`` are vertices, so the extent along z is exact.

@@ -59,6 +59,7 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
+import numpy.typing as npt
 
 from railcert.harness.catalog import RAIL_PROFILES
 
@@ -183,7 +184,7 @@ class RailProfile:
         # top from +y to -y and down is counter-clockwise in the (y, z) plane seen from +x.
         return np.vstack([head, body_path])
 
-    def top_z_m(self, offset_m) -> np.ndarray:
+    def top_z_m(self, offset_m: npt.ArrayLike) -> np.ndarray:
         """Height of the top of the head (crown, then gauge corner) at lateral offsets from the rail axis.
 
         ``nan`` beyond the head's half-width.

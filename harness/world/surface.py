@@ -19,6 +19,7 @@ ignored.
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 from railcert.harness.world.alignment import Alignment
 from railcert.harness.world.terrain import BLEND_M, Terrain, smoothstep
@@ -49,7 +50,7 @@ class TrackSurface:
         self.terrain = terrain
         self.platforms = tuple(platforms)
 
-    def height_m(self, s_m, lateral_m, *, include_rails: bool = True) -> np.ndarray:
+    def height_m(self, s_m: npt.ArrayLike, lateral_m: npt.ArrayLike, *, include_rails: bool = True) -> np.ndarray:
         """World ``z`` of the supporting surface at plan track coordinates.
 
         Parameters

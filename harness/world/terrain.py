@@ -27,6 +27,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from railcert.harness.catalog import TERRAIN_KINDS
 from railcert.harness.scenario.model import TerrainSpec
@@ -40,7 +41,7 @@ BLEND_M = 10.0
 N_WAVES = 8
 
 
-def smoothstep(t) -> np.ndarray:
+def smoothstep(t: npt.ArrayLike) -> np.ndarray:
     """``3 t^2 - 2 t^3`` on ``clip(t, 0, 1)``: 0 at the toe, 1 from BLEND_M outwards, C1-continuous."""
     t = np.clip(np.asarray(t, dtype=np.float64), 0.0, 1.0)
     return t * t * (3.0 - 2.0 * t)
@@ -98,7 +99,7 @@ class Terrain:
         k = (2.0 * np.pi / wavelengths)[:, None] * np.column_stack([np.cos(direction), np.sin(direction)])
         return cls(spec.kind, amplitude, wavelength, k, phases, weights)
 
-    def height_m(self, x_m, y_m) -> np.ndarray:
+    def height_m(self, x_m: npt.ArrayLike, y_m: npt.ArrayLike) -> np.ndarray:
         """The raw heightfield at world points (0 for flat terrain), same shape as the broadcast inputs."""
         x, y = np.broadcast_arrays(np.asarray(x_m, dtype=np.float64), np.asarray(y_m, dtype=np.float64))
         if len(self.weights) == 0:

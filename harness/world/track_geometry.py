@@ -47,13 +47,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from railcert.harness.world.alignment import Alignment
 from railcert.harness.world.materials import material
 from railcert.harness.world.primitives import Part, _HEX_FACES, extrude
 from railcert.harness.world.rails import RailProfile, rail_profile
+
+if TYPE_CHECKING:  # annotations only: not imported at run time
+    from railcert.harness.scenario.model import TrackSpec
 
 __all__ = ["SleeperType", "SLEEPER_B70", "SLEEPER_METRE_GAUGE", "TrackBed", "build_rails", "build_sleepers",
            "build_ballast", "sleeper_positions_m"]
@@ -99,7 +104,7 @@ class TrackBed:
     sleeper_spacing_m: float
 
     @classmethod
-    def from_track(cls, track) -> "TrackBed":
+    def from_track(cls, track: TrackSpec) -> "TrackBed":
         """The bed of a :class:`~railcert.harness.scenario.model.TrackSpec` (validates gauge, profile, spacing)."""
         gauge = float(track.gauge_m)
         if not (math.isfinite(gauge) and 0.3 <= gauge <= 2.0):
@@ -145,7 +150,7 @@ class TrackBed:
     def toe_lateral_m(self) -> float:
         return self.shoulder_lateral_m + SLOPE_RUN_PER_RISE * (self.crib_z_m - self.toe_z_m)
 
-    def ballast_z_m(self, lateral_m) -> np.ndarray:
+    def ballast_z_m(self, lateral_m: npt.ArrayLike) -> np.ndarray:
         """Height of the (smooth) ballast surface at track-frame lateral offsets; the toe level beyond the toe."""
         y = np.abs(np.asarray(lateral_m, dtype=np.float64))
         slope = self.crib_z_m - (y - self.shoulder_lateral_m) / SLOPE_RUN_PER_RISE
@@ -158,7 +163,7 @@ class TrackBed:
         ys = np.concatenate([np.linspace(-toe, toe, n + 1), [-shoulder, shoulder]])
         return np.unique(np.round(ys, 12))[::-1]
 
-    def bed_z_m(self, s_m, lateral_m, *, include_rails: bool = True) -> np.ndarray:
+    def bed_z_m(self, s_m: npt.ArrayLike, lateral_m: npt.ArrayLike, *, include_rails: bool = True) -> np.ndarray:
         """Top of the track bed (ballast, sleeper tops, rail heads) at track-frame ``(s, lateral)``.
 
         The rail heads follow the crown and gauge-corner radii of the profile;

@@ -28,6 +28,8 @@ drawings give them):
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import Any
 import numpy as np
 
 from railcert.harness.catalog import SIDES
@@ -54,7 +56,7 @@ def _ground_z(surface: TrackSurface, s, lateral) -> np.ndarray:
     return surface.height_m(s, lateral, include_rails=False)
 
 
-def build_masts(spec, alignment: Alignment, surface: TrackSurface, s_from_m: float, s_to_m: float) -> list[Part]:
+def build_masts(spec: Any, alignment: Alignment, surface: TrackSurface, s_from_m: float, s_to_m: float) -> list[Part]:
     """Masts of ``spec`` (a :class:`~railcert.harness.scenario.model.MastSpec` or None) within the section."""
     if spec is None:
         return []
@@ -78,7 +80,7 @@ def build_masts(spec, alignment: Alignment, surface: TrackSurface, s_from_m: flo
     return parts
 
 
-def build_signals(signals, alignment: Alignment, surface: TrackSurface) -> list[Part]:
+def build_signals(signals: Sequence[Any], alignment: Alignment, surface: TrackSurface) -> list[Part]:
     """Signal posts with heads, one part each (``signal_0`` ...)."""
     parts = []
     for index, spec in enumerate(signals):
@@ -95,8 +97,8 @@ def build_signals(signals, alignment: Alignment, surface: TrackSurface) -> list[
     return parts
 
 
-def build_platforms(platforms, alignment: Alignment, surface: TrackSurface, s_from_m: float, s_to_m: float,
-                    station_m: float) -> list[Part]:
+def build_platforms(platforms: Sequence[Any], alignment: Alignment, surface: TrackSurface, s_from_m: float,
+                    s_to_m: float, station_m: float) -> list[Part]:
     """Platform slabs clipped to the section (``platform_0`` ...)."""
     parts = []
     for index, spec in enumerate(platforms):
@@ -125,7 +127,7 @@ def build_platforms(platforms, alignment: Alignment, surface: TrackSurface, s_fr
     return parts
 
 
-def build_trees(spec, alignment: Alignment, surface: TrackSurface, s_from_m: float, s_to_m: float,
+def build_trees(spec: Any, alignment: Alignment, surface: TrackSurface, s_from_m: float, s_to_m: float,
                 rng: np.random.Generator) -> list[Part]:
     """Trees of ``spec`` (a :class:`~railcert.harness.scenario.model.TreeSpec` or None): trunk and crown parts."""
     if spec is None:

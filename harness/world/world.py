@@ -45,6 +45,7 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+import numpy.typing as npt
 
 from railcert.harness.frames import mount_pose_rad
 from railcert.harness.scenario.model import SensorSpec, WeatherSpec, WorldSpec
@@ -177,7 +178,7 @@ class TrainTrajectory:
     start_s_m: float
     speed_mps: float
 
-    def s_at(self, times) -> np.ndarray:
+    def s_at(self, times: npt.ArrayLike) -> np.ndarray:
         """Arc length of P_zero at ``times``, ndarray of shape (N,)."""
         return self.start_s_m + self.speed_mps * np.atleast_1d(np.asarray(times, dtype=np.float64)).ravel()
 
@@ -229,7 +230,7 @@ class World:
         """The track's loading gauge name (:data:`railcert.harness.catalog.LOADING_GAUGES`)."""
         return self.spec.track.loading_gauge
 
-    def rail_points_m(self, s_m, *, at: str = "crown") -> np.ndarray:
+    def rail_points_m(self, s_m: npt.ArrayLike, *, at: str = "crown") -> np.ndarray:
         """Ground-truth rail lines: points on both rails at arc lengths ``s_m``.
 
         Parameters
@@ -275,7 +276,7 @@ class World:
 
     # --- poses -------------------------------------------------------------------
 
-    def train_pose_at(self, times) -> np.ndarray:
+    def train_pose_at(self, times: npt.ArrayLike) -> np.ndarray:
         """``T_world_train`` at ``times``, ndarray of shape (N, 4, 4)."""
         return self.train(times)
 
@@ -301,7 +302,7 @@ class World:
         return mount_pose_rad(x_m=mount.x_m, y_m=mount.y_m, z_m=mount.z_m, roll_rad=mount.roll_rad,
                               pitch_rad=mount.pitch_rad, yaw_rad=mount.yaw_rad)
 
-    def sensor_pose_at(self, sensor_name: str, times) -> np.ndarray:
+    def sensor_pose_at(self, sensor_name: str, times: npt.ArrayLike) -> np.ndarray:
         """``T_world_sensor = T_world_train(t) @ T_train_sensor``, ndarray of shape (N, 4, 4)."""
         return self.train_pose_at(times) @ self.mount_pose(sensor_name)
 

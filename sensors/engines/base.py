@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
+import numpy.typing as npt
 
 from railcert.harness.frames import invert_pose, transform_directions, transform_points
 # the mesh type and its input errors are core (a world hands meshes to an engine without importing it)
@@ -177,7 +178,8 @@ class Engine(Protocol):
         ...
 
 
-def check_rays(origins, directions, *, check_unit: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def check_rays(origins: npt.ArrayLike, directions: npt.ArrayLike, *, check_unit: bool = True
+              ) -> tuple[np.ndarray, np.ndarray]:
     """Check rays and return them as C-contiguous float32 arrays.
 
     Parameters
@@ -219,7 +221,7 @@ def check_rays(origins, directions, *, check_unit: bool = True) -> tuple[np.ndar
     return o, d
 
 
-def ray_times(time, n: int) -> np.ndarray:
+def ray_times(time: npt.ArrayLike, n: int) -> np.ndarray:
     """Ray times as float64 seconds: shape (1,) for a scalar, (N,) for an array.
 
     Parameters
@@ -387,7 +389,7 @@ class RayEngineBase:
             return rays_look_coherent(o, d, self._scale_m)
         return bool(self.coherent)
 
-    def cast_raw(self, origins, directions) -> np.ndarray:
+    def cast_raw(self, origins: npt.ArrayLike, directions: npt.ArrayLike) -> np.ndarray:
         """Fastest cast of the rays against the static scene only (the benchmark baseline).
 
         No unit-length check, no moving instances, no ids, normals or uv.
@@ -407,7 +409,8 @@ class RayEngineBase:
             return np.full(len(o), np.inf, dtype=np.float32)
         return self._cast_static_t(o, d, self._use_coherent(o, d))
 
-    def cast(self, origins, directions, time=0.0, *, check: bool = True, coherent: bool | None = None) -> Hits:
+    def cast(self, origins: npt.ArrayLike, directions: npt.ArrayLike, time: float = 0.0, *, check: bool = True,
+             coherent: bool | None = None) -> Hits:
         """First hit of each ray; moving instances are placed at each ray's time.
 
         Parameters

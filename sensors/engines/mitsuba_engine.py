@@ -288,7 +288,7 @@ class MitsubaEngine(RayEngineBase):
         direction = m.Vector3f(*(dr.gather(m.Float, flat_d, i3 + k) for k in range(3)))
         return m.Ray3f(origin, direction)
 
-    def _trace(self, scene, ray, coherent, normals, object_id=None, face_offset=None, moving_id=0, flat=True):
+    def _trace(self, scene, ray, coherent, normals, object_id=None, face_offset=None, moving_id=0, flat: bool = True):
         """Trace ``ray`` and map ids, gather and orient normals, mask misses: one Dr.Jit kernel.
 
         ``normals`` is the flat (3F,) face-normal table of the structure;

@@ -86,6 +86,7 @@ from dataclasses import dataclass
 from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
+import numpy.typing as npt
 
 from railcert.harness import catalog
 from railcert.harness.scenario.model import FailureSpec
@@ -210,7 +211,7 @@ class FailurePlan:
         beyond the model's); the message names the entry.
     """
 
-    def __init__(self, failures: Sequence[FailureSpec], sensor: str, *, model_spec=None):
+    def __init__(self, failures: Sequence[FailureSpec], sensor: str, *, model_spec=None) -> None:
         self.sensor = sensor
         self.failures: tuple[FailureSpec, ...] = tuple(f for f in failures if f.sensor == sensor)
         self.model_spec = model_spec
@@ -221,7 +222,7 @@ class FailurePlan:
         self._last_good_completed_s = -math.inf
 
     @classmethod
-    def for_sensor(cls, world_spec, sensor_name: str) -> "FailurePlan":
+    def for_sensor(cls, world_spec: Any, sensor_name: str) -> "FailurePlan":
         """The plan of ``sensor_name`` in a :class:`~railcert.harness.scenario.model.WorldSpec` (its model spec built)."""
         from railcert.sensors.rig import sensor_spec_for
 
@@ -268,7 +269,7 @@ class FailurePlan:
             raise FailureError(f"unknown failure mode {mode!r}; allowed: {', '.join(catalog.FAILURE_MODES)}")
         return tuple(f for f in self.failures if f.mode == mode)
 
-    def active(self, mode: str, time_s):
+    def active(self, mode: str, time_s: npt.ArrayLike) -> np.ndarray:
         """Whether some entry of ``mode`` is active at ``time_s`` (``start_s <= t < start_s + duration_s``).
 
         Parameters
@@ -293,7 +294,7 @@ class FailurePlan:
         """
         return not (self.active("dead", completed_at_s) or self.active("frozen", completed_at_s))
 
-    def fires(self, laser_id, time_s) -> np.ndarray:
+    def fires(self, laser_id: npt.ArrayLike, time_s: npt.ArrayLike) -> np.ndarray:
         """Which pulses fire: False for a laser of an active ``lasers_dead`` range (vectorised).
 
         For a simulation that should not fire dead lasers: pass every pulse's
@@ -333,7 +334,7 @@ class FailurePlan:
 
     # --- mount -------------------------------------------------------------------------------
 
-    def pose_offset(self, times) -> np.ndarray:
+    def pose_offset(self, times: npt.ArrayLike) -> np.ndarray:
         """The mount rotation of the active ``extrinsic_drift`` entries at ``times``, ``(N, 4, 4)``.
 
         The product of the entries' offsets in file order (each
@@ -363,7 +364,7 @@ class FailurePlan:
 
     # --- sensor ------------------------------------------------------------------------------
 
-    def transform(self, frame, rng: np.random.Generator | None = None):
+    def transform(self, frame: Any, rng: np.random.Generator | None = None) -> Any:
         """The frame as the failing sensor outputs it (modes ``extrinsic_drift``, ``lasers_dead``, ``blinded``,
         ``interference``).
 
@@ -444,7 +445,7 @@ class FailurePlan:
 
     # --- output and transport ----------------------------------------------------------------
 
-    def deliver(self, frame, completed_at_s: float, rng: np.random.Generator | None = None) -> list[Delivery]:
+    def deliver(self, frame: Any, completed_at_s: float, rng: np.random.Generator | None = None) -> list[Delivery]:
         """What the receiver gets, and when, for the sensor frame completing at ``completed_at_s``.
 
         Call once per completed frame, in completion order (``frozen`` keeps the

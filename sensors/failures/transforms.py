@@ -20,8 +20,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from railcert.harness.errors import RailcertError
 from railcert.harness.frames import invert_pose, pose_matrix, rotation_rpy
@@ -44,7 +47,7 @@ class FailureError(RailcertError, ValueError):
     """A failure that cannot be applied as asked (wrong sensor kind, bad options, a frame of another model)."""
 
 
-def in_window(times, start_s: float, end_s: float) -> np.ndarray:
+def in_window(times: npt.ArrayLike, start_s: float, end_s: float) -> np.ndarray:
     """``start_s <= t < end_s`` element-wise (``end_s`` may be ``inf``).
 
     Parameters
@@ -62,8 +65,8 @@ def in_window(times, start_s: float, end_s: float) -> np.ndarray:
 
 # --- extrinsic drift -----------------------------------------------------------------------------
 
-def drift_offsets(times, *, start_s: float, end_s: float, roll_deg_s: float = 0.0, pitch_deg_s: float = 0.0,
-                  yaw_deg_s: float = 0.0) -> np.ndarray:
+def drift_offsets(times: npt.ArrayLike, *, start_s: float, end_s: float, roll_deg_s: float = 0.0,
+                  pitch_deg_s: float = 0.0, yaw_deg_s: float = 0.0) -> np.ndarray:
     """Mount rotation of an extrinsic drift at ``times``, ``(N, 4, 4)``.
 
     The rotation angles grow linearly from the start of the drift: at time
@@ -92,7 +95,7 @@ def drift_offsets(times, *, start_s: float, end_s: float, roll_deg_s: float = 0.
     return pose_matrix(rotation, np.zeros(t.shape + (3,)))
 
 
-def calibrated_poses(drifted_poses, offsets) -> np.ndarray:
+def calibrated_poses(drifted_poses: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     """The calibrated (believed) poses ``T @ offset^-1`` of drifted poses ``T`` (both ``(N, 4, 4)``)."""
     return np.asarray(drifted_poses, dtype=np.float64) @ invert_pose(offsets)
 
@@ -125,7 +128,7 @@ def remove_lasers(frame: LidarFrame, first: int, last: int, *, start_s: float = 
     return _select(frame, ~dead)
 
 
-def lidar_field(spec) -> tuple[float, float]:
+def lidar_field(spec: Any) -> tuple[float, float]:
     """Centre and width of a LiDAR's horizontal field, radians (REP 103 yaw).
 
     * Rotating LiDARs (:class:`~railcert.sensors.lidar.velodyne.VelodyneSpec`): the
@@ -189,8 +192,62 @@ def _firing_table(spec, start_time_s: float):
     raise FailureError(f"interference adds LiDAR returns; {type(spec).__name__} is not a LiDAR spec")
 
 
-def add_spurious_returns(frame: LidarFrame, spec, count: int, rng: np.random.Generator, *, start_s: float = 0.0,
-                         end_s: float = math.inf, silent=None) -> LidarFrame:
+def _spurious_points(spec: Any, table: Any, ray: np.ndarray, times: np.ndarray, lasers: np.ndarray,
+                     fraction: np.ndarray, intensity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The spurious returns (POINT_DTYPE records) of the drawn pulses, and their simulation blocks.
+
+    ``ray`` are the pulses' scan-line rays in ``table``, ``fraction`` the range draws in ``[0, 1)``.
+    """
+    distance = spec.max_range_m * (1.0 - fraction)  # (0, max_range_m]
+    if getattr(spec, "quantize_range", False):
+        step = spec.range_resolution_m
+        distance = np.maximum(np.round(distance / step), 1.0) * step
+    distance32 = distance.astype(np.float32)
+    direction = table.direction_sensor[ray]
+    origin = table.origin_sensor[ray]
+    xyz = (origin + distance[:, None] * direction).astype(np.float32)
+
+    spurious = np.zeros(len(ray), dtype=POINT_DTYPE)
+    spurious["timestamp_s"] = times
+    spurious["yaw_rad"] = table.yaw_rad[ray]
+    spurious["pitch_rad"] = table.pitch_rad[ray]
+    spurious["distance_m"] = distance32
+    spurious["distance_noisy_m"] = distance32
+    for axis, name in enumerate("xyz"):
+        spurious[f"{name}_m"] = xyz[:, axis]
+        spurious[f"{name}_noisy_m"] = xyz[:, axis]
+    spurious["object_id"] = -1
+    spurious["laser_id"] = lasers
+    spurious["intensity"] = intensity
+    spurious["return_kind"] = np.uint8(ReturnKind.SPURIOUS)
+    spurious["semantic_class"] = -1
+    block = table.block_index[ray].astype(np.int32)
+    return spurious, block
+
+
+def _merge_in_firing_order(frame: LidarFrame, spurious: np.ndarray, block: np.ndarray) -> LidarFrame:
+    """``frame`` with the spurious returns inserted in firing order; its own points keep their order and bytes."""
+    # merge in firing order (time, then laser; a stable sort puts a spurious return after a real
+    # one of the same pulse), inserting into the frame's points so that they keep their order
+    # whatever it is
+    n = len(frame.points)
+    merged = np.lexsort((np.concatenate([frame.points["laser_id"], spurious["laser_id"]]),
+                         np.concatenate([frame.points["timestamp_s"], spurious["timestamp_s"]])))
+    originals_before = np.cumsum(merged < n)
+    at = np.flatnonzero(merged >= n)
+    insert_at, which = originals_before[at], merged[at] - n
+    mirror = None
+    if frame.mirror_object_id is not None:
+        mirror = np.insert(np.asarray(frame.mirror_object_id, dtype=np.int32), insert_at,
+                           np.full(len(which), -1, dtype=np.int32))
+    return dataclasses.replace(frame, points=np.insert(frame.points, insert_at, spurious[which]),
+                               block_index=np.insert(frame.block_index, insert_at, block[which]),
+                               mirror_object_id=mirror)
+
+
+def add_spurious_returns(frame: LidarFrame, spec: Any, count: int, rng: np.random.Generator, *, start_s: float = 0.0,
+                         end_s: float = math.inf, silent: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
+                        ) -> LidarFrame:
     """Add spurious returns (electromagnetic interference, thesis §3) to a LiDAR frame.
 
     ``count`` laser pulses of the frame's rotation are drawn uniformly
@@ -273,48 +330,9 @@ def add_spurious_returns(frame: LidarFrame, spec, count: int, rng: np.random.Gen
     if len(position) == 0:
         return frame
 
-    ray = order[position]
-    distance = spec.max_range_m * (1.0 - fraction)  # (0, max_range_m]
-    if getattr(spec, "quantize_range", False):
-        step = spec.range_resolution_m
-        distance = np.maximum(np.round(distance / step), 1.0) * step
-    distance32 = distance.astype(np.float32)
-    direction = table.direction_sensor[ray]
-    origin = table.origin_sensor[ray]
-    xyz = (origin + distance[:, None] * direction).astype(np.float32)
-
-    spurious = np.zeros(len(position), dtype=POINT_DTYPE)
-    spurious["timestamp_s"] = times[position]
-    spurious["yaw_rad"] = table.yaw_rad[ray]
-    spurious["pitch_rad"] = table.pitch_rad[ray]
-    spurious["distance_m"] = distance32
-    spurious["distance_noisy_m"] = distance32
-    for axis, name in enumerate("xyz"):
-        spurious[f"{name}_m"] = xyz[:, axis]
-        spurious[f"{name}_noisy_m"] = xyz[:, axis]
-    spurious["object_id"] = -1
-    spurious["laser_id"] = lasers[position]
-    spurious["intensity"] = intensity
-    spurious["return_kind"] = np.uint8(ReturnKind.SPURIOUS)
-    spurious["semantic_class"] = -1
-    block = table.block_index[ray].astype(np.int32)
-
-    # merge in firing order (time, then laser; a stable sort puts a spurious return after a real
-    # one of the same pulse), inserting into the frame's points so that they keep their order
-    # whatever it is
-    n = len(frame.points)
-    merged = np.lexsort((np.concatenate([frame.points["laser_id"], spurious["laser_id"]]),
-                         np.concatenate([frame.points["timestamp_s"], spurious["timestamp_s"]])))
-    originals_before = np.cumsum(merged < n)
-    at = np.flatnonzero(merged >= n)
-    insert_at, which = originals_before[at], merged[at] - n
-    mirror = None
-    if frame.mirror_object_id is not None:
-        mirror = np.insert(np.asarray(frame.mirror_object_id, dtype=np.int32), insert_at,
-                           np.full(len(which), -1, dtype=np.int32))
-    return dataclasses.replace(frame, points=np.insert(frame.points, insert_at, spurious[which]),
-                               block_index=np.insert(frame.block_index, insert_at, block[which]),
-                               mirror_object_id=mirror)
+    spurious, block = _spurious_points(spec, table, order[position], times[position], lasers[position], fraction,
+                                       intensity)
+    return _merge_in_firing_order(frame, spurious, block)
 
 
 # --- images --------------------------------------------------------------------------------------
@@ -325,7 +343,7 @@ def _column_band(width_px: int, coverage: float) -> slice:
     return slice(left, left + covered)
 
 
-def blind_columns(frame, coverage: float):
+def blind_columns(frame: Any, coverage: float) -> Any:
     """Black out the central band of image columns that covers ``coverage`` of the width (a dirty window).
 
     The band is ``round(coverage * W)`` columns wide, centred in the image

@@ -46,9 +46,13 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
+import sys
 import xml.etree.ElementTree as ElementTree
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import yaml
@@ -83,6 +87,8 @@ YAML_LASER_FIELDS = (
 #: (0, ``min_intensity`` 0, ``max_intensity`` 255, ``two_pt_correction_available`` false).
 YAML_REQUIRED_FIELDS = ("laser_id", "rot_correction", "vert_correction", "dist_correction")
 YAML_TOP_FIELDS = ("lasers", "num_lasers", "distance_resolution")
+#: The range of the integer fields (laser ids, intensities are stored as int64).
+_INT64_MIN, _INT64_MAX = int(np.iinfo(np.int64).min), int(np.iinfo(np.int64).max)
 
 #: db.xml ``px`` tags -> (calibration attribute, scale to SI).
 _XML_PX_FIELDS = {
@@ -217,11 +223,11 @@ class VelodyneCalibration:
     def __hash__(self):
         return hash(self.digest)
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         return f"VelodyneCalibration(source={self.source!r}, num_lasers={self.num_lasers}, digest={self.digest[:12]})"
 
 
-def load_calibration(path) -> VelodyneCalibration:
+def load_calibration(path: str | os.PathLike) -> VelodyneCalibration:
     """Read a ROS YAML (``.yaml``/``.yml``) or Velodyne ``db.xml`` (``.xml``) calibration file.
 
     Parameters
@@ -246,18 +252,42 @@ def load_calibration(path) -> VelodyneCalibration:
     raise CalibrationError(f"{path}: unknown calibration file extension {suffix!r}; allowed: '.yaml', '.yml', '.xml'")
 
 
-def _number(source, where, value, *, integer=False):
+def _number(source, where, value, *, integer: bool = False):
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         kind = "an integer" if integer else "a number"
         raise CalibrationError(f"{source}: {where} must be {kind}, got {value!r}")
     if integer and not float(value).is_integer():
         raise CalibrationError(f"{source}: {where} must be an integer, got {value!r}")
-    if not math.isfinite(float(value)):
+    if integer and not _INT64_MIN <= value <= _INT64_MAX:
+        raise CalibrationError(f"{source}: {where} must be an integer in [{_INT64_MIN}, {_INT64_MAX}], got {value!r}")
+    finite = math.isfinite(value) if isinstance(value, float) else abs(value) <= sys.float_info.max
+    if not finite:
         raise CalibrationError(f"{source}: {where} must be finite, got {value!r}")
     return int(value) if integer else float(value)
 
 
-def read_ros_yaml(path) -> VelodyneCalibration:
+def _unknown_fields(mapping: dict, allowed: tuple[str, ...]) -> list:
+    """The keys of ``mapping`` not in ``allowed``, in a stable order whatever their types (YAML keys may be numbers)."""
+    return sorted(set(mapping) - set(allowed), key=lambda key: (type(key).__name__, str(key)))
+
+
+def _parse_file(path: Path, parse: Callable[[Path], Any], language: str,
+                parse_error: type[Exception] | tuple[type[Exception], ...]) -> tuple[str, Any]:
+    """``(str(path), parse(path))``, every way reading or parsing it can fail reported as a CalibrationError."""
+    source = str(path)
+    try:
+        return source, parse(path)
+    except OSError as error:
+        raise CalibrationError(f"{source}: cannot read file ({error})") from error
+    except UnicodeDecodeError as error:
+        raise CalibrationError(f"{source}: not UTF-8 text ({error})") from error
+    except RecursionError:
+        raise CalibrationError(f"{source}: nested too deeply for a calibration file (not valid {language})") from None
+    except parse_error as error:
+        raise CalibrationError(f"{source}: not valid {language} ({error})") from error
+
+
+def read_ros_yaml(path: str | os.PathLike) -> VelodyneCalibration:
     """Read a ``ros-drivers/velodyne`` YAML calibration (radians, metres).
 
     Parameters
@@ -275,17 +305,10 @@ def read_ros_yaml(path) -> VelodyneCalibration:
     ``max_intensity`` 255, ``two_pt_correction_available`` false;
     ``distance_resolution`` defaults to 0.002 m.  Unknown keys are rejected.
     """
-    path = Path(path)
-    source = str(path)
-    try:
-        document = yaml.safe_load(path.read_text())
-    except OSError as error:
-        raise CalibrationError(f"{source}: cannot read file ({error})") from error
-    except yaml.YAMLError as error:
-        raise CalibrationError(f"{source}: not valid YAML ({error})") from error
+    source, document = _parse_file(Path(path), lambda p: yaml.safe_load(p.read_text()), "YAML", yaml.YAMLError)
     if not isinstance(document, dict):
         raise CalibrationError(f"{source}: top level must be a mapping with 'lasers', got {type(document).__name__}")
-    unknown = sorted(set(document) - set(YAML_TOP_FIELDS))
+    unknown = _unknown_fields(document, YAML_TOP_FIELDS)
     if unknown:
         raise CalibrationError(f"{source}: unknown top-level field(s) {unknown}; allowed: {list(YAML_TOP_FIELDS)}")
     lasers = document.get("lasers")
@@ -320,7 +343,7 @@ def read_ros_yaml(path) -> VelodyneCalibration:
         where = f"lasers[{index}]"
         if not isinstance(entry, dict):
             raise CalibrationError(f"{source}: {where} must be a mapping, got {entry!r:.60}")
-        unknown = sorted(set(entry) - set(YAML_LASER_FIELDS))
+        unknown = _unknown_fields(entry, YAML_LASER_FIELDS)
         if unknown:
             raise CalibrationError(f"{source}: {where} has unknown field(s) {unknown}; allowed: {list(YAML_LASER_FIELDS)}")
         for required in YAML_REQUIRED_FIELDS:
@@ -374,7 +397,7 @@ def _xml_items(source, node, name):
     return values
 
 
-def read_db_xml(path) -> VelodyneCalibration:
+def read_db_xml(path: str | os.PathLike) -> VelodyneCalibration:
     """Read a Velodyne ``db.xml`` calibration (degrees, centimetres) into SI units.
 
     Parameters
@@ -392,14 +415,7 @@ def read_db_xml(path) -> VelodyneCalibration:
     whose ``enabled_`` flag is 0 are skipped, and ``two_pt_correction_available``
     is true where both ``distCorrectionX_`` and ``distCorrectionY_`` are nonzero.
     """
-    path = Path(path)
-    source = str(path)
-    try:
-        root = ElementTree.parse(path).getroot()
-    except OSError as error:
-        raise CalibrationError(f"{source}: cannot read file ({error})") from error
-    except ElementTree.ParseError as error:
-        raise CalibrationError(f"{source}: not valid XML ({error})") from error
+    source, root = _parse_file(Path(path), lambda p: ElementTree.parse(p).getroot(), "XML", ElementTree.ParseError)
     db = root.find("DB")
     if db is None:
         raise CalibrationError(f"{source}: missing element 'DB' (expected a Velodyne db.xml boost archive)")

@@ -96,6 +96,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from .kinds import FieldGetter, WeatherCandidates, WeatherKind, WeatherRays
 from .power import LidarOptics
@@ -148,7 +149,8 @@ class FogModel:
         return FOG_BACKSCATTER_PER_MOR / self.visibility_m
 
 
-def soft_target_power(fog: FogModel, optics: LidarOptics, tof_range_m, hard_range_m=np.inf, *, nodes: int = 4001):
+def soft_target_power(fog: FogModel, optics: LidarOptics, tof_range_m: npt.ArrayLike,
+                      hard_range_m: npt.ArrayLike = np.inf, *, nodes: int = 4001) -> np.ndarray:
     """``P_soft(R) / K``: the fog's received power at time-of-flight range ``R`` (module docstring), m^-2.
 
     Direct quadrature (trapezoid over ``nodes`` points of each window), vectorised over ``R``; a
@@ -193,7 +195,7 @@ class FogPeakTable:
     reported_range_m: np.ndarray
     power: np.ndarray
 
-    def lookup(self, hard_range_m) -> tuple[np.ndarray, np.ndarray]:
+    def lookup(self, hard_range_m: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """``(R_rep, P / K)`` of the fog return for beams ending at ``hard_range_m`` (inf: open); P = 0 below ``R_1``."""
         r0 = np.asarray(hard_range_m, dtype=np.float64)
         rep = np.interp(r0, self.hard_range_m, self.reported_range_m)

@@ -80,8 +80,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 from scipy.constants import speed_of_light
 
 __all__ = [
@@ -99,8 +101,8 @@ __all__ = [
 SPEED_OF_LIGHT_M_S = float(speed_of_light)
 
 
-def eq61_detected(distance_m, reflectivity, d_lower_m: float, r_lower: float, r_upper: float,
-                  d_upper_m: float) -> np.ndarray:
+def eq61_detected(distance_m: npt.ArrayLike, reflectivity: npt.ArrayLike, d_lower_m: float, r_lower: float,
+                  r_upper: float, d_upper_m: float) -> np.ndarray:
     """Eq. 6.1 (with its erratum) in exactly the arithmetic of :func:`railcert.sensors.lidar.velodyne.detected`.
 
     Parameters
@@ -145,7 +147,7 @@ class DetectionRule:
     max_range_m: float
 
     @classmethod
-    def from_spec(cls, spec) -> "DetectionRule":
+    def from_spec(cls, spec: Any) -> "DetectionRule":
         """The rule of a LiDAR spec (anything with ``d_lower_m``, ``r_lower``, ``r_upper``, ``max_range_m``)."""
         return cls(float(spec.d_lower_m), float(spec.r_lower), float(spec.r_upper), float(spec.max_range_m))
 
@@ -157,7 +159,7 @@ class DetectionRule:
             ends.append(self.r_lower / self.d_lower_m**2)
         return float(min(ends))
 
-    def threshold_reflectivity(self, distance_m, *, floor: bool) -> np.ndarray:
+    def threshold_reflectivity(self, distance_m: npt.ArrayLike, *, floor: bool) -> np.ndarray:
         """Apparent reflectivity ``r_th(d) = P_th(d) d^2 / K`` a return at ``distance_m`` must reach.
 
         Parameters
@@ -180,7 +182,7 @@ class DetectionRule:
             out = np.maximum(out, self.floor_power * d * d)
         return np.where(d > self.max_range_m, np.inf, out)
 
-    def detected(self, distance_m, apparent_reflectivity, *, floor: bool) -> np.ndarray:
+    def detected(self, distance_m: npt.ArrayLike, apparent_reflectivity: npt.ArrayLike, *, floor: bool) -> np.ndarray:
         """``P(d) >= P_th(d)`` (and ``>= P_floor`` with ``floor``), tested as apparent reflectivity.
 
         Parameters
@@ -203,14 +205,15 @@ class DetectionRule:
         return ok
 
 
-def transmission_sq(alpha_per_m: float, distance_m) -> np.ndarray:
+def transmission_sq(alpha_per_m: float, distance_m: npt.ArrayLike) -> np.ndarray:
     """Two-way Beer-Lambert transmission ``T^2 = exp(-2 alpha d)`` (float32 in, float32 out; ``alpha = 0``: 1 exactly)."""
     d = np.asarray(distance_m)
     dtype = np.float32 if d.dtype == np.float32 else np.float64
     return np.exp(dtype(-2.0 * alpha_per_m) * d.astype(dtype, copy=False))
 
 
-def received_power(reflectivity, distance_m, *, alpha_per_m: float = 0.0, cos_incidence=1.0) -> np.ndarray:
+def received_power(reflectivity: npt.ArrayLike, distance_m: npt.ArrayLike, *, alpha_per_m: float = 0.0,
+                   cos_incidence: float = 1.0) -> np.ndarray:
     """Peak received power of a hard Lambertian target in units of ``K``: ``rho cos(theta) e^{-2 alpha d} / d^2``.
 
     Parameters
@@ -275,13 +278,13 @@ class LidarOptics:
         """``c tau_H``: the range the pulse ``P_T`` spans, m."""
         return SPEED_OF_LIGHT_M_S * self.pulse_half_power_width_s
 
-    def footprint_area_m2(self, range_m) -> np.ndarray:
+    def footprint_area_m2(self, range_m: npt.ArrayLike) -> np.ndarray:
         """Beam cross-section at ``range_m``: ``pi / 4 (w0 + div_h r)(w0 + div_v r)``, m^2."""
         r = np.asarray(range_m, dtype=np.float64)
         h, v = self.divergence_rad
         return (math.pi / 4.0) * (self.exit_diameter_m + h * r) * (self.exit_diameter_m + v * r)
 
-    def overlap(self, range_m) -> np.ndarray:
+    def overlap(self, range_m: npt.ArrayLike) -> np.ndarray:
         """``xi(r)``: 0 below ``overlap_start_m``, 1 beyond ``overlap_full_m``, linear between."""
         r = np.asarray(range_m, dtype=np.float64)
         if self.overlap_full_m == self.overlap_start_m:
@@ -309,7 +312,7 @@ VELODYNE_OPTICS = LidarOptics(
 )
 
 
-def optics_for(spec) -> LidarOptics:
+def optics_for(spec: Any) -> LidarOptics:
     """The :class:`LidarOptics` of a LiDAR spec.
 
     An :class:`~railcert.sensors.lidar.ibeo.IbeoSpec` (anything with

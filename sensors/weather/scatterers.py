@@ -74,6 +74,7 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
+import numpy.typing as npt
 
 from . import streams
 from .kinds import ClearWeather, FieldGetter, WeatherCandidates, WeatherKind, WeatherRays
@@ -116,11 +117,11 @@ class ExponentialPSD:
     lambda_per_mm: float
     source: str = ""
 
-    def density(self, diameter_mm) -> np.ndarray:
+    def density(self, diameter_mm: npt.ArrayLike) -> np.ndarray:
         """``N(D)``, m^-3 mm^-1."""
         return self.n0_per_m3_mm * np.exp(-self.lambda_per_mm * np.asarray(diameter_mm, dtype=np.float64))
 
-    def number_above(self, diameter_mm) -> np.ndarray:
+    def number_above(self, diameter_mm: npt.ArrayLike) -> np.ndarray:
         """``n_>(D) = (N0 / Lambda) exp(-Lambda D)``, particles per m^3 with a diameter above ``D`` (0 for inf)."""
         d = np.asarray(diameter_mm, dtype=np.float64)
         with np.errstate(over="ignore"):
@@ -183,7 +184,7 @@ class PrecipitationModel:
     particle_reflectivity: ClassVar[float]
     sources: ClassVar[str]
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         self.size_distribution(self.rate_mm_h)  # validates
         object.__setattr__(self, "rate_mm_h", float(self.rate_mm_h))
 
@@ -203,7 +204,8 @@ class PrecipitationModel:
                               alpha_per_m=self.alpha_per_m, sources=self.sources)
 
 
-def particle_reflectivity(medium: ParticleMedium, diameter_mm, range_m, optics: LidarOptics) -> np.ndarray:
+def particle_reflectivity(medium: ParticleMedium, diameter_mm: npt.ArrayLike, range_m: npt.ArrayLike,
+                          optics: LidarOptics) -> np.ndarray:
     """``rho_app = rho_p min(1, pi D^2 / (4 A(r))) xi(r) exp(-2 alpha r)`` of particles (module docstring)."""
     d_m = np.asarray(diameter_mm, dtype=np.float64) * 1e-3
     r = np.asarray(range_m, dtype=np.float64)
@@ -211,7 +213,8 @@ def particle_reflectivity(medium: ParticleMedium, diameter_mm, range_m, optics: 
     return medium.particle_reflectivity * fill * optics.overlap(r) * np.exp(-2.0 * medium.alpha_per_m * r)
 
 
-def detectable_diameter_mm(medium: ParticleMedium, rule: DetectionRule, optics: LidarOptics, range_m) -> np.ndarray:
+def detectable_diameter_mm(medium: ParticleMedium, rule: DetectionRule, optics: LidarOptics, range_m: npt.ArrayLike
+                          ) -> np.ndarray:
     """``D_det(r)``, mm: the smallest particle whose return reaches the threshold at ``range_m`` (inf if none)."""
     r = np.asarray(range_m, dtype=np.float64)
     need = rule.threshold_reflectivity(r, floor=True)  # apparent reflectivity to reach
@@ -245,7 +248,7 @@ class ParticleTable:
     def max_length_m(self) -> float:
         return self.step_m * (len(self.cumulative) - 1)
 
-    def mean_count(self, length_m) -> np.ndarray:
+    def mean_count(self, length_m: npt.ArrayLike) -> np.ndarray:
         """``M(L)`` for beam lengths ``L`` (clipped to the table), linear inside a cell (constant density)."""
         x = np.clip(np.asarray(length_m, dtype=np.float64) / self.step_m, 0.0, len(self.cumulative) - 1.0)
         j = np.minimum(x.astype(np.intp), len(self.cumulative) - 2)
@@ -259,7 +262,7 @@ class ParticleTable:
         levels = np.arange(len(self.cumulative)) * (total / len(self.cumulative))
         return np.searchsorted(self.cumulative, levels, side="left").astype(np.intp)
 
-    def range_at(self, count) -> np.ndarray:
+    def range_at(self, count: npt.ArrayLike) -> np.ndarray:
         """Inverse of :meth:`mean_count`: the range where the cumulative count reaches ``count`` (> 0).
 
         The first cell edge ``j`` with ``M[j] >= count`` is found from the guide table and a short
@@ -323,7 +326,7 @@ def detectable_table(medium: ParticleMedium, rule: DetectionRule, optics: LidarO
                           rule.max_range_m)
 
 
-def poisson_inverse(mean, u) -> np.ndarray:
+def poisson_inverse(mean: npt.ArrayLike, u: npt.ArrayLike) -> np.ndarray:
     """Poisson variates by inversion: the smallest ``k`` with ``F(k; mean) >= u`` (vectorised; loop over ``k``).
 
     Parameters
@@ -379,7 +382,8 @@ class Particles:
     count: np.ndarray
 
 
-def sample_particles(table: ParticleTable, key, ray_ids, lengths_m) -> Particles:
+def sample_particles(table: ParticleTable, key: np.uint64, ray_ids: npt.ArrayLike, lengths_m: npt.ArrayLike
+                    ) -> Particles:
     """Sample the particles (above ``table.min_diameter_mm``) along beams of the given lengths.
 
     Parameters

@@ -29,6 +29,7 @@ Nothing here touches a global random state.
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 __all__ = ["MAX_DRAWS_PER_RAY", "draw_key", "uniforms"]
 
@@ -67,7 +68,7 @@ def _mix(z: np.ndarray) -> np.ndarray:
     return z
 
 
-def uniforms(key, ray_ids, counter) -> np.ndarray:
+def uniforms(key: np.uint64, ray_ids: npt.ArrayLike, counter: npt.ArrayLike) -> np.ndarray:
     """Uniform numbers in the open interval (0, 1), one per ``(ray_ids[i], counter[i])``.
 
     Parameters

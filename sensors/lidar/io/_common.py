@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from typing import Any
 
 import numpy as np
 
@@ -17,7 +18,7 @@ class LidarIOError(RailcertError, ValueError):
     """A point-cloud file cannot be read or written as asked; the message names file and field."""
 
 
-def points_of(source) -> np.ndarray:
+def points_of(source: Any) -> np.ndarray:
     """The structured points of a :class:`LidarFrame` or a POINT_DTYPE array."""
     points = source.points if isinstance(source, LidarFrame) else np.asarray(source)
     if points.dtype != POINT_DTYPE:

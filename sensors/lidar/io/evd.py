@@ -30,6 +30,7 @@ or Parquet for them.
 
 from __future__ import annotations
 
+import os
 import struct
 from collections.abc import Iterable
 from pathlib import Path
@@ -106,7 +107,7 @@ def evd_records(frame: LidarFrame, frame_of_reference: str = "sensor") -> np.nda
     return out
 
 
-def write_evd(path, frames: LidarFrame | Iterable[LidarFrame], *, frame_of_reference: str = "sensor",
+def write_evd(path: str | os.PathLike, frames: LidarFrame | Iterable[LidarFrame], *, frame_of_reference: str = "sensor",
               finish: bool = True) -> Path:
     """Write one or more scans to an EVD file.
 
@@ -135,7 +136,7 @@ def write_evd(path, frames: LidarFrame | Iterable[LidarFrame], *, frame_of_refer
     return atomic_write_bytes(path, b"".join(chunks))
 
 
-def read_evd(path) -> list[np.ndarray]:
+def read_evd(path: str | os.PathLike) -> list[np.ndarray]:
     """Read every scan of an EVD file.
 
     Parameters

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -98,7 +99,7 @@ def frame_columns(table: pa.Table) -> pa.Table:
     return pa.Table.from_arrays(arrays, schema=pa.schema(fields, metadata=table.schema.metadata))
 
 
-def write_parquet(path, frame: LidarFrame, *, compression: str = "zstd") -> Path:
+def write_parquet(path: str | os.PathLike, frame: LidarFrame, *, compression: str = "zstd") -> Path:
     """Write a frame as a Parquet file.
 
     Parameters
@@ -138,7 +139,7 @@ def write_parquet(path, frame: LidarFrame, *, compression: str = "zstd") -> Path
     return atomic_write_bytes(path, sink.getvalue())
 
 
-def read_parquet(path) -> LidarFrame:
+def read_parquet(path: str | os.PathLike) -> LidarFrame:
     """Read a frame written by :func:`write_parquet`.
 
     Raises

@@ -24,8 +24,11 @@ BlenSor and PCL do, which Open3D reads as colours.
 
 from __future__ import annotations
 
+import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -79,7 +82,7 @@ _PCD_TYPES = {
 _NUMPY_KIND = {"F": "f", "I": "i", "U": "u"}
 
 
-def pcd_fields(points: np.ndarray, names, noisy: bool) -> list[tuple[str, str, np.ndarray]]:
+def pcd_fields(points: np.ndarray, names: Sequence[str], noisy: bool) -> list[tuple[str, str, np.ndarray]]:
     """``(pcd_name, TYPE+SIZE, values)`` for each requested field.
 
     Parameters
@@ -135,8 +138,8 @@ def _header(names, codes, n, viewpoint, data, width=None, height=1):
     return ("\n".join(lines) + "\n").encode("ascii")
 
 
-def write_pcd(path, source, *, noisy: bool = False, data: str = "binary", fields=PCD_DEFAULT_FIELDS,
-              viewpoint=(0, 0, 0, 1, 0, 0, 0)) -> Path:
+def write_pcd(path: str | os.PathLike, source: Any, *, noisy: bool = False, data: str = "binary",
+              fields: Sequence[str] = PCD_DEFAULT_FIELDS, viewpoint: Sequence[float] = (0, 0, 0, 1, 0, 0, 0)) -> Path:
     """Write the points of a frame as a PCD file (sensor frame coordinates).
 
     Parameters
@@ -200,8 +203,9 @@ def write_pcd(path, source, *, noisy: bool = False, data: str = "binary", fields
     return atomic_write_bytes(path, header + body)
 
 
-def write_pcd_pair(clean_path, noisy_path, source, *, data: str = "binary", fields=PCD_DEFAULT_FIELDS,
-                   viewpoint=(0, 0, 0, 1, 0, 0, 0)) -> tuple[Path, Path]:
+def write_pcd_pair(clean_path: str | os.PathLike, noisy_path: str | os.PathLike, source: Any, *, data: str = "binary",
+                   fields: Sequence[str] = PCD_DEFAULT_FIELDS, viewpoint: Sequence[float] = (0, 0, 0, 1, 0, 0, 0)
+                  ) -> tuple[Path, Path]:
     """Write BlenSor's two PCD outputs of one scan: clean and noisy (thesis §6.3.7, output mode 2).
 
     Returns
@@ -321,24 +325,8 @@ def lzf_decompress(data: bytes, expected_size: int) -> bytes:
 _HEADER_KEYS = ("VERSION", "FIELDS", "COLUMNS", "SIZE", "TYPE", "COUNT", "WIDTH", "HEIGHT", "VIEWPOINT", "POINTS", "DATA")
 
 
-def read_pcd(path) -> PcdCloud:
-    """Read a PCD file (``ascii``, ``binary`` or ``binary_compressed``).
-
-    Parameters
-    ----------
-    path : str or Path
-
-    Returns
-    -------
-    PcdCloud
-
-    Raises
-    ------
-    LidarIOError
-        Malformed header or data; the message names the file and the field.
-    """
-    path = Path(path)
-    raw = path.read_bytes()
+def _read_header(path: Path, raw: bytes) -> tuple[dict[str, list[str]], int]:
+    """The header lines by key (``COLUMNS`` as ``FIELDS``) and the offset of the data after ``DATA``."""
     header = {}
     pos = 0
     while True:
@@ -359,37 +347,22 @@ def read_pcd(path) -> PcdCloud:
     for key in ("FIELDS", "SIZE", "TYPE", "WIDTH", "HEIGHT", "DATA"):
         if key not in header:
             raise LidarIOError(f"{path}: header has no {key} line")
-    names = list(header["FIELDS"])
-    nf = len(names)
+    return header, pos
 
-    def ints(key, default=None):
-        values = header.get(key)
-        if values is None:
-            return default
-        try:
-            return [int(v) for v in values]
-        except ValueError:
-            raise LidarIOError(f"{path}: {key} must be integers, got {values}") from None
 
-    sizes = ints("SIZE")
-    types = [t.upper() for t in header["TYPE"]]
-    counts = ints("COUNT", [1] * nf)
-    for key, values in (("SIZE", sizes), ("TYPE", types), ("COUNT", counts)):
-        if len(values) != nf:
-            raise LidarIOError(f"{path}: {key} has {len(values)} entries for {nf} FIELDS")
-    for name, size, kind in zip(names, sizes, types):
-        if kind not in _NUMPY_KIND or size not in (1, 2, 4, 8) or (kind == "F" and size not in (4, 8)):
-            raise LidarIOError(f"{path}: field {name!r} has TYPE {kind} SIZE {size}; allowed I/U 1,2,4,8 and F 4,8")
-    width, height = ints("WIDTH")[0], ints("HEIGHT")[0]
-    n = width * height
-    points_line = ints("POINTS")
-    if points_line is not None and points_line[0] != n:
-        raise LidarIOError(f"{path}: POINTS {points_line[0]} != WIDTH {width} x HEIGHT {height}")
-    viewpoint = tuple(float(v) for v in header["VIEWPOINT"]) if "VIEWPOINT" in header else None
-    if viewpoint is not None and len(viewpoint) != 7:
-        raise LidarIOError(f"{path}: VIEWPOINT needs 7 values, got {len(viewpoint)}")
-    data = header["DATA"][0].lower() if header["DATA"] else ""
-    # Unique names (PCL pads with fields called "_").
+def _header_ints(path: Path, header: dict[str, list[str]], key: str, default: list[int] | None = None
+                 ) -> list[int] | None:
+    values = header.get(key)
+    if values is None:
+        return default
+    try:
+        return [int(v) for v in values]
+    except ValueError:
+        raise LidarIOError(f"{path}: {key} must be integers, got {values}") from None
+
+
+def _unique_names(names: list[str]) -> list[str]:
+    """Field names made unique (PCL pads with fields called "_"): the second ``_`` is ``__1``."""
     seen = {}
     unique = []
     for name in names:
@@ -399,6 +372,90 @@ def read_pcd(path) -> PcdCloud:
         else:
             seen[name] = 0
             unique.append(name)
+    return unique
+
+
+def _read_ascii(path: Path, body: bytes, n: int, dtype: np.dtype, unique: list[str], counts: list[int]
+                ) -> np.ndarray:
+    text = body.decode("ascii", errors="replace").split()
+    total = sum(counts)
+    if len(text) < n * total:
+        raise LidarIOError(f"{path}: ascii data holds {len(text)} values, expected {n} x {total}")
+    values = np.array(text[: n * total], dtype=np.float64).reshape(n, total)
+    points = np.empty(n, dtype=dtype)
+    column = 0
+    for name, count in zip(unique, counts):
+        block = values[:, column : column + count]
+        points[name] = block[:, 0] if count == 1 else block
+        column += count
+    return points
+
+
+def _read_compressed(path: Path, body: bytes, n: int, dtype: np.dtype, unique: list[str]) -> np.ndarray:
+    """``binary_compressed``: two size words, then LZF of the fields one after another (structure of arrays)."""
+    if len(body) < 8:
+        raise LidarIOError(f"{path}: binary_compressed data lacks its two size words")
+    compressed, uncompressed = np.frombuffer(body[:8], dtype="<u4")
+    if uncompressed != n * dtype.itemsize:
+        raise LidarIOError(
+            f"{path}: binary_compressed uncompressed size {uncompressed} != {n} points x {dtype.itemsize} bytes"
+        )
+    try:
+        block = lzf_decompress(body[8 : 8 + int(compressed)], int(uncompressed))
+    except ValueError as error:
+        raise LidarIOError(f"{path}: {error}") from error
+    points = np.empty(n, dtype=dtype)
+    offset = 0
+    for name in unique:
+        field_dtype = dtype.fields[name][0]
+        nbytes = n * field_dtype.itemsize
+        elements = n * field_dtype.itemsize // field_dtype.base.itemsize
+        values = np.frombuffer(block, dtype=field_dtype.base, count=elements, offset=offset)
+        points[name] = values.reshape((n,) + field_dtype.shape)
+        offset += nbytes
+    return points
+
+
+def read_pcd(path: str | Path) -> PcdCloud:
+    """Read a PCD file (``ascii``, ``binary`` or ``binary_compressed``).
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    PcdCloud
+
+    Raises
+    ------
+    LidarIOError
+        Malformed header or data; the message names the file and the field.
+    """
+    path = Path(path)
+    raw = path.read_bytes()
+    header, pos = _read_header(path, raw)
+    names = list(header["FIELDS"])
+    nf = len(names)
+    sizes = _header_ints(path, header, "SIZE")
+    types = [t.upper() for t in header["TYPE"]]
+    counts = _header_ints(path, header, "COUNT", [1] * nf)
+    for key, values in (("SIZE", sizes), ("TYPE", types), ("COUNT", counts)):
+        if len(values) != nf:
+            raise LidarIOError(f"{path}: {key} has {len(values)} entries for {nf} FIELDS")
+    for name, size, kind in zip(names, sizes, types):
+        if kind not in _NUMPY_KIND or size not in (1, 2, 4, 8) or (kind == "F" and size not in (4, 8)):
+            raise LidarIOError(f"{path}: field {name!r} has TYPE {kind} SIZE {size}; allowed I/U 1,2,4,8 and F 4,8")
+    width, height = _header_ints(path, header, "WIDTH")[0], _header_ints(path, header, "HEIGHT")[0]
+    n = width * height
+    points_line = _header_ints(path, header, "POINTS")
+    if points_line is not None and points_line[0] != n:
+        raise LidarIOError(f"{path}: POINTS {points_line[0]} != WIDTH {width} x HEIGHT {height}")
+    viewpoint = tuple(float(v) for v in header["VIEWPOINT"]) if "VIEWPOINT" in header else None
+    if viewpoint is not None and len(viewpoint) != 7:
+        raise LidarIOError(f"{path}: VIEWPOINT needs 7 values, got {len(viewpoint)}")
+    data = header["DATA"][0].lower() if header["DATA"] else ""
+    unique = _unique_names(names)
     dtype = np.dtype(
         [
             (name, f"<{_NUMPY_KIND[kind]}{size}") if count == 1 else (name, f"<{_NUMPY_KIND[kind]}{size}", (count,))
@@ -407,42 +464,13 @@ def read_pcd(path) -> PcdCloud:
     )
     body = raw[pos:]
     if data == "ascii":
-        text = body.decode("ascii", errors="replace").split()
-        total = sum(counts)
-        if len(text) < n * total:
-            raise LidarIOError(f"{path}: ascii data holds {len(text)} values, expected {n} x {total}")
-        values = np.array(text[: n * total], dtype=np.float64).reshape(n, total)
-        points = np.empty(n, dtype=dtype)
-        column = 0
-        for name, count in zip(unique, counts):
-            block = values[:, column : column + count]
-            points[name] = block[:, 0] if count == 1 else block
-            column += count
+        points = _read_ascii(path, body, n, dtype, unique, counts)
     elif data == "binary":
         if len(body) < n * dtype.itemsize:
             raise LidarIOError(f"{path}: binary data has {len(body)} bytes, expected {n * dtype.itemsize}")
         points = np.frombuffer(body, dtype=dtype, count=n).copy()
     elif data == "binary_compressed":
-        if len(body) < 8:
-            raise LidarIOError(f"{path}: binary_compressed data lacks its two size words")
-        compressed, uncompressed = np.frombuffer(body[:8], dtype="<u4")
-        if uncompressed != n * dtype.itemsize:
-            raise LidarIOError(
-                f"{path}: binary_compressed uncompressed size {uncompressed} != {n} points x {dtype.itemsize} bytes"
-            )
-        try:
-            block = lzf_decompress(body[8 : 8 + int(compressed)], int(uncompressed))
-        except ValueError as error:
-            raise LidarIOError(f"{path}: {error}") from error
-        points = np.empty(n, dtype=dtype)
-        offset = 0
-        for name in unique:
-            field_dtype = dtype.fields[name][0]
-            nbytes = n * field_dtype.itemsize
-            elements = n * field_dtype.itemsize // field_dtype.base.itemsize
-            values = np.frombuffer(block, dtype=field_dtype.base, count=elements, offset=offset)
-            points[name] = values.reshape((n,) + field_dtype.shape)
-            offset += nbytes
+        points = _read_compressed(path, body, n, dtype, unique)
     else:
         raise LidarIOError(f"{path}: DATA {data!r}; allowed: 'ascii', 'binary', 'binary_compressed'")
     return PcdCloud(

@@ -11,7 +11,9 @@ POINT_DTYPE names without the unit suffix (``intensity``, ``object_id``,
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -61,7 +63,8 @@ PLY_PROPERTIES: dict[str, str] = {
 }
 
 
-def write_ply(path, source, *, noisy: bool = False, comment: str = "railcert LiDAR frame, sensor frame (REP 103)") -> Path:
+def write_ply(path: str | os.PathLike, source: Any, *, noisy: bool = False,
+              comment: str = "railcert LiDAR frame, sensor frame (REP 103)") -> Path:
     """Write a frame's points as a binary little-endian PLY with every per-point field.
 
     Parameters
@@ -95,7 +98,7 @@ def write_ply(path, source, *, noisy: bool = False, comment: str = "railcert LiD
     return atomic_write_bytes(path, ("\n".join(lines) + "\n").encode("ascii") + record.tobytes())
 
 
-def read_ply(path) -> np.ndarray:
+def read_ply(path: str | os.PathLike) -> np.ndarray:
     """Read the vertex element of a binary little-endian PLY file (scalar properties only).
 
     Parameters

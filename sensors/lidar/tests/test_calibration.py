@@ -155,3 +155,25 @@ def test_xml_errors_name_the_field(tmp_path):
         read_db_xml(path)
     with pytest.raises(CalibrationError, match="missing element 'DB'"):
         read_db_xml(_write(tmp_path, "<root/>", "empty.xml"))
+
+
+_LASER = "{laser_id: 0, rot_correction: 0, vert_correction: 0, dist_correction: 0"
+
+
+@pytest.mark.parametrize("text, message", [
+    (f"lasers: [{_LASER}}}]\n1: 2\nfoo: 3\n", r"unknown top-level field\(s\) \[1, 'foo'\]"),
+    (f"lasers: [{_LASER}, 1: 2, foo: 3}}]\n", r"lasers\[0\] has unknown field\(s\) \[1, 'foo'\]"),
+    ("lasers: " + "[" * 5000 + "]" * 5000 + "\n", "nested too deeply for a calibration file"),
+    ("lasers: [{laser_id: 99999999999999999999999, rot_correction: 0, vert_correction: 0, dist_correction: 0}]\n",
+     r"lasers\[0\]\.laser_id must be an integer in \["),
+    (f"lasers: [{_LASER}, max_intensity: 99999999999999999999999}}]\n", r"max_intensity must be an integer in \["),
+    ("lasers: [{laser_id: 0, rot_correction: " + "9" * 400 + ", vert_correction: 0, dist_correction: 0}]\n",
+     r"rot_correction must be finite"),
+    (b"\xff\xfe lasers", "not UTF-8 text"),
+], ids=["mixed-top-keys", "mixed-laser-keys", "deep", "huge-id", "huge-intensity", "huge-number", "not-utf8"])
+def test_odd_yaml_is_a_calibration_error(tmp_path, text, message):
+    """Whatever the file holds, read_ros_yaml says what is wrong as a CalibrationError (never TypeError & co.)."""
+    path = tmp_path / "odd.yaml"
+    path.write_bytes(text if isinstance(text, bytes) else text.encode())
+    with pytest.raises(CalibrationError, match=message):
+        read_ros_yaml(path)

@@ -8,10 +8,10 @@ with its entry point) on ``PYTHONPATH`` declares a kind ``dust``, and a Velodyne
 import os
 import subprocess
 import sys
-import textwrap
 
 import pytest
 
+from railcert.harness.testing import toy_distribution
 from railcert.sensors.weather import WEATHER_KINDS, ClearWeather, FogModel, RainModel, weather_kind, weather_model
 
 
@@ -88,20 +88,10 @@ print(len(dust), int(np.count_nonzero(dust["return_kind"] == ReturnKind.FOG)), i
 '''
 
 
-def _toy_distribution(folder, name, module_text, entry_points):
-    """A real installed distribution (a .dist-info with its entry points) on a folder that goes on sys.path."""
-    (folder / f"{name}.py").write_text(textwrap.dedent(module_text))
-    info = folder / f"{name}-1.0.dist-info"
-    info.mkdir()
-    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {name}\nVersion: 1.0\n")
-    (info / "entry_points.txt").write_text(textwrap.dedent(entry_points))
-    (info / "RECORD").write_text("")
-
-
 def test_a_weather_kind_from_a_separate_distribution_reaches_the_lidar_frame(tmp_path):
     plugins = tmp_path / "site"
     plugins.mkdir()
-    _toy_distribution(plugins, "toy_weather", _TOY_KIND, """
+    toy_distribution(plugins, "toy_weather", _TOY_KIND, """
         [railcert.weather_kinds]
         dust = toy_weather:DUST
     """)

@@ -1,0 +1,222 @@
+"""The reference detector's coarse crop: a cheap, conservative superset of a frame's points above the track bed.
+
+Almost every point of a LiDAR frame is ground; :func:`coarse_candidates` discards those with one dot
+product per point (stage A) and a 1-D along-track table on the survivors (stage B), so that only a few
+hundred points get the exact block-pose transform and ``to_track`` projection of
+:func:`railcert.detectors.lidar_obstacle.crop_frame`.  Never drops a point the exact test keeps.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+__all__ = ["coarse_candidates"]
+
+#: Spacing of the along-track table used by the coarse crop (linear
+#: interpolation error of the centreline ~ kappa * step^2 / 8 < 1 mm for r >= 150 m).
+_TABLE_STEP_M = 1.0
+#: Fixed slack of the coarse crop beyond its computed error bounds (float32 rounding of
+#: sensor coordinates up to 120 m is ~1e-5 m; the rest is margin).
+_COARSE_SLACK_M = 0.02
+
+
+
+
+def _rotation_slack(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Middle-block rotation and per block bounds on ``|(R_b - R_mid) p| / |p|``: all rows, and the z row."""
+    rot = poses[:, :3, :3]
+    mid = rot[len(rot) // 2]
+    diff = rot - mid
+    return mid, np.sqrt(np.einsum("nij,nij->n", diff, diff)), np.linalg.norm(diff[:, 2, :], axis=1)
+
+
+@dataclass(frozen=True, eq=False)
+class _Crop:
+    """What both stages share: the frame's block poses and their rotation slack, the centreline table, the ROI."""
+
+    poses: np.ndarray        # (B, 4, 4) T_world_sensor per block
+    mid: np.ndarray          # (3, 3) middle-block rotation
+    slack_all: np.ndarray    # (B,) rotation error bound, all rows
+    slack_z: np.ndarray      # (B,) rotation error bound, z row
+    s_tab: np.ndarray        # (T,) table arc lengths, m
+    tab: Any                 # the alignment evaluated at s_tab
+    step: float              # table spacing, m
+    pad: float               # table extent beyond the ROI, m
+    s_range_m: tuple[float, float]
+    half_width_m: float
+
+
+def _crop_table(frame: Any, alignment: Any, s_range_m: tuple[float, float], half_width_m: float) -> _Crop:
+    poses = frame.block_pose_world
+    s0, s1 = s_range_m
+    pad = 3.0 * half_width_m + 10.0
+    step = max(_TABLE_STEP_M, (s1 - s0 + 2.0 * pad) / 4000.0)
+    s_tab = np.linspace(s0 - pad, s1 + pad, max(2, int(math.ceil((s1 - s0 + 2.0 * pad) / step)) + 1))
+    mid, slack_all, slack_z = _rotation_slack(poses)
+    return _Crop(poses, mid, slack_all, slack_z, s_tab, alignment.evaluate(s_tab), step, pad, (s0, s1),
+                 half_width_m)
+
+
+def _stage_a(c: _Crop, frame: Any, xyz: np.ndarray, floor_m: float) -> np.ndarray:
+    """Indices of the points above a lower bound of the corridor's height ``floor_m`` (one dot product each)."""
+    tab, s_tab, step, poses = c.tab, c.s_tab, c.step, c.poses
+    s0, s1 = c.s_range_m
+    sin_r, cos_r = np.sin(tab.roll_rad), np.cos(tab.roll_rad)
+    # height > floor  =>  dz > (floor - |lateral| |sin r|) / cos r (a gradient only shrinks height);
+    # that bound of the world z over the corridor is bounded below by a line a + b u in the along-track
+    # direction u at the range start (exact for a constant gradient), so one dot product per point decides.
+    in_range = (s_tab >= s0 - step) & (s_tab <= s1 + step)
+    wide = c.half_width_m + 0.5
+    z_low = tab.position_m[in_range, 2] + (floor_m - wide * np.abs(sin_r[in_range])) / cos_r[in_range]
+    first = int(np.argmax(in_range))
+    origin, theta0 = tab.position_m[first], float(tab.heading_rad[first])
+    e_u = np.array([math.cos(theta0), math.sin(theta0), 0.0])
+    heading = tab.heading_rad[in_range]
+    normal_u = -np.sin(heading) * e_u[0] + np.cos(heading) * e_u[1]  # e_u . left normal
+    u_centre = (tab.position_m[in_range] - origin) @ e_u
+    u_s = np.concatenate([u_centre - wide * normal_u, u_centre, u_centre + wide * normal_u])
+    z_s = np.tile(z_low - origin[2], 3)
+    var = float(np.var(u_s))
+    slope = float(np.mean((u_s - u_s.mean()) * (z_s - z_s.mean())) / var) if var > 0 else 0.0
+    rho = None
+    keep = None
+    # A1 (all points): the level bound min(z_low); A2 (its survivors): the sloped line.
+    for b in (0.0, slope) if slope != 0.0 else (0.0,):
+        intercept = float(np.min(z_s - b * u_s))
+        row = c.mid[2] - b * (e_u @ c.mid)
+        shift = (poses[:, 2, 3] - origin[2]) - b * ((poses[:, :3, 3] - origin) @ e_u)
+        threshold = intercept - float(np.max(shift)) - _COARSE_SLACK_M
+        turn = float(np.max(c.slack_z + abs(b) * c.slack_all))
+        pts = xyz if keep is None else xyz[keep]
+        w = pts @ row.astype(np.float32)
+        if turn > 0.0:  # the rows turn within the rotation (cant ramp, gradient joint; curves when b != 0)
+            if rho is None:
+                rho = frame.points["distance_noisy_m"]
+            r = (rho if keep is None else rho[keep]).astype(np.float32) + np.float32(0.5)  # + laser offsets
+            ok = np.flatnonzero(w + np.float32(turn) * r > threshold)
+        else:
+            ok = np.flatnonzero(w > threshold)
+        keep = ok if keep is None else keep[ok]
+        if len(keep) == 0:
+            break
+    return keep
+
+
+def _stage_b(c: _Crop, frame: Any, xyz: np.ndarray, keep: np.ndarray, max_height_m: float | None,
+             threshold: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+    """The stage-A survivors that can be in the corridor and above the track bed (1-D along-track table)."""
+    tab, s_tab, step, pad, poses, half = c.tab, c.s_tab, c.step, c.pad, c.poses, c.half_width_m
+    # Trim the table to the survivors' reach (arc length <= 2 x chord + the corridor).
+    p = xyz[keep].astype(np.float64)
+    b = frame.block_index[keep]
+    rho = np.sqrt(np.einsum("ni,ni->n", p, p))
+    sensors = poses[[0, -1], :3, 3]
+    gap = np.linalg.norm(tab.position_m[None, :, :] - sensors[:, None, :], axis=2)
+    nearest = np.argmin(gap, axis=1)
+    reach = 2.0 * (float(rho.max()) + float(gap[[0, 1], nearest].max()) + half) + step
+    inside = (s_tab >= s_tab[nearest].min() - reach - pad) & (s_tab <= s_tab[nearest].max() + reach + pad)
+    if np.count_nonzero(inside) < 2:
+        return keep
+    s_t = s_tab[inside]
+    position = tab.position_m[inside]
+    origin = position[0]
+    theta0 = float(tab.heading_rad[inside][0])
+    c0, n0 = math.cos(theta0), math.sin(theta0)
+    rel = position - origin
+    u_tab = c0 * rel[:, 0] + n0 * rel[:, 1]
+    v_tab = -n0 * rel[:, 0] + c0 * rel[:, 1]
+    z_tab = rel[:, 2]
+    dtheta = tab.heading_rad[inside] - theta0
+    roll = tab.roll_rad[inside]
+    if not (np.all(np.abs(dtheta) < 1.2) and np.all(np.diff(u_tab) > 0)):
+        return keep
+    rot_l = np.array([[c0, n0, 0.0], [-n0, c0, 0.0], [0.0, 0.0, 1.0]])
+    local = p @ (rot_l @ c.mid).T + ((poses[:, :3, 3] - origin) @ rot_l.T)[b]
+    err = c.slack_all[b] * rho
+    u, v, z = local[:, 0], local[:, 1], local[:, 2]
+    tan_max = float(np.max(np.abs(np.tan(dtheta))))
+    grad_max = float(np.max(np.abs(tab.gradient[inside])))
+    kappa_max = float(np.max(np.abs(tab.curvature_1pm[inside])))
+    roll_rate = float(np.max(np.abs(np.diff(roll)) / np.diff(s_t)))
+    dt = np.interp(u, u_tab, dtheta)
+    lat_plan = (v - np.interp(u, u_tab, v_tab)) * np.cos(dt)
+    dz = z - np.interp(u, u_tab, z_tab)
+    r = np.interp(u, u_tab, roll)
+    sr, cr = np.sin(r), np.cos(r)
+    lateral = lat_plan * cr + dz * sr
+    height = dz * cr - lat_plan * sr
+    wide = half + 1.0
+    curve = kappa_max * (wide * wide + step * step / 8.0)
+    slack_lat = _COARSE_SLACK_M + err + 2.0 * curve + roll_rate * wide * wide
+    slack_h = _COARSE_SLACK_M + err + curve + wide * tan_max * (grad_max + wide * roll_rate)
+    depression = np.maximum(np.abs(z - (poses[b, 2, 3] - origin[2])) / np.maximum(rho, 1e-9)
+                            - c.slack_z[b], 0.0)  # |sin| of the beam, minus its error bound
+    ok = (np.abs(lateral) <= half + slack_lat) & (height > threshold(depression) - slack_h)
+    ok &= (u > u_tab[0]) & (u < u_tab[-1])  # the table spans the range with `pad` to spare
+    if max_height_m is not None:
+        ok &= height <= max_height_m + slack_h
+    return keep[ok]
+
+
+def coarse_candidates(frame: Any, xyz: np.ndarray, alignment: Any, s_range_m: tuple[float, float],
+                      half_width_m: float, max_height_m: float | None, *, floor_m: float,
+                      threshold: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+    """Indices of a superset of the frame's points in the ROI above ``floor_m`` (cheap, conservative).
+
+    Stage A (every point, one dot product): a point in the corridor at
+    ``floor_m`` above the rail plane has a world height of at least
+    ``z(s) + (floor_m - w |sin roll|) / cos roll`` (``w`` the corridor
+    half-width; a gradient only lowers the true height); over the range that
+    is bounded below by a line ``a + b u`` in the along-track direction ``u``
+    at the range start (fitted to the table at the corridor's edges and
+    centre; exact for a constant gradient).  The point's ``z - b u`` is a
+    dot product of its sensor coordinates with the middle block's rotation
+    rows, plus the block translation (bounded by its maximum over the
+    blocks) and the rotation error ``|R_b - R_mid| |p|`` (bounded per block;
+    zero on a level straight, and in any level curve since yaw leaves the z
+    row alone).  Points below the line cannot pass: this drops the ground.
+
+    Stage B (the survivors): local coordinates ``(u, v, z)`` along the
+    track's direction at the range start (middle-block rotation, exact block
+    translation, the rotation error bounded as above); the centreline's
+    ``v``, ``z``, heading and roll at ``u`` come from a 1 m table by linear
+    interpolation; lateral and height are estimated from them and the point
+    is kept unless it is outside the corridor or below the track-bed
+    threshold (``threshold``) by more than the error bound of these
+    approximations (curvature, gradient and cant change over the lateral
+    offset).  Where the track turns by more than ~70 degrees within the
+    sensor's reach the table is not monotone in ``u`` and stage B is skipped
+    (the exact test then sees every stage-A survivor).
+
+    Parameters
+    ----------
+    frame : railcert.sensors.lidar.LidarFrame
+    xyz : ndarray of shape (N, 3), float32
+        The frame's noisy sensor-frame coordinates.
+    alignment : railcert.harness.world.alignment.Alignment
+        The track's centreline (``evaluate(s)``).
+    s_range_m, half_width_m : the region of interest
+    max_height_m : float or None
+        Also drop points surely higher than this above the top of rail.
+    floor_m : float
+        The fixed part of the track-bed threshold, m.
+    threshold : callable
+        ``threshold(depression_sin) -> height_m``, the track-bed threshold of the exact test.
+
+    Returns
+    -------
+    ndarray of shape (K,), int64
+        Indices into the frame's points, ascending.
+    """
+    if len(xyz) == 0:
+        return np.zeros(0, dtype=np.int64)
+    c = _crop_table(frame, alignment, s_range_m, half_width_m)
+    keep = _stage_a(c, frame, xyz, floor_m)
+    if len(keep) == 0:
+        return keep.astype(np.int64)
+    return _stage_b(c, frame, xyz, keep, max_height_m, threshold).astype(np.int64)
