@@ -1,6 +1,7 @@
-"""railcert: scenario tests and certification evidence for obstacle detection on autonomous trains.
+"""railcert's foundation and application layers (``railcert.harness``); see ``docs/ARCHITECTURE.md``.
 
-The public API is small::
+The names below are the same objects as ``railcert``'s public face, and load
+the same way, on first use (so ``railcert --version`` stays cheap)::
 
     from railcert.harness import load_scenario, expand
     spec = load_scenario("scenarios/person_on_track.yaml")
@@ -8,16 +9,24 @@ The public API is small::
         world = spec.resolve(case.axis_indices).world
 """
 
-from railcert.harness.errors import (
-    ExpansionError, IncludeError, Issue, Loc, ParameterError, RailcertError, ScenarioError, ScenarioSyntaxError,
-    SchemaError,
-)
-from railcert.harness.expand import Case, expand, stream_rng
-from railcert.harness.scenario import ScenarioSpec, load_scenario
+from __future__ import annotations
 
-__version__ = "0.1.0"
+import railcert
+from railcert import __version__
 
-__all__ = [
-    "Case", "ExpansionError", "IncludeError", "Issue", "Loc", "ParameterError", "RailcertError", "ScenarioError",
-    "ScenarioSpec", "ScenarioSyntaxError", "SchemaError", "expand", "load_scenario", "stream_rng", "__version__",
-]
+__all__ = railcert.__all__
+
+
+def __getattr__(name: str) -> object:
+    if name.startswith("__"):
+        raise AttributeError(f"module 'railcert.harness' has no attribute {name!r}")
+    try:
+        value = getattr(railcert, name)
+    except AttributeError:
+        raise AttributeError(f"module 'railcert.harness' has no attribute {name!r}") from None
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return list(__all__)
