@@ -1,23 +1,29 @@
 """Per-case cost and driver overhead of ``--executor ray`` beside the process pool, and a cluster projection.
 
 Starts a local Ray head (``ray start --head``, loopback, ``--cpus`` CPUs, no
-dashboard), runs the same cases of one scenario with ``--executor process``
-and with ``--executor ray`` in this one process, and reports for each:
+dashboard) and, in this one process, after one unmeasured warm-up case (so
+imports are not counted):
 
-* ``case_s``: the mean time a case takes inside its worker (``timings.parquet``
-  ``total_s``: world, sensors, detector, evaluation), seconds on one core;
-* ``overhead_s``: the mean time per case that a worker slot is held without
-  computing its case, ``(wall_s * slots - sum(case_s)) / cases``: worker
-  start-up, scheduling, moving the record, the driver writing it;
-* ``driver_cpu_s``: the driver's own CPU time per case (this process, not its
-  workers): the serial part, which no number of nodes divides.
+* runs the first ``--limit`` cases of one scenario with ``--executor ray``
+  and with ``--executor process``: ``case_s``, the mean time a case takes
+  inside its worker (``timings.parquet`` ``total_s``: world, sensors,
+  detector, evaluation; seconds on one core), and ``slot_s``, the time per
+  case a worker slot is held without computing it, ``(wall_s * slots -
+  sum(case_s)) / cases`` (start-up, scheduling, the run's own files);
+* runs ``--tasks`` no-op cases (a task that returns a real case record, which
+  the driver stores as in a run) through each executor: ``wall_ms`` and
+  ``driver_cpu_ms`` per case, the executor's and the driver's own cost.
 
 The projection for a night of ``--night`` cases on N nodes of ``--node-cores``
-cores: ``wall(N) = startup_s + max(night * (case_s + overhead_s) / (N *
-node_cores), night * driver_cpu_s)``: the cases spread over every core, but
-the one driver handles every record in turn, so it caps the throughput at
-``1 / driver_cpu_s`` cases per second.  The last line is one JSON object.
-Run: ``python benchmarks/bench_ray.py [--limit 8] [--cpus 2]``.
+cores each, for Ray: ``wall(N) = startup_s + fixed_s + max(night * (case_s +
+slots * wall_ms) / (N * node_cores), night * driver_cpu_ms)``: cases spread
+over every core, each also holding its core for the executor's per-task cost;
+the one driver handles every record in turn, which caps the throughput at
+``1 / driver_cpu_ms``.  ``case_s`` is the mean of both executors' (the same
+cases, the same function), ``fixed_s`` what the Ray run cost beyond its
+cases.  It assumes nodes whose cores are like this machine's, cases like
+these, and a driver with a core of its own.  The last line is one JSON
+object.  Run: ``python benchmarks/bench_ray.py [--limit 8] [--cpus 2]``.
 """
 
 from __future__ import annotations
@@ -36,7 +42,10 @@ import time
 
 import pyarrow.parquet as pq
 
-from railcert.harness.campaign import run_campaign
+from railcert.harness.campaign import read_case_record, run_campaign
+from railcert.harness.caserun import CaseResult, store_case
+from railcert.harness.executor import Task
+from railcert.harness.executors import open_executor
 
 NODES = (1, 4, 16, 64)
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -47,15 +56,34 @@ def _driver_cpu_s() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def _measure(scenario: str, out: pathlib.Path, slots: int, **options: object) -> dict:
+def _measure(scenario: str, out: pathlib.Path, slots: int, limit: int, **options: object) -> dict:
     cpu, start = _driver_cpu_s(), time.perf_counter()
     summary = run_campaign(scenario, out_dir=out, engine="open3d", write_report=False, progress=None,
-                           workers=slots, **options)
+                           workers=slots, repeats=1, limit=limit, **options)
     wall, driver = time.perf_counter() - start, _driver_cpu_s() - cpu
-    case_s = [row["total_s"] for row in pq.read_table(out / "timings.parquet").to_pylist()]
-    cases = summary.total
-    return {"cases": cases, "wall_s": wall, "case_s": sum(case_s) / cases,
-            "overhead_s": (wall * slots - sum(case_s)) / cases, "driver_cpu_s": driver / cases}
+    case_sum = sum(row["total_s"] for row in pq.read_table(out / "timings.parquet").to_pylist())
+    return {"cases": summary.total, "wall_s": wall, "case_sum_s": case_sum, "driver_cpu_s": driver}
+
+
+def _per_case(run: dict, slots: int) -> dict:
+    return {**run, "case_s": run["case_sum_s"] / run["cases"],
+            "slot_s": (run["wall_s"] * slots - run["case_sum_s"]) / run["cases"]}
+
+
+def _echo(record: dict) -> CaseResult:
+    """A case that costs nothing: what is left of a task is the executor's and the driver's own work."""
+    return CaseResult(record)
+
+
+def _driver_overhead(out: pathlib.Path, record: dict, slots: int, tasks: int, **options: object) -> dict:
+    """Wall and driver CPU per task of ``tasks`` no-op cases that return ``record``, each stored by the driver."""
+    cpu, start = _driver_cpu_s(), time.perf_counter()
+    with open_executor(options.pop("executor", "process"), _echo, workers=slots, initializer=None, initargs=(),
+                       on_retry=None, address=options.pop("address", None)) as pool:
+        for outcome in pool.map([Task(f"t{n}", (record,)) for n in range(tasks)]):
+            store_case(out, outcome.key, outcome.value)
+    return {"tasks": tasks, "wall_s_per_task": (time.perf_counter() - start) / tasks,
+            "driver_cpu_s_per_task": (_driver_cpu_s() - cpu) / tasks}
 
 
 def _free_port() -> int:
@@ -70,6 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenario", default=str(ROOT / "scenarios" / "person_on_track.yaml"))
     parser.add_argument("--limit", type=int, default=8, help="the first N cases of the first repeat (default 8)")
     parser.add_argument("--cpus", type=int, default=2, help="CPUs of the local Ray head, and process workers")
+    parser.add_argument("--tasks", type=int, default=400, help="no-op cases of the driver-overhead runs")
     parser.add_argument("--night", type=int, default=100_000, help="cases of the projected night")
     parser.add_argument("--node-cores", type=int, default=32, help="cores per node of the projected cluster")
     args = parser.parse_args(argv)
@@ -84,25 +113,38 @@ def main(argv: list[str] | None = None) -> int:
                     "--temp-dir", str(work)], check=True, capture_output=True, env=env)
     startup_s = time.perf_counter() - started
     try:
-        process = _measure(args.scenario, work / "process", args.cpus, repeats=1, limit=args.limit)
-        on_ray = _measure(args.scenario, work / "ray", args.cpus, repeats=1, limit=args.limit, executor="ray",
-                          address=address)
+        _measure(args.scenario, work / "warm-up", 1, 1)
+        figures = {"ray": _per_case(_measure(args.scenario, work / "ray", args.cpus, args.limit, executor="ray",
+                                             address=address), args.cpus),
+                   "process": _per_case(_measure(args.scenario, work / "process", args.cpus, args.limit),
+                                        args.cpus)}
+        record = read_case_record(next((work / "ray" / "cases").glob("*.json")))
+        bare = {"process": _driver_overhead(work / "bare-process", record, args.cpus, args.tasks),
+                "ray": _driver_overhead(work / "bare-ray", record, args.cpus, args.tasks, executor="ray",
+                                        address=address)}
     finally:
         subprocess.run([ray_cli, "stop"], capture_output=True, env=env)
         shutil.rmtree(work, ignore_errors=True)
-    per_case = on_ray["case_s"] + max(on_ray["overhead_s"], 0.0)
-    projection = {nodes: startup_s + max(args.night * per_case / (nodes * args.node_cores),
-                                         args.night * on_ray["driver_cpu_s"]) for nodes in NODES}
-    for name, row in (("process", process), ("ray", on_ray)):
-        print(f"{name:8s} {row['cases']} cases in {row['wall_s']:.1f} s on {args.cpus} slots: "
-              f"case {row['case_s']:.2f} s, overhead {row['overhead_s']:.2f} s, "
-              f"driver CPU {row['driver_cpu_s'] * 1000:.0f} ms per case")
-    print(f"ray/process: case cost x{on_ray['case_s'] / process['case_s']:.2f}, wall x"
-          f"{on_ray['wall_s'] / process['wall_s']:.2f}; cluster start {startup_s:.1f} s")
+    case_s = (figures["ray"]["case_s"] + figures["process"]["case_s"]) / 2
+    held_s = case_s + args.cpus * bare["ray"]["wall_s_per_task"]
+    fixed_s = max(0.0, figures["ray"]["wall_s"] - args.limit * held_s / args.cpus)
+    driver_s = bare["ray"]["driver_cpu_s_per_task"]
+    projection = {nodes: startup_s + fixed_s + max(args.night * held_s / (nodes * args.node_cores),
+                                                   args.night * driver_s) for nodes in NODES}
+    for name, row in figures.items():
+        print(f"{name:8s} {row['cases']} cases in {row['wall_s']:.1f} s on {args.cpus} slots: case "
+              f"{row['case_s']:.2f} s, slot held {row['slot_s']:.2f} s beyond it per case")
+    for name, row in bare.items():
+        print(f"{name:8s} {row['tasks']} no-op cases: {row['wall_s_per_task'] * 1000:.1f} ms wall and "
+              f"{row['driver_cpu_s_per_task'] * 1000:.1f} ms driver CPU per case")
+    print(f"ray/process: case cost x{figures['ray']['case_s'] / figures['process']['case_s']:.2f}, no-op wall x"
+          f"{bare['ray']['wall_s_per_task'] / bare['process']['wall_s_per_task']:.2f}, driver CPU x"
+          f"{bare['ray']['driver_cpu_s_per_task'] / bare['process']['driver_cpu_s_per_task']:.2f}; cluster start "
+          f"{startup_s:.1f} s, fixed {fixed_s:.1f} s")
     for nodes, wall in projection.items():
         print(f"projected {args.night} cases on {nodes} x {args.node_cores} cores: {wall / 3600:.2f} h")
-    print(json.dumps({"process": process, "ray": on_ray, "startup_s": startup_s, "node_cores": args.node_cores,
-                      "night": args.night, "projected_wall_s": projection}))
+    print(json.dumps({"executors": figures, "bare": bare, "startup_s": startup_s, "fixed_s": fixed_s,
+                      "node_cores": args.node_cores, "night": args.night, "projected_wall_s": projection}))
     return 0
 
 

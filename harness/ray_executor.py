@@ -121,8 +121,14 @@ class RayExecutor:
             env = {name: os.environ[name] for name in _FORWARDED_ENV if name in os.environ}
             with warnings.catch_warnings():  # Ray's notice about a future default of accelerator variables
                 warnings.simplefilter("ignore", FutureWarning)
-                ray.init(address=self.address, include_dashboard=False, log_to_driver=False,
-                         logging_level="warning", runtime_env={"env_vars": env})
+                try:
+                    ray.init(address=self.address, include_dashboard=False, log_to_driver=False,
+                             logging_level="warning", runtime_env={"env_vars": env})
+                except (ConnectionError, ValueError, RuntimeError) as exc:  # no cluster there, a malformed address
+                    raise ExecutorSettingError(
+                        f"address={self.address!r}: Ray cannot connect ({type(exc).__name__}: {exc}); start the "
+                        "cluster first (ray start --head), or give its head as --address HOST:PORT, auto or "
+                        "ray://HOST:PORT") from None
             self._connected_here = True
         self._remote = ray.remote(ray_task)
         return ray

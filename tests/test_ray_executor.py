@@ -10,6 +10,7 @@ passes to its workers), so driver, process-pool workers and Ray workers load
 them as a user's package.
 """
 
+import importlib.util
 import os
 import shutil
 import socket
@@ -25,7 +26,8 @@ import pytest
 from railcert.harness.campaign import CRASH_INFRASTRUCTURE, read_case_record, run_campaign
 from railcert.harness.testing import RIG, write_scenario
 
-ray = pytest.importorskip("ray", reason="--executor ray needs Ray (.ci/setup installs it: pip install '.[ray]')")
+# no skip without Ray: .ci/setup installs it (the extra ray), so a missing Ray is a broken setup, reported
+assert importlib.util.find_spec("ray") is not None, "--executor ray needs Ray: pip install -c constraints.txt '.[ray]'"
 
 SCENARIO = textwrap.dedent(f"""
     railcert: 1
