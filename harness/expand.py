@@ -566,6 +566,22 @@ def _expansion_error(spec, message: str) -> None:
     raise_issues([Issue(Loc(spec.path, 1, 1), "", message, kind="expansion")])
 
 
+def _refuse_searched(spec) -> None:
+    """A continuous range or ``expand: {search: ...}`` is searched (``railcert search``), never enumerated."""
+    command = f"railcert search {spec.path} --requirement REQ --budget N"
+    for axis in spec.axes:
+        if axis.continuous is not None:
+            raise_issues([Issue(axis.loc or Loc(spec.path, 1, 1), f"vary.{axis.name}",
+                                f"is a continuous range {axis.continuous}: it is searched, not enumerated; run "
+                                f"'{command}', or give it a step ({{from, to, step}}) to expand it",
+                                kind="expansion")])
+    if spec.expand.kind == "search":
+        raise_issues([Issue(spec.expand.loc or Loc(spec.path, 1, 1), "expand",
+                            f"is {{search: ...}}: the file's cases are chosen by a search; run 'railcert search "
+                            f"{spec.path}', or write expand: full, pairwise, {{nwise: K}} or {{random: N}}",
+                            kind="expansion")])
+
+
 def _check_full_count(spec, sizes: Sequence[int], product: int) -> int:
     """The exact number of combinations a full expansion leaves; raises above ``spec.max_cases``."""
     if not spec.constraints:
@@ -612,6 +628,7 @@ def count_cases(spec: ScenarioSpec) -> CaseCount:
         As :func:`combinations`: nothing left, more than ``spec.max_cases``, a
         random sample larger than the allowed combinations.
     """
+    _refuse_searched(spec)
     sizes = [len(axis.values) for axis in spec.axes]
     product = math.prod(sizes)
     mode = spec.expand
@@ -638,6 +655,7 @@ def combinations(spec: ScenarioSpec) -> list[tuple[int, ...]]:
     ExpansionError
         When nothing is left after the constraints, or the expansion exceeds ``spec.max_cases``.
     """
+    _refuse_searched(spec)
     sizes = [len(axis.values) for axis in spec.axes]
     product = math.prod(sizes)
     position = {axis.name: index for index, axis in enumerate(spec.axes)}

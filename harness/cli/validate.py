@@ -42,12 +42,16 @@ def _validate(args) -> int:
     for file in args.files:
         try:
             spec = scenario(file, args)
-            count = count_cases(spec)  # counted without building a million Case objects where it can be
+            # counted without building a million Case objects where it can be; a searched file has no count
+            count = None if spec.searched else count_cases(spec)
         except ScenarioError as error:
             print_error(error)
             status = EXIT_INVALID
             continue
         for warning in spec.warnings:
             print(f"warning: {warning}", file=sys.stderr)
+        if count is None:
+            print(f"{file}: ok, searched over {spec.search_space()} (railcert search {file})")
+            continue
         print(f"{file}: ok, {count.cases} cases" + (" (built to count them)" if count.built else ""))
     return status

@@ -1,7 +1,9 @@
 """The ``vary`` axes of a scenario: lists of values, ranges and sensor subsets.
 
 An axis is a list of values, a range ``{from, to, step}`` (decimal steps, at
-most :data:`MAX_RANGE_VALUES` values), or ``{all_subsets_of: [sensor names]}``
+most :data:`MAX_RANGE_VALUES` values), a continuous range ``{from, to}`` or
+``{from, to, log: true}`` (searched by ``railcert search``, never enumerated:
+:func:`continuous_range`), or ``{all_subsets_of: [sensor names]}``
 (thesis §6.1, "combinations of the available sensors simulating sensor
 failures"): every subset of the named sensors failed with mode ``dead``, the
 empty subset included -- ``2^n`` values, each a list for ``world.failures``
@@ -19,10 +21,10 @@ from typing import Any
 from railcert.harness.scenario import world_schema
 from railcert.harness.scenario.nodes import MapNode, Node, ScalarNode, SeqNode, to_python
 from railcert.harness.scenario.schema import Checker, describe, suggest
-from railcert.harness.scenario.spec import Axis
+from railcert.harness.scenario.spec import Axis, ContinuousRange
 
-__all__ = ["MAX_RANGE_VALUES", "MAX_SUBSET_SENSORS", "SUBSETS_KEY", "parse_axes", "range_values", "subset_values",
-           "declared_sensors", "value_key"]
+__all__ = ["MAX_RANGE_VALUES", "MAX_SUBSET_SENSORS", "MAX_GRID_STEPS", "SUBSETS_KEY", "parse_axes", "range_values",
+           "continuous_range", "subset_values", "declared_sensors", "value_key"]
 
 #: Most values one ``{from, to, step}`` range may produce.
 MAX_RANGE_VALUES = 100_000
@@ -30,8 +32,11 @@ MAX_RANGE_VALUES = 100_000
 MAX_SUBSET_SENSORS = 12
 #: The key of the sensor-subset axis helper.
 SUBSETS_KEY = "all_subsets_of"
+#: Most grid steps of a continuous range (``(to - from) / resolution``).
+MAX_GRID_STEPS = 10**9
 #: What an axis may be, for messages.
-_AXIS_FORMS = "a list of values, a range {from, to, step} or {all_subsets_of: [sensor names]}"
+_AXIS_FORMS = ("a list of values, a range {from, to, step}, a continuous range {from, to} or {from, to, log: true}, "
+               "or {all_subsets_of: [sensor names]}")
 
 
 def value_key(value: Any) -> str:
@@ -81,12 +86,21 @@ def parse_axes(node: Node | None, parameters: dict[str, tuple[Node, str]], check
                           f"Declare it under parameters: with a default (declared: {', '.join(parameters) or 'none'})",
                           loc=node.key_locs[name], kind="parameter")
             continue
+        if isinstance(child, MapNode) and "step" not in child.items and not any(
+                key == SUBSETS_KEY or suggest(key, (SUBSETS_KEY,)) for key in child.items):
+            searched = continuous_range(child, path, checker)
+            if searched is not None:
+                ends = (searched.low, searched.high)
+                nodes = (ScalarNode(ends[0], child.items["from"].loc), ScalarNode(ends[1], child.items["to"].loc))
+                axes.append(Axis(name, ends, nodes, (f"{path}.from", f"{path}.to"), continuous=searched,
+                                 loc=node.key_locs[name]))
+            continue
         result = _axis_values(child, path, sensors, checker)
         if result is None:
             continue
         values, nodes, sources = result
         if not _has_duplicates(values, nodes, path, checker):
-            axes.append(Axis(name, tuple(values), tuple(nodes), tuple(sources)))
+            axes.append(Axis(name, tuple(values), tuple(nodes), tuple(sources), loc=node.key_locs[name]))
     return axes
 
 
@@ -185,6 +199,96 @@ def _range_numbers(node: MapNode, path: str, checker: Checker) -> dict[str, int 
             continue
         numbers[key] = value
     return numbers if ok else None
+
+
+# --- continuous ranges {from, to} and {from, to, log: true} ----------------------
+
+_CONTINUOUS_KEYS = ("from", "to", "log", "resolution")
+_RANGE_FORMS = "a range is {from, to, step} (enumerated) or {from, to} / {from, to, log: true} (searched)"
+
+
+def continuous_range(node: MapNode, path: str, checker: Checker) -> ContinuousRange | None:
+    """The continuous range of a ``{from, to}``, ``{from, to, log: true}`` or ``{from, to, resolution}`` axis,
+    or None after recording every problem.
+
+    Rules (each broken one is a located error): ``from`` and ``to`` are finite
+    numbers with ``from < to`` (one value is a list, ``[v]``); ``log`` is true
+    or false and needs ``from > 0``; ``resolution`` (linear ranges only) is a
+    number above 0 and at most ``to - from``, giving at most
+    :data:`MAX_GRID_STEPS` grid steps.  Values are floats, integers when
+    ``from``, ``to`` and ``resolution`` are all integers.
+    """
+    ok = True
+    for key in node.items:
+        if key not in _CONTINUOUS_KEYS:
+            checker.error(None, f"{path}.{key}", f"unknown key {key!r}{suggest(key, _CONTINUOUS_KEYS + ('step',))} "
+                          f"{_RANGE_FORMS[0].upper()}{_RANGE_FORMS[1:]}", loc=node.key_locs[key], kind="parameter")
+            ok = False
+    numbers: dict[str, int | float] = {}
+    for key in ("from", "to", "resolution"):
+        child = node.items.get(key)
+        if child is None:
+            if key != "resolution":
+                checker.error(node, f"{path}.{key}", f"required key {key!r} is missing; {_RANGE_FORMS}",
+                              kind="parameter")
+                ok = False
+            continue
+        value = child.value if isinstance(child, ScalarNode) else None
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            checker.error(child, f"{path}.{key}={describe(to_python(child))}", "must be a finite number",
+                          kind="parameter")
+            ok = False
+            continue
+        numbers[key] = value
+    log = _range_log(node, path, checker)
+    if not ok or log is None:
+        return None
+    return _checked_range(node, path, numbers, log, checker)
+
+
+def _range_log(node: MapNode, path: str, checker: Checker) -> bool | None:
+    """``log`` of a continuous range (False when absent), or None after recording a value that is no boolean."""
+    child = node.items.get("log")
+    if child is None:
+        return False
+    if isinstance(child, ScalarNode) and isinstance(child.value, bool):
+        return child.value
+    checker.error(child, f"{path}.log={describe(to_python(child))}", "expected true or false", kind="parameter")
+    return None
+
+
+def _checked_range(node: MapNode, path: str, numbers: dict[str, int | float], log: bool,
+                   checker: Checker) -> ContinuousRange | None:
+    """The range of checked numbers, or None after recording the rule they break."""
+    start, stop, resolution = numbers["from"], numbers["to"], numbers.get("resolution")
+    if stop <= start:
+        checker.error(node.items["to"], f"{path}.to={describe(stop)}", f"must be > from={describe(start)} (a "
+                      f"continuous range needs from < to; a single value is a list, [{describe(start)}])",
+                      kind="parameter")
+        return None
+    if log and start <= 0:
+        checker.error(node.items["from"], f"{path}.from={describe(start)}", "must be > 0 with log: true (a log "
+                      "range steps by factors; use a linear range {from, to} to include 0 or negative values)",
+                      kind="parameter")
+        return None
+    if resolution is not None:
+        where = node.items["resolution"]
+        shown = f"{path}.resolution={describe(resolution)}"
+        if log:
+            checker.error(where, shown, "resolution is for linear ranges; a log range has a fixed grid of "
+                          "10,000 geometric steps (leave resolution out, or drop log: true)", kind="parameter")
+            return None
+        if not 0 < resolution <= stop - start:
+            checker.error(where, shown, f"must be > 0 and ≤ to - from = {describe(stop - start)}", kind="parameter")
+            return None
+        if (stop - start) / resolution > MAX_GRID_STEPS:
+            checker.error(where, shown, f"gives {(stop - start) / resolution:.3g} grid steps; at most "
+                          f"{MAX_GRID_STEPS} are allowed (a coarser resolution)", kind="parameter")
+            return None
+    integral = all(isinstance(number, int) for number in numbers.values()) and resolution is not None
+    if not integral:
+        start, stop = float(start), float(stop)
+    return ContinuousRange(start, stop, log=log, resolution=resolution, integral=integral)
 
 
 # --- sensor subsets {all_subsets_of: [...]} ------------------------------------

@@ -13,8 +13,9 @@ from typing import Any, Mapping
 
 from railcert.harness.scenario.axes import value_key
 from railcert.harness.scenario.nodes import MapNode, Node, ScalarNode, SeqNode, to_python
-from railcert.harness.scenario.schema import INVALID, Checker, Int, describe, suggest
-from railcert.harness.scenario.spec import DEFAULT_MAX_CASES, Axis, Constraint, ExpandMode, Matcher
+from railcert.harness.scenario.params import PARAMETER_NAME
+from railcert.harness.scenario.schema import INVALID, Checker, Int, Str, describe, suggest
+from railcert.harness.scenario.spec import DEFAULT_MAX_CASES, Axis, Constraint, ExpandMode, Matcher, SearchSettings
 
 __all__ = ["parse_constraints", "parse_expand"]
 
@@ -81,6 +82,12 @@ def _parse_matchers(node: Node, path: str, axes: dict[str, Axis], parameters: Ma
             checker.error(None, child_path, rule, loc=node.key_locs[name], kind="parameter")
             ok = False
             continue
+        if axis.continuous is not None:
+            checker.error(None, child_path, f"axis {name!r} is a continuous range {axis.continuous}: constraints "
+                          "select values of list and {from, to, step} axes; narrow the range, or give it a step",
+                          loc=node.key_locs[name], kind="parameter")
+            ok = False
+            continue
         wanted = _wanted_values(child, child_path, checker)
         if wanted is None:
             ok = False
@@ -137,11 +144,52 @@ def parse_expand(node: Node | None, checker: Checker) -> ExpandMode:
         if key == "nwise":
             strength = Int(min=1, max=32).check(child, "expand.nwise", checker)
             return ExpandMode("nwise", strength=strength) if strength is not INVALID else ExpandMode("full")
-        checker.error(None, f"expand.{key}", f"unknown expansion {key!r}{suggest(key, ('random', 'nwise'))} "
-                      "Allowed: full, pairwise, {random: N}, {nwise: K}", loc=node.key_locs[key])
+        if key == "search":
+            settings = _parse_search(child, checker)
+            return ExpandMode("search", search=settings, loc=node.loc) if settings is not None else ExpandMode("full")
+        checker.error(None, f"expand.{key}", f"unknown expansion {key!r}{suggest(key, ('random', 'nwise', 'search'))} "
+                      "Allowed: full, pairwise, {random: N}, {nwise: K}, {search: {...}}", loc=node.key_locs[key])
         return ExpandMode("full")
     shown = describe(to_python(node))
     near = suggest(node.value, ("full", "pairwise")) if isinstance(node, ScalarNode) and isinstance(node.value, str) else ""
     checker.error(node, f"expand={shown}", f"unknown expansion{near} Allowed: full, pairwise, {{random: N}}, "
                   "{nwise: K}" if near else "unknown expansion; allowed: full, pairwise, {random: N}, {nwise: K}")
     return ExpandMode("full")
+
+
+_SEARCH_KEYS = ("requirement", "budget", "seed", "boundary", "shrink_towards")
+
+
+def _parse_search(node: Node, checker: Checker) -> SearchSettings | None:
+    """``expand: {search: {requirement, budget, seed, boundary, shrink_towards}}`` (every key optional), or None
+    after recording every problem.  Names are checked against the file's requirements and axes by the search."""
+    if isinstance(node, ScalarNode) and node.value is None:
+        return SearchSettings()
+    if not isinstance(node, MapNode):
+        checker.error(node, "expand.search", "expected a mapping, e.g. {search: {requirement: REQ-OD-001, budget: 50}}")
+        return None
+    ok = True
+    values: dict = {}
+    locs = {}
+    schemas = {"requirement": Str(), "budget": Int(min=1, max=DEFAULT_MAX_CASES), "seed": Int(min=0, max=2**63 - 1),
+               "boundary": Str(pattern=PARAMETER_NAME.pattern, rule="must name a parameter")}
+    for key, child in node.items.items():
+        path = f"expand.search.{key}"
+        locs[key] = child.loc
+        if key in schemas:
+            value = schemas[key].check(child, path, checker)
+            ok = ok and value is not INVALID
+            values[key] = value
+        elif key == "shrink_towards":
+            if not isinstance(child, MapNode) or not child.items:
+                checker.error(child, path, "expected a mapping of axis name to the value the search prefers, e.g. "
+                                           "{speed_kmh: 50, posture: lying}")
+                ok = False
+                continue
+            values[key] = {name: to_python(value) for name, value in child.items.items()}
+            locs.update({f"shrink_towards.{name}": child.key_locs[name] for name in child.items})
+        else:
+            checker.error(None, path, f"unknown key {key!r}{suggest(key, _SEARCH_KEYS)} Allowed: "
+                          f"{', '.join(_SEARCH_KEYS)}", loc=node.key_locs[key])
+            ok = False
+    return SearchSettings(locs=locs, **values) if ok else None

@@ -19,7 +19,9 @@ and checks the cases.
 
 from __future__ import annotations
 
+import dataclasses
 import os
+import sys
 
 from railcert.harness.errors import Issue, Loc, raise_issues
 from railcert.harness.scenario.axes import declared_sensors, parse_axes
@@ -242,10 +244,19 @@ def _check_every_case(spec: ScenarioSpec, issues: list[Issue], *, header_ok: boo
             resolve_or_record(spec, {axis.name: index}, issues)
     if issues or not header_ok:
         raise_issues(issues)
+    # a searched file is checked at the ends of its continuous ranges, every combination of the other axes with
+    # them: its cases are chosen by the search, but a constraint set that allows nothing is refused here too
+    checked = _ends_spec(spec) if spec.searched else spec
     # counted first (raises ExpansionError for empty or absurd expansions): a million combinations are never
     # listed just to learn that there are too many to check one by one
-    if count_cases(spec).combinations <= EXHAUSTIVE_CHECK_LIMIT:
+    if count_cases(checked).combinations <= EXHAUSTIVE_CHECK_LIMIT:
         names = [axis.name for axis in spec.axes]
-        for assignment in combinations(spec):
+        for assignment in combinations(checked):
             resolve_or_record(spec, dict(zip(names, assignment)), issues)
         raise_issues(issues)
+
+
+def _ends_spec(spec: ScenarioSpec) -> ScenarioSpec:
+    """``spec`` as a full expansion with each continuous range reduced to its two ends (and no case limit)."""
+    return dataclasses.replace(spec, axes=tuple(dataclasses.replace(axis, continuous=None) for axis in spec.axes),
+                               expand=ExpandMode("full"), max_cases=sys.maxsize)

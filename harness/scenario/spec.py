@@ -10,7 +10,9 @@ issues of all of them (:func:`resolve_or_record`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
+from decimal import Decimal
 from typing import Any, Mapping
 
 from railcert.harness.errors import Issue, Loc, raise_issues
@@ -20,21 +22,90 @@ from railcert.harness.scenario.nodes import Node, SeqNode
 from railcert.harness.scenario.params import substitute
 from railcert.harness.scenario.schema import INVALID, Checker, describe, suggest
 
-__all__ = ["DEFAULT_MAX_CASES", "Axis", "Matcher", "Constraint", "ExpandMode", "ResolvedCase", "ScenarioSpec",
-           "checker_context", "resolve_or_record"]
+__all__ = ["DEFAULT_MAX_CASES", "Axis", "ContinuousRange", "Matcher", "Constraint", "ExpandMode", "SearchSettings",
+           "ResolvedCase", "ScenarioSpec", "checker_context", "resolve_or_record"]
 
 #: Expansions larger than this are refused before any work starts (``max_cases=`` changes it).
 DEFAULT_MAX_CASES = 1_000_000
 
 
+#: Grid points of a ``{from, to, log: true}`` range between its ends (values rounded to 6 significant digits).
+LOG_RANGE_STEPS = 10_000
+#: A ``{from, to}`` range without ``resolution`` is searched on a grid of about this many steps (the step a
+#: power of ten).
+LINEAR_RANGE_STEPS = 10_000
+
+
+@dataclass(frozen=True)
+class ContinuousRange:
+    """A ``{from, to}`` or ``{from, to, log: true}`` axis: searched (``railcert search``), never enumerated.
+
+    The search works on a grid: ``from + i * resolution`` (the last point is
+    ``to``) or, with ``log``, :data:`LOG_RANGE_STEPS` geometric steps.  Index
+    0 is ``from``, the simplest value a search shrinks towards.
+    """
+
+    low: float | int
+    high: float | int
+    log: bool = False
+    resolution: float | int | None = None  #: linear grid step (None: a power of ten, about 1/10,000 of the range)
+    integral: bool = False                 #: integer values (integer ends and an integer resolution)
+
+    @property
+    def step(self) -> float | int:
+        """The grid step of a linear range (the resolution, or a power of ten near (to - from) / 10,000)."""
+        if self.resolution is not None:
+            return self.resolution
+        return 10.0 ** math.floor(math.log10((self.high - self.low) / LINEAR_RANGE_STEPS))
+
+    @property
+    def steps(self) -> int:
+        """The highest grid index (its value is ``to``)."""
+        if self.log:
+            return LOG_RANGE_STEPS
+        span = (Decimal(repr(self.high)) - Decimal(repr(self.low))) / Decimal(repr(self.step))
+        return int(span.to_integral_value(rounding="ROUND_CEILING"))
+
+    def value(self, index: int) -> float | int:
+        """The value of grid index ``index`` (0: ``from``, :attr:`steps`: ``to``)."""
+        if not 0 <= index <= self.steps:
+            raise ValueError(f"grid index {index} outside 0..{self.steps}")
+        if index == self.steps:
+            return self.high
+        if self.log:
+            exact = self.low * (self.high / self.low) ** (index / LOG_RANGE_STEPS)
+            return float(f"{exact:.6g}")
+        value = Decimal(repr(self.low)) + index * Decimal(repr(self.step))
+        return int(value) if self.integral else float(value)
+
+    def index(self, value: float) -> int:
+        """The grid index nearest to ``value`` (clipped to the range)."""
+        if self.log:
+            position = math.log(value / self.low) / math.log(self.high / self.low) * LOG_RANGE_STEPS
+        else:
+            position = (value - self.low) / self.step
+        return min(self.steps, max(0, round(position)))
+
+    def __str__(self) -> str:
+        detail = ", log: true" if self.log else f", resolution {self.step:g}"
+        return f"{{from: {self.low:g}, to: {self.high:g}{detail}}}"
+
+
 @dataclass(frozen=True)
 class Axis:
-    """One ``vary`` axis: a parameter and its values in file order."""
+    """One ``vary`` axis: a parameter and its values in file order.
+
+    A continuous range (``continuous`` set) lists its two ends as ``values``:
+    the loader checks the world at both, and expansion refuses the axis (it is
+    searched, :mod:`railcert.harness.search`).
+    """
 
     name: str
     values: tuple[Any, ...]
     nodes: tuple[Node, ...] = field(repr=False, compare=False)
     sources: tuple[str, ...] = field(repr=False, compare=False)  #: "vary.height_m[2]" per value
+    continuous: ContinuousRange | None = None
+    loc: Loc | None = field(default=None, repr=False, compare=False)  #: where ``vary.<name>`` is written
 
 
 @dataclass(frozen=True)
@@ -65,12 +136,27 @@ class Constraint:
 
 
 @dataclass(frozen=True)
+class SearchSettings:
+    """``expand: {search: {requirement, budget, seed, boundary, shrink_towards}}``: what ``railcert search FILE``
+    does without options (each option overrides its key); ``locs`` says where each key is written."""
+
+    requirement: str | None = None
+    budget: int | None = None
+    seed: int | None = None
+    boundary: str | None = None
+    shrink_towards: Mapping[str, Any] = field(default_factory=dict)   #: axis -> the value a search prefers
+    locs: Mapping[str, Loc] = field(default_factory=dict, compare=False, repr=False)  #: key (or axis) -> where
+
+
+@dataclass(frozen=True)
 class ExpandMode:
     """How the cases are chosen from the combinations of the axes (``expand:``)."""
 
-    kind: str            #: "full", "nwise" (pairwise is nwise with strength 2) or "random"
+    kind: str            #: "full", "nwise" (pairwise is nwise with strength 2), "random" or "search"
     strength: int = 0    #: nwise strength
     count: int = 0       #: random sample size
+    search: SearchSettings | None = None  #: kind "search": the search's settings from the file
+    loc: Loc | None = field(default=None, compare=False, repr=False)  #: where ``expand`` is written
 
     def __str__(self) -> str:
         if self.kind == "nwise":
@@ -112,6 +198,17 @@ class ScenarioSpec:
     base_dirs: Mapping[str, str] = field(default_factory=dict, repr=False, compare=False)
     scenario_root: str = ""                #: resolved folder that extends/include stayed inside
     max_texture_mpixel: float | None = field(default=None, compare=False)  #: None: the materials default
+
+    @property
+    def searched(self) -> bool:
+        """Whether the file is searched, not enumerated: ``expand: {search: ...}`` or a continuous axis."""
+        return self.expand.kind == "search" or any(axis.continuous is not None for axis in self.axes)
+
+    def search_space(self) -> str:
+        """The axes a search draws from, in words (``speed_kmh {from: 10, to: 50, resolution 0.001}, posture 3
+        values``)."""
+        return ", ".join(f"{axis.name} {axis.continuous}" if axis.continuous is not None
+                         else f"{axis.name} {len(axis.values)} values" for axis in self.axes) or "no axis"
 
     def axis(self, name: str) -> Axis:
         """The axis of parameter ``name``.
