@@ -35,6 +35,8 @@ import numpy.typing as npt
 from railcert.harness.errors import RailcertError
 from railcert.harness.frames import invert_pose
 from railcert.harness.registry import Registry
+from railcert.detectors import clearance
+from railcert.detectors.clearance import AtlasEntry, stopping_distance_m
 
 __all__ = [
     "DetectorError", "Detection", "DetectorInput", "TrackKnowledge", "ENTRY_POINT_GROUP", "register_detector",
@@ -138,7 +140,6 @@ class TrackKnowledge:
     @classmethod
     def from_world(cls, world: Any) -> "TrackKnowledge":
         """The knowledge a detector gets in a case (the map track and the scenario's clearance settings)."""
-        from railcert.detectors import clearance
 
         spec = world.spec
         gauge = clearance.gauge_for(spec.track, spec.train)
@@ -175,7 +176,6 @@ class TrackKnowledge:
         """Distance from detection to standstill at ``speed_mps`` (reaction time + EN 14531-1 braking)."""
         if self.brake is None:
             raise DetectorError("the scenario gives no world.train.brake, so there is no stopping distance")
-        from railcert.detectors.clearance import stopping_distance_m
         return float(stopping_distance_m(speed_mps, self.brake, reaction_time_s=self.reaction_time_s))
 
     def clearance_length_m(self, speed_mps: float) -> float:
@@ -190,7 +190,6 @@ class TrackKnowledge:
         curves by eq. 4.1-4.3, along the track; ``"birdseye"`` is the thesis's
         lateral-only test.  Default: the scenario's choice.
         """
-        from railcert.detectors import clearance
 
         s = np.asarray(s_m, dtype=np.float64)
         curvature = self.alignment.curvature_1pm(s) if s.size else np.zeros(0)
@@ -227,7 +226,6 @@ def _atlas_entries(world):
     The coordinates are those of :meth:`TrackKnowledge.to_track` (the canted
     track frame), the frame detections and the clearance test use.
     """
-    from railcert.detectors.clearance import AtlasEntry
 
     entries = []
     for obj in world.objects:

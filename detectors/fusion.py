@@ -35,6 +35,7 @@ import numpy.typing as npt
 
 from railcert.detectors.api import Detection, DetectorInput
 from railcert.harness.frames import invert_pose, transform_points
+from railcert.detectors.lidar_obstacle import detect
 
 __all__ = ["DEFAULT_MATCH_M", "COVER_AZIMUTH_DEG", "COVER_ELEVATION_MARGIN_DEG", "FusionDetector", "covers", "fuse"]
 
@@ -160,7 +161,6 @@ class FusionDetector:
     def __call__(self, inp: DetectorInput) -> list[Detection]:
         from dataclasses import replace
 
-        from railcert.detectors.lidar_obstacle import detect
 
         frames = _lidar_frames(inp)
         self.per_sensor = {name: detect(replace(inp, frames={name: frame})) for name, frame in frames.items()}

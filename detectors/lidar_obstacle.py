@@ -69,7 +69,7 @@ import numpy as np
 import numpy.typing as npt
 
 from railcert.detectors.api import Detection, DetectorError, DetectorInput
-from railcert.detectors.clearance import DEFAULT_EPSILON_M
+from railcert.detectors.clearance import DEFAULT_EPSILON_M, lateral_limits_m, match_detections
 from railcert.detectors.coarse_crop import coarse_candidates
 from railcert.harness.frames import transform_points
 
@@ -242,7 +242,6 @@ def region_of_interest(inp: DetectorInput, *, fallback_length_m: float = DEFAULT
         train), while fog backscatter and raindrops next to a roof sensor lie
         there.
     """
-    from railcert.detectors.clearance import lateral_limits_m
 
     track = inp.track
     if not (math.isfinite(fallback_length_m) and fallback_length_m > 0):
@@ -666,7 +665,6 @@ def atlas_known(inp: DetectorInput, boxes: ClusterBoxes) -> np.ndarray:
     atlas = inp.track.atlas
     if atlas is None or len(boxes) == 0:
         return np.zeros(len(boxes), dtype=bool)
-    from railcert.detectors.clearance import match_detections
 
     c = boxes.centre_m
     return match_detections(atlas, c[:, 0], c[:, 1], c[:, 2], boxes.size_m).known & (boxes.count > 0)

@@ -78,6 +78,7 @@ from numpy._core._multiarray_umath import __cpu_baseline__, __cpu_dispatch__, __
 
 from railcert import NUMPY_AVX512_TARGETS as _PACKAGE_NUMPY_AVX512_TARGETS
 from railcert.harness.errors import RailcertError
+from railcert.sensors.engines.mitsuba_engine import configure_libllvm, mitsuba_status
 
 __all__ = [
     "PORTABLE_CPU", "PORTABLE_FEATURES", "PORTABLE_VECTOR_WIDTH", "NUMPY_AVX512_TARGETS",
@@ -281,7 +282,6 @@ def _set_jit_target(lib, cpu: str, features: str | None, width: int) -> None:
 
 def _llvm_variant() -> bool:
     """Whether Mitsuba will run its LLVM (CPU) variant here."""
-    from railcert.sensors.engines.mitsuba_engine import mitsuba_status
 
     return mitsuba_status()[0] == "llvm_ad_rgb"
 
@@ -319,7 +319,6 @@ def pin_portable_target() -> DeterminismInfo:
         notes.append("numpy was imported before the pin and runs AVX-512 kernels in this process; set "
                      f"NPY_DISABLE_CPU_FEATURES='{merged}' before Python starts (child processes have it)")
 
-    from railcert.sensors.engines.mitsuba_engine import configure_libllvm
 
     configure_libllvm()  # Dr.Jit reads DRJIT_LIBLLVM_PATH when `import drjit` starts its back end
     jit = (None, None, None)
@@ -393,7 +392,6 @@ def determinism_info() -> dict:
                    "fast_math": bool(dr.flag(dr.JitFlag.FastMath)), "llvm": ".".join(str(p.value) for p in parts),
                    "native": list(native) if native else None}
         else:
-            from railcert.sensors.engines.mitsuba_engine import mitsuba_status
 
             jit["variant"] = mitsuba_status()[0]
     npy = numpy_dispatch()

@@ -27,6 +27,7 @@ builder hands meshes to an engine without importing the sensors;
 
 from __future__ import annotations
 
+import enum
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
@@ -36,8 +37,31 @@ import numpy as np
 from railcert.harness.errors import RailcertError
 from railcert.harness.scenario.model import WeatherSpec
 
-__all__ = ["Scene", "SceneMaterial", "SceneObjectLike", "SceneTrack", "SceneError", "ObjectEntry",
+__all__ = ["SemanticClass", "Scene", "SceneMaterial", "SceneObjectLike", "SceneTrack", "SceneError", "ObjectEntry",
            "normalise_object_table", "SceneOptics", "EngineError", "RayInputError", "MeshInstance"]
+
+
+class SemanticClass(enum.IntEnum):
+    """Ground-truth classes of scene objects: the ONE definition (values are stable, stored in files)."""
+
+    UNKNOWN = 0
+    GROUND = 1
+    BALLAST = 2
+    SLEEPER = 3
+    RAIL = 4
+    MAST = 5
+    SIGNAL = 6
+    PLATFORM = 7
+    VEGETATION = 8
+    PERSON = 9
+    VEHICLE = 10
+    ANIMAL = 11
+    OBSTACLE = 12  #: box, rock, fallen tree: inanimate obstacles on or near the track
+
+    @property
+    def label(self) -> str:
+        """Lower-case name (``"rail"``)."""
+        return self.name.lower()
 
 
 class SceneMaterial(Protocol):

@@ -17,15 +17,15 @@ __all__ = ["render_report", "write_report", "write_pdf", "ReportError"]
 
 def __getattr__(name):
     if name in ("render_report", "write_report"):
-        from railcert.reports import html
+        from railcert.reports import html  # heavy: Jinja2, matplotlib (railcert --help stays fast)
 
         return getattr(html, name)
     if name == "write_pdf":
-        from railcert.reports import pdf
+        from railcert.reports import pdf  # heavy: WeasyPrint
 
         return pdf.write_pdf
     if name == "ReportError":
-        from railcert.reports.errors import ReportError
+        from railcert.reports.errors import ReportError  # lazy, as the names above (PEP 562)
 
         return ReportError
     raise AttributeError(f"module 'reports' has no attribute {name!r}")

@@ -36,7 +36,7 @@ class Case:
         from railcert.sensors.engines import make_engine
 
         self.spec = harness.load_scenario(path)
-        self.case = harness.expand(self.spec)[0]
+        self.case = railcert.expand(self.spec)[0]  # railcert.harness.expand is also the submodule's name
         self.world = harness.scan.build_case_world(self.spec, self.case)
         self.knowledge = TrackKnowledge.from_world(self.world)
         self.engine = make_engine("open3d", self.world.to_mesh_instances())

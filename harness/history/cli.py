@@ -118,8 +118,7 @@ def _failed(error: RailcertError) -> int:
 
 def main_history(args: argparse.Namespace) -> int:
     """Handler of ``railcert history``: 0 done, 2 invalid input."""
-    # SQLAlchemy: only when the command runs (every parser is built for `railcert --help`)
-    from railcert.harness.history.store import add_run, list_runs, open_history, resolve, tag_run
+    from railcert.harness.history.store import add_run, list_runs, open_history, resolve, tag_run  # heavy: SQLAlchemy
 
     try:
         with open_history(args.history) as store:
@@ -146,8 +145,7 @@ def main_history(args: argparse.Namespace) -> int:
 
 def main_diff(args: argparse.Namespace) -> int:
     """Handler of ``railcert diff``: 0 no regression, 1 a regression, 2 invalid input."""
-    # SciPy and SQLAlchemy: only when the command runs
-    from railcert.harness.history.diff import diff_runs, render_html, render_json, render_text
+    from railcert.harness.history.diff import diff_runs, render_html, render_json, render_text  # heavy: SciPy
 
     try:
         diff = diff_runs(args.baseline, args.candidate, history=args.history,
@@ -165,8 +163,7 @@ def main_diff(args: argparse.Namespace) -> int:
 
 def main_nightly(args: argparse.Namespace) -> int:
     """Handler of ``railcert nightly``: 0 no regression, 1 a regression, 2 invalid input."""
-    # the simulation stack, SciPy, SQLAlchemy, matplotlib: only when the command runs
-    from railcert.harness.history.nightly import run_nightly
+    from railcert.harness.history.nightly import run_nightly  # heavy: the simulation stack, SciPy, SQLAlchemy
 
     try:
         result = run_nightly(args.config, date=args.date)

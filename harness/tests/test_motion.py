@@ -6,6 +6,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+import railcert
 import railcert.harness as harness
 from railcert.harness import frames
 from railcert.harness.motion import MOTION_COLUMNS, object_motion_table, static_object_pose, write_motion_parquet
@@ -30,7 +31,7 @@ def world(tmp_path_factory):
         "    - {name: crate, kind: box, size_m: [1.0, 0.8, 0.6], at: {s_m: 60, lateral_m: 3}}\n"
     )
     spec = harness.load_scenario(path)
-    return build_case_world(spec, harness.expand(spec)[0])
+    return build_case_world(spec, railcert.expand(spec)[0])  # railcert.harness.expand is also a submodule
 
 
 def _rows(table, name):

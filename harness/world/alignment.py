@@ -63,6 +63,7 @@ from scipy.spatial import cKDTree
 from railcert.harness.catalog import TURNS
 from railcert.harness.frames import pose_matrix, rotation_rpy
 from railcert.harness.scenario.model import ArcSegment, ClothoidSegment, StraightSegment, TrackSpec
+from railcert.harness.world.rails import rail_profile
 
 __all__ = ["TrackPoint", "Alignment"]
 
@@ -266,7 +267,6 @@ class Alignment:
         The head width is taken at the gauge-measuring depth (14 mm), so ``b``
         is the distance between the rail-head axes of the built rails.
         """
-        from railcert.harness.world.rails import rail_profile
 
         profile = rail_profile(track.rail_profile)
         gauge = float(track.gauge_m)

@@ -36,7 +36,6 @@ interpreters with different ``PYTHONHASHSEED``).
 
 from __future__ import annotations
 
-import enum
 import hashlib
 import math
 from dataclasses import dataclass
@@ -49,7 +48,7 @@ import numpy.typing as npt
 
 from railcert.harness.frames import mount_pose_rad
 from railcert.harness.scenario.model import SensorSpec, WeatherSpec, WorldSpec
-from railcert.harness.scene import MeshInstance
+from railcert.harness.scene import MeshInstance, SemanticClass  # SemanticClass: core, re-exported here
 from railcert.harness.sensor_model import IMAGE, find_sensor_model
 from railcert.harness.world.alignment import Alignment
 from railcert.harness.world.materials import (AMBIENT_TEMPERATURE_K, Material, linear_to_srgb8, load_texture_energy,
@@ -73,29 +72,6 @@ SECTION_BEHIND_M = 20.0
 STATION_M = 0.5
 #: Largest chord error (sagitta) allowed between stations on curves.
 _CHORD_TOLERANCE_M = 0.001
-
-
-class SemanticClass(enum.IntEnum):
-    """Ground-truth classes of scene objects: the ONE definition (values are stable, stored in files)."""
-
-    UNKNOWN = 0
-    GROUND = 1
-    BALLAST = 2
-    SLEEPER = 3
-    RAIL = 4
-    MAST = 5
-    SIGNAL = 6
-    PLATFORM = 7
-    VEGETATION = 8
-    PERSON = 9
-    VEHICLE = 10
-    ANIMAL = 11
-    OBSTACLE = 12  #: box, rock, fallen tree: inanimate obstacles on or near the track
-
-    @property
-    def label(self) -> str:
-        """Lower-case name (``"rail"``)."""
-        return self.name.lower()
 
 
 #: Semantic class of every kind of scene object (static parts and scenario kinds).

@@ -93,6 +93,11 @@ from railcert.harness.scenario.model import FailureSpec
 
 from . import transforms
 from .transforms import FailureError
+from railcert.sensors.camera.model import CameraSpec
+from railcert.sensors.lidar.frame import LidarFrame
+from railcert.sensors.lidar.ibeo import IbeoSpec
+from railcert.sensors.lidar.velodyne import VelodyneSpec
+from railcert.sensors.rig import sensor_spec_for
 
 __all__ = ["CONTENT_MODES", "OUTPUT_MODES", "Delivery", "FailurePlan", "failure_stream"]
 
@@ -177,12 +182,9 @@ def _frame_time(frame) -> float:
 def _model_kind(model_spec) -> str | None:
     if model_spec is None:
         return None
-    from railcert.sensors.lidar.ibeo import IbeoSpec
-    from railcert.sensors.lidar.velodyne import VelodyneSpec
 
     if isinstance(model_spec, (VelodyneSpec, IbeoSpec)):
         return "lidar"
-    from railcert.sensors.camera.model import CameraSpec
 
     if isinstance(model_spec, CameraSpec):
         return "camera"
@@ -224,7 +226,6 @@ class FailurePlan:
     @classmethod
     def for_sensor(cls, world_spec: Any, sensor_name: str) -> "FailurePlan":
         """The plan of ``sensor_name`` in a :class:`~railcert.harness.scenario.model.WorldSpec` (its model spec built)."""
-        from railcert.sensors.rig import sensor_spec_for
 
         return cls(world_spec.failures, sensor_name, model_spec=sensor_spec_for(world_spec.sensor(sensor_name)))
 
@@ -328,7 +329,9 @@ class FailurePlan:
         ``stream_rng(seed, failure_stream(sensor, frame_start_s))``, the same
         as ``case.rng(failure_stream(sensor, frame_start_s))``.
         """
-        from railcert.harness.expand import stream_rng
+        # lazy: a module-level import of the submodule would shadow railcert.harness.expand, the function that
+        # railcert.harness exports lazily (PEP 562), for every later `railcert.harness.expand(spec)`
+        from railcert.harness.expand import stream_rng  # lazy: see above
 
         return stream_rng(seed, failure_stream(self.sensor, frame_start_s))
 
@@ -383,7 +386,6 @@ class FailurePlan:
         -------
         The new frame, or ``frame`` itself when no content mode changes it.
         """
-        from railcert.sensors.lidar.frame import LidarFrame
 
         lidar = isinstance(frame, LidarFrame)
         if self.of_mode("extrinsic_drift"):

@@ -29,6 +29,8 @@ import numpy.typing as npt
 from railcert.harness.errors import RailcertError
 from railcert.harness.frames import invert_pose, pose_matrix, rotation_rpy
 from railcert.sensors.lidar.frame import POINT_DTYPE, LidarFrame, ReturnKind
+from railcert.sensors.lidar.ibeo import IbeoSpec, fire as ibeo_fire
+from railcert.sensors.lidar.velodyne import VelodyneSpec, fire as velodyne_fire
 
 __all__ = [
     "FailureError",
@@ -142,9 +144,6 @@ def lidar_field(spec: Any) -> tuple[float, float]:
     -------
     (centre_rad, width_rad) : (float, float)
     """
-    from railcert.sensors.lidar.ibeo import IbeoSpec
-    from railcert.sensors.lidar.ibeo import fire as ibeo_fire
-    from railcert.sensors.lidar.velodyne import VelodyneSpec
 
     if isinstance(spec, VelodyneSpec):
         if spec.sector_deg is None:
@@ -178,10 +177,6 @@ def blind_sector(frame: LidarFrame, centre_rad: float, width_rad: float, *, star
 
 def _firing_table(spec, start_time_s: float):
     """The spec's firing table and the laser (layer) id of every scan-line ray."""
-    from railcert.sensors.lidar.ibeo import IbeoSpec
-    from railcert.sensors.lidar.ibeo import fire as ibeo_fire
-    from railcert.sensors.lidar.velodyne import VelodyneSpec
-    from railcert.sensors.lidar.velodyne import fire as velodyne_fire
 
     if isinstance(spec, VelodyneSpec):
         table = velodyne_fire(spec, start_time_s)

@@ -22,7 +22,7 @@ import numpy as np
 import pyarrow as pa
 
 from railcert.harness.results_schema import unit_of_name
-from railcert.harness.world.world import SemanticClass
+from railcert.harness.scene import SemanticClass
 
 from ..frame import POINT_DTYPE, RETURN_KIND_NAMES, LidarFrame, ObjectEntry
 from ._common import LidarIOError, atomic_write_bytes
@@ -34,7 +34,7 @@ METADATA_KEY = b"railcert.lidar_frame"
 #: ``semantic_class`` of a return without an object (weather backscatter, spurious returns): -1.
 NO_CLASS = "none"
 #: Name of each ``semantic_class`` value, value ``v`` at index ``v + 1``: -1, then
-#: :class:`railcert.harness.world.world.SemanticClass`.
+#: :class:`railcert.harness.scene.SemanticClass`.
 SEMANTIC_CLASS_NAMES: tuple[str, ...] = (NO_CLASS, *(c.label for c in SemanticClass))
 
 #: Enum point fields stored by name: field -> (names, value of the first name, numpy type of the value).
@@ -44,7 +44,7 @@ _ENUM_FIELDS = {
 }
 _ENUM_DESCRIPTIONS = {
     "return_kind": "What produced the return (railcert.sensors.lidar.frame.ReturnKind)",
-    "semantic_class": "Ground-truth class of the object hit (railcert.harness.world.world.SemanticClass); "
+    "semantic_class": "Ground-truth class of the object hit (railcert.harness.scene.SemanticClass); "
                       "none without an object",
 }
 
