@@ -58,7 +58,7 @@ examples:
 """
 
 
-def register(commands) -> None:
+def register(commands: argparse._SubParsersAction) -> None:
     calibrate = commands.add_parser("calibrate", help="calibrate sensors (intrinsics, extrinsics), each result with its error",
                                     epilog=_CALIBRATE_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
                                     description="Calibrate the rig (thesis ch. 2-3); see the subcommands.")
