@@ -47,7 +47,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 os.environ.setdefault("DRJIT_LIBLLVM_PATH", "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1")
 
-from railcert.harness import expand, load_scenario  # noqa: E402
+from railcert import expand, load_scenario  # noqa: E402
 from railcert.harness.scan import build_case_world  # noqa: E402
 from railcert.sensors.camera.groundtruth import ground_truth  # noqa: E402
 from railcert.sensors.camera.model import camera_spec  # noqa: E402

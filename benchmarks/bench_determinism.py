@@ -134,7 +134,7 @@ def child(mode: str, repeat: int) -> dict:
         info = pin_portable_target()
     import numpy as np
 
-    from railcert.harness import expand, load_scenario
+    from railcert import expand, load_scenario
     from railcert.harness.frames import mount_pose
     from railcert.harness.scan import build_case_world, scan_case
     from railcert.sensors.camera.model import camera_spec

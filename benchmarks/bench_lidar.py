@@ -35,7 +35,7 @@ import numpy as np
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from railcert.harness import expand, load_scenario  # noqa: E402
+from railcert import expand, load_scenario  # noqa: E402
 from railcert.harness.scan import build_case_world, scan_case  # noqa: E402
 from railcert.sensors.engines import available_engines, make_engine  # noqa: E402
 

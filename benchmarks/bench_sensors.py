@@ -78,7 +78,7 @@ def main(argv=None) -> int:
     parser.add_argument("--repeat", type=int, default=5)
     args = parser.parse_args(argv)
 
-    from railcert.harness import expand, load_scenario
+    from railcert import expand, load_scenario
     from railcert.harness.scan import build_case_world, scan_case
     from railcert.harness.testing import RIG, copy_rig
     from railcert.sensors.depth.depthmap import render_depth_map

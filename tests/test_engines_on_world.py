@@ -5,7 +5,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from railcert.harness import expand, load_scenario
+from railcert import expand, load_scenario
 from railcert.harness.scan import build_case_world
 from railcert.sensors.engines import make_engine
 

@@ -6,7 +6,7 @@ import pathlib
 import numpy as np
 import pytest
 
-from railcert.harness import expand, load_scenario
+from railcert import expand, load_scenario
 from railcert.harness.cli import main
 from railcert.harness.scan import build_case_world, scan_case
 from railcert.harness.world.export import read_ply, rgb_to_object_id

@@ -8,7 +8,7 @@ import shutil
 import numpy as np
 import pytest
 
-from railcert.harness import expand, load_scenario
+from railcert import expand, load_scenario
 from railcert.harness.cli import main
 from railcert.harness.errors import RailcertError
 from railcert.harness.scan import ScanError, build_case_world, merge_scan_slices, scan_case

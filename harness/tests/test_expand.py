@@ -154,7 +154,7 @@ def test_canonical_json():
 
 
 def test_case_ids_are_stable_across_processes_and_hash_seeds():
-    script = ("import json,sys; from harness import load_scenario, expand; "
+    script = ("import json,sys; from railcert import load_scenario, expand; "
               "print(json.dumps([(c.case_id, c.seed) for c in expand(load_scenario(sys.argv[1]))]))")
     outputs = []
     for hash_seed in ("0", "12345"):

@@ -90,6 +90,7 @@ import numpy.typing as npt
 
 from railcert.harness import catalog
 from railcert.harness.scenario.model import FailureSpec
+from railcert.harness.expand import stream_rng
 
 from . import transforms
 from .transforms import FailureError
@@ -329,10 +330,6 @@ class FailurePlan:
         ``stream_rng(seed, failure_stream(sensor, frame_start_s))``, the same
         as ``case.rng(failure_stream(sensor, frame_start_s))``.
         """
-        # lazy: a module-level import of the submodule would shadow railcert.harness.expand, the function that
-        # railcert.harness exports lazily (PEP 562), for every later `railcert.harness.expand(spec)`
-        from railcert.harness.expand import stream_rng  # lazy: see above
-
         return stream_rng(seed, failure_stream(self.sensor, frame_start_s))
 
     # --- mount -------------------------------------------------------------------------------
