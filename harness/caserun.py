@@ -138,6 +138,12 @@ def _compute_case(path: str, max_cases: int, case_id: str, engine: str, detector
     if run is not None and run.artefact is not None and row["passed"] is False:
         artefact = f"artefacts/{case_id}/birdseye.json"
         files[artefact] = json.dumps(run.artefact, separators=(",", ":")).encode()
+        # its picture drawn here, in parallel with the other cases, not serially in the report step at the end
+        from railcert.reports.birdseye import case_figures  # heavy: matplotlib
+
+        drawn = time.perf_counter()
+        files.update(case_figures(files))
+        timings["figures_s"] = time.perf_counter() - drawn
     record = {"row": row, "timings": timings, "artefact": artefact,
               "crash": CRASH_CASE if error is not None else None}
     return CaseResult(record, files)

@@ -2,6 +2,9 @@
 
 :func:`check_birdseye` validates a case's ``birdseye.json`` (written by the runner), :func:`load_birdseye`
 reads one, :func:`plot_birdseye` draws it (:mod:`railcert.reports.figures`: same data, same bytes).
+:func:`case_figures` draws a case's pictures in the worker that ran it, right after the case: they travel
+with the case's other artefacts (``artefacts/<case_id>/birdseye.png`` next to ``birdseye.json``), so the
+report embeds them instead of drawing every failing case one after another at the end of the run.
 """
 
 from __future__ import annotations
@@ -20,7 +23,10 @@ from railcert.reports.errors import ReportError
 from railcert.reports.figures import (_BIRDSEYE_FIGSIZE, _DETECTION_IN, _DETECTION_OUT, _IN, _OBSTACLE_POINT,
                                       _OUT, _POINT, _render)
 
-__all__ = ["check_birdseye", "load_birdseye", "plot_birdseye"]
+__all__ = ["check_birdseye", "load_birdseye", "plot_birdseye", "case_figures", "BIRDSEYE_JSON", "BIRDSEYE_PNG"]
+
+#: A case's bird's-eye record (the runner's artefact) and the picture drawn from it, in ``artefacts/<case_id>/``.
+BIRDSEYE_JSON, BIRDSEYE_PNG = "birdseye.json", "birdseye.png"
 
 _BIRDSEYE_KEYS = ("centreline_xy", "clearance_left_xy", "clearance_right_xy", "train_xy", "objects",
                   "points_xy", "point_is_obstacle", "detections")
@@ -285,3 +291,35 @@ def plot_birdseye(birdseye: Mapping, *, fmt: str = "png") -> bytes:
         fig.legend(handles=handles, loc="outside lower center", ncols=5, fontsize=7, frameon=False)
 
     return _render(_BIRDSEYE_FIGSIZE, fmt, draw)
+
+
+def case_figures(artefacts: Mapping[str, bytes]) -> dict[str, bytes]:
+    """The pictures of a case's artefact files, drawn where the case ran (the report embeds them as they are).
+
+    Parameters
+    ----------
+    artefacts : mapping of str to bytes
+        Run-directory-relative path -> content, as a worker returns them
+        (:class:`railcert.harness.caserun.CaseResult`).
+
+    Returns
+    -------
+    dict of str to bytes
+        ``<folder>/birdseye.png`` for every ``<folder>/birdseye.json``: the
+        PNG :func:`plot_birdseye` draws from the record as the report reads it
+        back (the same decoded JSON, so the same bytes as one drawn at report
+        time).  A record that does not check is left without a picture: the
+        report then shows the error where the picture would be.
+    """
+    figures = {}
+    for name, content in artefacts.items():
+        folder, _, base = name.rpartition("/")
+        if base != BIRDSEYE_JSON:
+            continue
+        try:
+            data = json.loads(content.decode("utf-8"))
+            png = plot_birdseye(check_birdseye(data, source=name))
+        except (UnicodeDecodeError, json.JSONDecodeError, ReportError):
+            continue
+        figures[f"{folder}/{BIRDSEYE_PNG}" if folder else BIRDSEYE_PNG] = png
+    return figures

@@ -58,7 +58,8 @@ __all__ = [
     "RESULTS", "CASES", "MANIFEST", "REQUIRED_RESULT_COLUMNS", "Run", "TargetEvidence", "RequirementEvidence",
     "RunEvidence", "FileCheck", "load_manifest", "load_results", "load_cases", "load_run", "requirement_evidence",
     "run_evidence", "tallies", "rows_by_case", "case_outcome", "modified_files", "REPORT_FILES", "THIS_DOCUMENT",
-    "is_crashed", "failing_cases", "crashed_cases", "check_files", "artefact_dir", "birdseye_path", "error_first_line",
+    "is_crashed", "failing_cases", "crashed_cases", "check_files", "verified_files", "artefact_dir", "birdseye_path",
+    "error_first_line",
     "DEFAULT_TARGETS",
 ]
 
@@ -686,6 +687,11 @@ def check_files(run: Run, *, skip: Iterable[str] = REPORT_FILES) -> list:
 def modified_files(checks: Iterable[FileCheck]) -> list:
     """The checks of :func:`check_files` that failed: missing, modified or outside the run directory."""
     return [check for check in checks if check.status not in ("ok", THIS_DOCUMENT)]
+
+
+def verified_files(checks: Iterable[FileCheck]) -> frozenset[str]:
+    """The names of the files :func:`check_files` found as recorded (status ``"ok"``)."""
+    return frozenset(check.name for check in checks if check.status == "ok")
 
 
 def artefact_dir(run: Run, case_id: str) -> Path | None:

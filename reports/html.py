@@ -137,8 +137,9 @@ def _pairs(mapping) -> list:
 
 # --- cases -----------------------------------------------------------------------------
 
-def _birdseye(run, case_id: str, budget: list) -> dict:
-    """The bird's-eye picture of a case: ``{"src", "note", "href"}``."""
+def _birdseye(run, case_id: str, budget: list, verified: frozenset[str]) -> dict:
+    """The bird's-eye picture of a case: ``{"src", "note", "href"}``; the one its worker drew when it and its
+    record match the manifest (``verified``), else drawn from the record now (the same picture)."""
     relative = f"artefacts/{case_id}/birdseye.json"
     path = ev.birdseye_path(run, case_id)
     if path is None:
@@ -147,8 +148,10 @@ def _birdseye(run, case_id: str, budget: list) -> dict:
     if budget[0] is not None and budget[0] <= 0:
         return {"src": None, "href": href, "note": "picture left out (max_birdseye reached); see the artefact"}
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-        png = plots.plot_birdseye(plots.check_birdseye(data, source=relative))
+        png = plots.recorded_birdseye_png(run, case_id, verified=verified)
+        if png is None:
+            data = json.loads(path.read_text(encoding="utf-8"))
+            png = plots.plot_birdseye(plots.check_birdseye(data, source=relative))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         return {"src": None, "href": href, "note": f"{relative}: not readable JSON: {exc}"}
     except ReportError as exc:
@@ -158,7 +161,7 @@ def _birdseye(run, case_id: str, budget: list) -> dict:
     return {"src": _data_uri(png), "href": href, "note": None}
 
 
-def _case(run, row: dict, evidence: ev.RunEvidence, budget: list) -> dict:
+def _case(run, row: dict, evidence: ev.RunEvidence, budget: list, verified: frozenset[str]) -> dict:
     case_id = row["case_id"]
     folder = ev.artefact_dir(run, case_id)
     by_requirement = evidence.requirement_outcomes.get(case_id, {})
@@ -183,7 +186,7 @@ def _case(run, row: dict, evidence: ev.RunEvidence, budget: list) -> dict:
         "error": row.get("error") or "",
         "replay": row.get("replay") or "",
         "artefacts_href": None if folder is None else f"artefacts/{quote(case_id, safe='')}/",
-        "birdseye": _birdseye(run, case_id, budget),
+        "birdseye": _birdseye(run, case_id, budget, verified),
     }
 
 
@@ -296,8 +299,9 @@ def report_context(run_dir: str | os.PathLike, *, alpha: float = 0.05, targets: 
     budget = [max_birdseye]
     figures = [{"name": name, "title": title, "src": _data_uri(data)}
                for name, title, data in plots.campaign_plots(run, alpha=alpha, fmt="png")]
-    failing_ctx = [_case(run, row, evidence, budget) for row in failing]
-    crashed_ctx = [_case(run, row, evidence, budget) for row in crashed]
+    verified = ev.verified_files(file_checks)
+    failing_ctx = [_case(run, row, evidence, budget, verified) for row in failing]
+    crashed_ctx = [_case(run, row, evidence, budget, verified) for row in crashed]
     detailed = {c["case_id"]: c["anchor"] for c in failing_ctx + crashed_ctx}
 
     scenario_files, sensors, sectors = _rig(manifest)

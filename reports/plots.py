@@ -27,15 +27,16 @@ to the end (no error) with an obstacle in the clearance and a known
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from railcert.harness.fileio import atomic_write_bytes
 from railcert.reports import stats
-from railcert.reports.birdseye import check_birdseye, load_birdseye, plot_birdseye
-from railcert.reports.evidence import Run, birdseye_path, failing_cases, is_crashed, load_run
+from railcert.reports.birdseye import BIRDSEYE_PNG, check_birdseye, load_birdseye, plot_birdseye
+from railcert.reports.evidence import (Run, birdseye_path, check_files, failing_cases, is_crashed, load_run,
+                                       verified_files)
 from railcert.reports.figures import (FORMATS, _AXIS_FIGSIZE, _BRAKING, _IN, _as_float, _check_fmt, _check_lengths,
                                       _label, _levels, _no_data, _positions, _render, _width)
 
@@ -43,7 +44,7 @@ __all__ = [
     "plot_detection_probability", "plot_detection_distance", "plot_detection_distance_histogram",
     "plot_birdseye", "load_birdseye", "check_birdseye", "campaign_plots", "plot_cases", "write_plots", "FORMATS",
     "plot_track_error", "track_error_quantiles", "track_rows", "TRACK_ERROR_QUANTILES", "TRACK_ERROR_TARGET",
-    "plot_first_visible", "required_detection_m",
+    "plot_first_visible", "required_detection_m", "recorded_birdseye_png",
 ]
 
 #: The track-detection target of the camera families (issue: 97.5 % of detections within 0.10 m at 40 m).
@@ -524,6 +525,41 @@ def campaign_plots(run: Run, *, alpha: float = 0.05, fmt: str = "png") -> list:
     return figures
 
 
+def recorded_birdseye_png(run: Run, case_id: str, *, verified: Collection[str]) -> bytes | None:
+    """The bird's-eye PNG the worker that ran a case drew (``artefacts/<case_id>/birdseye.png``), if it can stand in
+    for drawing one from the case's ``birdseye.json`` now.
+
+    Parameters
+    ----------
+    run : railcert.reports.evidence.Run
+    case_id : str
+    verified : collection of str
+        Files that match the manifest
+        (:func:`railcert.reports.evidence.verified_files`).  The picture is
+        taken only when it and its ``birdseye.json`` both do: then it is the
+        picture of exactly the recorded data, drawn by the same
+        :func:`plot_birdseye` from the same decoded JSON.
+
+    Returns
+    -------
+    bytes or None
+        None for a run directory from before the workers drew pictures, a case
+        without a record, or a record or picture that differs from the
+        manifest: the caller draws the picture from the record then.
+    """
+    path = birdseye_path(run, case_id)
+    if path is None:
+        return None
+    picture = path.with_name(BIRDSEYE_PNG)
+    names = (path.relative_to(run.run_dir).as_posix(), picture.relative_to(run.run_dir).as_posix())
+    if not all(name in verified for name in names):
+        return None
+    try:
+        return picture.read_bytes()
+    except OSError:  # gone since it was hashed: the caller draws it from the record instead
+        return None
+
+
 def write_plots(run_dir: str | os.PathLike, out_dir: str | os.PathLike | None = None, *, alpha: float = 0.05,
                 fmt: str = "png") -> list:
     """Write a run's figures, and the bird's-eye pictures of its failing cases, as image files.
@@ -554,9 +590,13 @@ def write_plots(run_dir: str | os.PathLike, out_dir: str | os.PathLike | None = 
     written = []
     for name, _, data in campaign_plots(run, alpha=alpha, fmt=fmt):
         written.append(atomic_write_bytes(out_dir / f"{name}.{fmt}", data))
+    verified = verified_files(check_files(run)) if fmt == "png" else frozenset()  # the workers draw PNG only
     for row in failing_cases(run):
         path = birdseye_path(run, row["case_id"])
-        if path is not None:
+        if path is None:
+            continue
+        data = recorded_birdseye_png(run, row["case_id"], verified=verified) if fmt == "png" else None
+        if data is None:
             data = plot_birdseye(load_birdseye(path), fmt=fmt)
-            written.append(atomic_write_bytes(out_dir / f"birdseye_{row['case_id']}.{fmt}", data))
+        written.append(atomic_write_bytes(out_dir / f"birdseye_{row['case_id']}.{fmt}", data))
     return written
