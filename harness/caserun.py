@@ -38,9 +38,12 @@ __all__ = ["CaseResult", "compute_case", "store_case", "run_one", "init_worker",
            "CaseTimeoutError", "WorkerLostError", "WorkerHarnessError"]
 
 
-def replay_command(scenario: str, case_id: str, engine: str, detector: str) -> str:
-    """The one command that replays a case (into its own directory)."""
-    return (f"railcert run {shlex.quote(scenario)} --cases {case_id} --engine {engine} "
+def replay_command(scenario: str, case_id: str, engine: str, detector: str, scenario_root: str | None = None) -> str:
+    """The one command that replays a case (into its own directory); ``--scenario-root`` only when
+    ``scenario_root`` is not the scenario file's own folder (the default root)."""
+    wider = scenario_root is not None and os.path.realpath(scenario_root) != os.path.dirname(os.path.realpath(scenario))
+    root = f" --scenario-root {shlex.quote(scenario_root)}" if wider else ""
+    return (f"railcert run {shlex.quote(scenario)}{root} --cases {case_id} --engine {engine} "
             f"--detector {shlex.quote(detector)} --workers 1 --out {shlex.quote(f'runs/replay-{case_id}')}")
 
 
@@ -118,7 +121,7 @@ def _compute_case(path: str, max_cases: int, case_id: str, engine: str, detector
                   scenario_root: str | None) -> CaseResult:
     spec, cases = _spec_and_cases(path, max_cases, scenario_root)
     case = cases[case_id]
-    replay = replay_command(case.scenario, case_id, engine, detector)
+    replay = replay_command(case.scenario, case_id, engine, detector, scenario_root)
     started = time.perf_counter()
     run, error = None, None
     try:

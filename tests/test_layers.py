@@ -52,7 +52,7 @@ LAYERS = {
     "railcert.harness.scan": APPLICATION, "railcert.harness.track_eval": APPLICATION,
     "railcert.harness.junit": APPLICATION, "railcert.harness.labels": APPLICATION,
     "railcert.harness.bundle": APPLICATION, "railcert.harness.toolcheck": APPLICATION,
-    "railcert.harness.history": APPLICATION, "railcert.harness.openlabel": APPLICATION,
+    "railcert.harness.history": APPLICATION, "railcert.harness.search": APPLICATION, "railcert.harness.openlabel": APPLICATION,
     "railcert.harness.calibration": APPLICATION, "railcert.reports": APPLICATION, "railcert.results": APPLICATION,
     "railcert.harness.cli": TOP, "railcert.harness.pytest_plugin": TOP, "railcert.__main__": TOP,
 }

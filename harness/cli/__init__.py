@@ -16,7 +16,7 @@ import sys
 from typing import Sequence
 
 from railcert.harness.cli import (bundle, calibrate, depthmap, expand, history, motion, openlabel, render, replay,
-                                  report, run, scan, validate, validate_tool, world)
+                                  report, run, scan, search, validate, validate_tool, world)
 from railcert.harness import __version__
 from railcert.harness.cli.case import UsageError, print_error  # noqa: F401  (UsageError: public here)
 from railcert.harness.errors import RailcertError
@@ -39,8 +39,8 @@ Run 'railcert COMMAND --help' for the options of a command.
 
 
 #: The commands in the order of ``railcert --help``.
-_COMMANDS = (validate, expand, world, scan, depthmap, motion, render, openlabel, run, replay, report, validate_tool,
-             bundle, history, calibrate)
+_COMMANDS = (validate, expand, world, scan, depthmap, motion, render, openlabel, run, search, replay, report,
+             validate_tool, bundle, history, calibrate)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -276,7 +276,7 @@ def _checked_range(node: MapNode, path: str, numbers: dict[str, int | float], lo
         shown = f"{path}.resolution={describe(resolution)}"
         if log:
             checker.error(where, shown, "resolution is for linear ranges; a log range has a fixed grid of "
-                          "10,000 geometric steps (leave resolution out, or drop log: true)", kind="parameter")
+                          "1,000 geometric steps (leave resolution out, or drop log: true)", kind="parameter")
             return None
         if not 0 < resolution <= stop - start:
             checker.error(where, shown, f"must be > 0 and ≤ to - from = {describe(stop - start)}", kind="parameter")

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from decimal import Decimal
 from typing import Any, Mapping
 
+from railcert.harness.defaults import DEFAULT_MAX_CASES  # defined once, for the parsers; public here
 from railcert.harness.errors import Issue, Loc, raise_issues
 from railcert.harness.scenario import world_schema
 from railcert.harness.scenario.model import ExpectRule, WorldSpec
@@ -25,15 +26,12 @@ from railcert.harness.scenario.schema import INVALID, Checker, describe, suggest
 __all__ = ["DEFAULT_MAX_CASES", "Axis", "ContinuousRange", "Matcher", "Constraint", "ExpandMode", "SearchSettings",
            "ResolvedCase", "ScenarioSpec", "checker_context", "resolve_or_record"]
 
-#: Expansions larger than this are refused before any work starts (``max_cases=`` changes it).
-DEFAULT_MAX_CASES = 1_000_000
 
-
-#: Grid points of a ``{from, to, log: true}`` range between its ends (values rounded to 6 significant digits).
-LOG_RANGE_STEPS = 10_000
-#: A ``{from, to}`` range without ``resolution`` is searched on a grid of about this many steps (the step a
-#: power of ten).
-LINEAR_RANGE_STEPS = 10_000
+#: Grid steps of a ``{from, to, log: true}`` range between its ends (values rounded to 6 significant digits).
+LOG_RANGE_STEPS = 1_000
+#: A ``{from, to}`` range without ``resolution`` is searched on a grid of 1,000 to 10,000 steps (the step the
+#: power of ten at or below (to - from) / 1,000).
+LINEAR_RANGE_STEPS = 1_000
 
 
 @dataclass(frozen=True)
@@ -48,12 +46,12 @@ class ContinuousRange:
     low: float | int
     high: float | int
     log: bool = False
-    resolution: float | int | None = None  #: linear grid step (None: a power of ten, about 1/10,000 of the range)
+    resolution: float | int | None = None  #: linear grid step (None: a power of ten, 1/10,000 to 1/1,000 of the range)
     integral: bool = False                 #: integer values (integer ends and an integer resolution)
 
     @property
     def step(self) -> float | int:
-        """The grid step of a linear range (the resolution, or a power of ten near (to - from) / 10,000)."""
+        """The grid step of a linear range (the resolution, or the power of ten at or below (to - from) / 1,000)."""
         if self.resolution is not None:
             return self.resolution
         return 10.0 ** math.floor(math.log10((self.high - self.low) / LINEAR_RANGE_STEPS))
