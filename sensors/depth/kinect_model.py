@@ -8,15 +8,14 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from railcert.harness.frames import OPTICAL_FROM_BODY
-from railcert.sensors.options import merge_options
 from railcert.sensors.range import RangeSensorError
+from railcert.sensors.range.spec import RangeSpec, as_floats, check_flags, check_integer, check_number
 
 __all__ = ["MODEL", "OPTION_NAMES", "MAX_RATE_HZ", "DepthSpecError", "KinectSpec", "kinect_spec",
            "quantize_disparity", "disparity_from_depth", "depth_from_disparity", "depth_step_m", "pixel_rays",
@@ -25,28 +24,6 @@ __all__ = ["MODEL", "OPTION_NAMES", "MAX_RATE_HZ", "DepthSpecError", "KinectSpec
 #: The model name (scenario ``model:`` value).
 MODEL = "kinect-v1"
 
-#: Options accepted by :meth:`KinectSpec.from_options`.
-OPTION_NAMES: tuple[str, ...] = (
-    "model",
-    "width_px",
-    "height_px",
-    "fov_h_deg",
-    "fov_v_deg",
-    "baseline_m",
-    "disparity_step_px",
-    "min_distance_m",
-    "max_distance_m",
-    "speckle_density",
-    "window",
-    "window_px",
-    "window_threshold_px",
-    "window_min_fraction",
-    "fill_radius_px",
-    "occlusion_tolerance_m",
-    "noise",
-    "sigma_disparity_px",
-    "rate_hz",
-)
 
 #: Largest frame rate of the Kinect v1 depth stream (30 frames per second).
 MAX_RATE_HZ = 30.0
@@ -56,38 +33,26 @@ MAX_RATE_HZ = 30.0
 _FRACTION_EPS = 1e-9
 
 
-
 class DepthSpecError(RangeSensorError):
     """An invalid depth-camera specification or simulation input; the message names the field and the allowed range."""
 
 
-def _number(name, value, *, low=None, high=None, low_open=False, high_open=False, allowed=""):
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise DepthSpecError(f"option {name!r} must be a number{allowed}, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise DepthSpecError(f"option {name!r} must be finite{allowed}, got {value!r}")
-    if low is not None and (value < low or (low_open and value == low)):
-        raise DepthSpecError(f"option {name!r} = {value!r} is out of range{allowed}")
-    if high is not None and (value > high or (high_open and value == high)):
-        raise DepthSpecError(f"option {name!r} = {value!r} is out of range{allowed}")
-    return value
+def _number(name: str, value: Any, **bounds: Any) -> float:
+    """:func:`railcert.sensors.range.spec.check_number` raising :class:`DepthSpecError`."""
+    return check_number(name, value, error=DepthSpecError, **bounds)
 
 
-def _integer(name, value, *, low, allowed=""):
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise DepthSpecError(f"option {name!r} must be an integer{allowed}, got {value!r}")
-    if value < low:
-        raise DepthSpecError(f"option {name!r} = {value!r} is out of range{allowed}")
-    return int(value)
+def _integer(name: str, value: Any, *, low: int, allowed: str = "") -> int:
+    """:func:`railcert.sensors.range.spec.check_integer` raising :class:`DepthSpecError`."""
+    return check_integer(name, value, low=low, allowed=allowed, error=DepthSpecError)
 
 
 @dataclass(frozen=True)
-class KinectSpec:
+class KinectSpec(RangeSpec, models=(MODEL,), default_model=MODEL, error=DepthSpecError):
     """A structured-light depth camera of the Kinect v1 kind.
 
     Build one with :meth:`from_options` (or :func:`kinect_spec`); every field
-    has a documented default.
+    has a documented default; :meth:`replace` validates again.
 
     Attributes
     ----------
@@ -195,8 +160,7 @@ class KinectSpec:
     rate_hz: float = 30.0
 
     def __post_init__(self):
-        if self.model != MODEL:
-            raise DepthSpecError(f"option 'model' = {self.model!r} is unknown; allowed: [{MODEL!r}]")
+        self._check_model()
         _integer("width_px", self.width_px, low=1, allowed=" >= 1")
         _integer("height_px", self.height_px, low=1, allowed=" >= 1")
         for name in ("fov_h_deg", "fov_v_deg"):
@@ -219,39 +183,12 @@ class KinectSpec:
         _number("sigma_disparity_px", self.sigma_disparity_px, low=0.0, allowed=" >= 0")
         _number("rate_hz", self.rate_hz, low=0.0, high=MAX_RATE_HZ, low_open=True,
                 allowed=f" in (0, {MAX_RATE_HZ:g}] Hz")
-        for name in ("window", "noise"):
-            if not isinstance(getattr(self, name), (bool, np.bool_)):
-                raise DepthSpecError(f"option {name!r} must be true or false, got {getattr(self, name)!r}")
-            object.__setattr__(self, name, bool(getattr(self, name)))
+        check_flags(self, ("window", "noise"), error=DepthSpecError)
         for name in ("width_px", "height_px", "window_px"):
             object.__setattr__(self, name, int(getattr(self, name)))
-        for name in ("fov_h_deg", "fov_v_deg", "baseline_m", "disparity_step_px", "min_distance_m",
-                     "max_distance_m", "speckle_density", "window_threshold_px", "window_min_fraction",
-                     "fill_radius_px", "occlusion_tolerance_m", "sigma_disparity_px", "rate_hz"):
-            object.__setattr__(self, name, float(getattr(self, name)))
-
-    @classmethod
-    def from_options(cls, options: Mapping[str, Any] | None = None, /, **overrides: Any) -> KinectSpec:
-        """Spec from a dict of named options, every missing one at its default.
-
-        Parameters
-        ----------
-        options : mapping, optional
-            Option name -> value (names in :data:`OPTION_NAMES`).  Unknown
-            names are rejected, all of them named.
-        **overrides
-            More options, applied after ``options``.
-
-        Raises
-        ------
-        DepthSpecError
-            Unknown option names, or a value of the wrong type or out of range.
-        """
-        return cls(**merge_options(options, overrides, allowed=OPTION_NAMES, error=DepthSpecError))
-
-    def replace(self, **changes: Any) -> KinectSpec:
-        """A copy with some fields changed (validated again)."""
-        return replace(self, **changes)
+        as_floats(self, ("fov_h_deg", "fov_v_deg", "baseline_m", "disparity_step_px", "min_distance_m",
+                         "max_distance_m", "speckle_density", "window_threshold_px", "window_min_fraction",
+                         "fill_radius_px", "occlusion_tolerance_m", "sigma_disparity_px", "rate_hz"))
 
     # -- derived quantities -------------------------------------------------------
 
@@ -283,6 +220,10 @@ class KinectSpec:
     @property
     def frame_period_s(self) -> float:
         return 1.0 / self.rate_hz
+
+
+#: Options accepted by :meth:`KinectSpec.from_options` (its fields).
+OPTION_NAMES: tuple[str, ...] = KinectSpec.option_names()
 
 
 def kinect_spec(**options: Any) -> KinectSpec:

@@ -7,14 +7,13 @@ The measurement model these values describe is in the module docstring of
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from railcert.sensors.options import merge_options, pop_model
 from railcert.sensors.range import RangeSensorError
+from railcert.sensors.range.spec import RangeSpec, check_choice, check_flags, check_integer, check_number
 
 __all__ = ["SPEED_OF_LIGHT_M_S", "TofSpecError", "TofVariant", "TofModel", "MODELS", "DEFAULT_MODEL", "OPTION_NAMES",
            "BACKFOLDING_MODES", "NOISE_MODELS", "DEFAULT_AMPLITUDE_THRESHOLD", "DEFAULT_REFERENCE_AMPLITUDE",
@@ -118,23 +117,6 @@ MODELS: dict[str, TofModel] = {
 }
 DEFAULT_MODEL = "tof-sr4000"
 
-#: Options accepted by :meth:`TofSpec.from_options` (types and ranges: see the class).
-OPTION_NAMES: tuple[str, ...] = (
-    "model",
-    "width_px",
-    "height_px",
-    "fov_h_deg",
-    "fov_v_deg",
-    "modulation_frequency_hz",
-    "backfolding",
-    "max_distance_m",
-    "noise",
-    "noise_model",
-    "sigma_m",
-    "reference_amplitude",
-    "amplitude_threshold",
-    "rate_hz",
-)
 
 BACKFOLDING_MODES = ("phase", "eq6.3", "none")
 NOISE_MODELS = ("constant", "amplitude")
@@ -154,33 +136,24 @@ DEFAULT_AMPLITUDE_THRESHOLD = 0.10 / 4.0**2
 DEFAULT_REFERENCE_AMPLITUDE = 0.25
 
 
-def _check_number(name, value, *, low=None, high=None, low_open=False, allowed=""):
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise TofSpecError(f"option {name!r} must be a number{allowed}, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise TofSpecError(f"option {name!r} must be finite{allowed}, got {value!r}")
-    if low is not None and (value < low or (low_open and value == low)):
-        raise TofSpecError(f"option {name!r} = {value!r} is out of range{allowed}")
-    if high is not None and value > high:
-        raise TofSpecError(f"option {name!r} = {value!r} is out of range{allowed}")
-    return value
+def _check_number(name: str, value: Any, **bounds: Any) -> float:
+    """:func:`railcert.sensors.range.spec.check_number` raising :class:`TofSpecError`."""
+    return check_number(name, value, error=TofSpecError, **bounds)
 
 
-def _check_int(name, value, *, low, high):
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise TofSpecError(f"option {name!r} must be an integer in [{low}, {high}], got {value!r}")
-    if not low <= int(value) <= high:
-        raise TofSpecError(f"option {name!r} = {value!r} is out of range; allowed [{low}, {high}]")
-    return int(value)
+def _check_int(name: str, value: Any, *, low: int, high: int) -> int:
+    """An integer option in ``[low, high]``, :class:`TofSpecError` naming the range."""
+    return check_integer(name, value, low=low, high=high, allowed=f" in [{low}, {high}]",
+                         out_of_range=f"; allowed [{low}, {high}]", error=TofSpecError)
 
 
 @dataclass(frozen=True)
-class TofSpec:
+class TofSpec(RangeSpec, models=MODELS, default_model=DEFAULT_MODEL, error=TofSpecError):
     """A continuous-wave time-of-flight camera: model and simulation options.
 
     Build one with :meth:`from_options` (or :func:`tof_spec`), which fills every
-    option from the model's data sheet (:data:`MODELS`).
+    option from the model's data sheet (:data:`MODELS`); :meth:`replace`
+    validates again (and keeps ``sigma_m`` as it is).
 
     Attributes
     ----------
@@ -269,8 +242,7 @@ class TofSpec:
     rate_hz: float = 54.0
 
     def __post_init__(self):
-        if self.model not in MODELS:
-            raise TofSpecError(f"option 'model' = {self.model!r} is unknown; allowed: {sorted(MODELS)}")
+        self._check_model()
         model = MODELS[self.model]
         _check_int("width_px", self.width_px, low=1, high=8192)
         _check_int("height_px", self.height_px, low=1, high=8192)
@@ -279,15 +251,12 @@ class TofSpec:
             object.__setattr__(self, name, v)
         f = _check_number("modulation_frequency_hz", self.modulation_frequency_hz, low=1e3, high=1e10,
                           allowed=" in [1 kHz, 10 GHz]")
-        if self.backfolding not in BACKFOLDING_MODES:
-            raise TofSpecError(f"option 'backfolding' = {self.backfolding!r}; allowed: {list(BACKFOLDING_MODES)}")
+        check_choice("backfolding", self.backfolding, BACKFOLDING_MODES, error=TofSpecError)
         if self.max_distance_m is not None:
             v = _check_number("max_distance_m", self.max_distance_m, low=0.0, low_open=True, allowed=" > 0 (or None)")
             object.__setattr__(self, "max_distance_m", v)
-        if not isinstance(self.noise, (bool, np.bool_)):
-            raise TofSpecError(f"option 'noise' must be true or false, got {self.noise!r}")
-        if self.noise_model not in NOISE_MODELS:
-            raise TofSpecError(f"option 'noise_model' = {self.noise_model!r}; allowed: {list(NOISE_MODELS)}")
+        check_flags(self, ("noise",), error=TofSpecError)
+        check_choice("noise_model", self.noise_model, NOISE_MODELS, error=TofSpecError)
         for name, low_open in (("sigma_m", False), ("reference_amplitude", True), ("amplitude_threshold", False)):
             v = _check_number(name, getattr(self, name), low=0.0, low_open=low_open,
                               allowed=" > 0" if low_open else " >= 0")
@@ -298,44 +267,19 @@ class TofSpec:
         object.__setattr__(self, "rate_hz", rate)
         object.__setattr__(self, "width_px", int(self.width_px))
         object.__setattr__(self, "height_px", int(self.height_px))
-        object.__setattr__(self, "noise", bool(self.noise))
 
     # -- construction -----------------------------------------------------------
 
     @classmethod
-    def from_options(cls, options: Mapping[str, Any] | None = None, /, **overrides: Any) -> TofSpec:
-        """Spec from a dict of named options, every missing one at its default.
-
-        Parameters
-        ----------
-        options : mapping, optional
-            Option name -> value (names in :data:`OPTION_NAMES`; ``model``
-            defaults to ``"tof-sr4000"``).  Unknown names are rejected, all named.
-        **overrides
-            More options, applied after ``options``.
-
-        Returns
-        -------
-        TofSpec
-            ``sigma_m``, unless given, is the repeatability of the model's
-            variant at ``modulation_frequency_hz`` (the default variant's for
-            other frequencies).
-
-        Raises
-        ------
-        TofSpecError
-            Unknown option names, or a value of the wrong type or out of range.
-        """
-        merged = merge_options(options, overrides, allowed=OPTION_NAMES, error=TofSpecError)
-        name = pop_model(merged, default=DEFAULT_MODEL, models=MODELS, error=TofSpecError)
+    def _model_defaults(cls, name: str, merged: dict[str, Any]) -> dict[str, Any]:
+        """The data sheet's values; ``sigma_m`` that of the variant at the ``modulation_frequency_hz`` asked for."""
         model = MODELS[name]
         default = model.variants[0]
         frequency = merged.get("modulation_frequency_hz", default.modulation_frequency_hz)
         variant = None
         if isinstance(frequency, (int, float, np.integer, np.floating)) and not isinstance(frequency, bool):
             variant = model.variant_for(float(frequency))
-        kwargs = {
-            "model": name,
+        return {
             "width_px": model.width_px,
             "height_px": model.height_px,
             "fov_h_deg": model.fov_h_deg,
@@ -344,12 +288,6 @@ class TofSpec:
             "sigma_m": (variant or default).sigma_m,
             "rate_hz": model.max_rate_hz,
         }
-        kwargs.update(merged)
-        return cls(**kwargs)
-
-    def replace(self, **changes: Any) -> TofSpec:
-        """A copy with some fields changed (validated again; ``sigma_m`` is kept as it is)."""
-        return replace(self, **changes)
 
     # -- derived quantities -----------------------------------------------------
 
@@ -383,6 +321,10 @@ class TofSpec:
         fx, fy = self.focal_length_px
         cx, cy = self.principal_point_px
         return np.array([[fx, 0.0, cx - 0.5], [0.0, fy, cy - 0.5], [0.0, 0.0, 1.0]])
+
+
+#: Options accepted by :meth:`TofSpec.from_options` (its fields; types and ranges: see the class).
+OPTION_NAMES: tuple[str, ...] = TofSpec.option_names()
 
 
 def tof_spec(model: str = DEFAULT_MODEL, **options: Any) -> TofSpec:

@@ -10,15 +10,22 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from railcert.sensors.options import merge_options, pop_model
+from railcert.sensors.range.spec import (
+    RangeSpec,
+    as_floats,
+    check_blocks,
+    check_choice,
+    check_detection_rule,
+    check_flags,
+)
 
 from . import velodyne_model as _velodyne
-from .velodyne_model import POSE_SAMPLES, LidarSpecError, _check_number
+from .velodyne_model import LidarSpecError, _check_number
 
 __all__ = ["MODEL_NAME", "IbeoModel", "MODELS", "OPTION_NAMES", "ECHOES", "IbeoSpec", "ibeo_spec",
            "required_reflectivity", "detected", "draw_laser_bias"]
@@ -123,28 +130,6 @@ MODELS: dict[str, IbeoModel] = {
     ),
 }
 
-#: Options accepted by :meth:`IbeoSpec.from_options`.
-OPTION_NAMES: tuple[str, ...] = (
-    "model",
-    "rate_hz",
-    "layers",
-    "angular_resolution_deg",
-    "noise",
-    "sigma_ray_m",
-    "sigma_bias_m",
-    "max_range_m",
-    "d_lower_m",
-    "r_lower",
-    "r_upper",
-    "incidence_cosine",
-    "echo",
-    "subrays",
-    "beam_divergence_deg",
-    "range_resolution_m",
-    "quantize_range",
-    "simulation_interval_s",
-    "pose_sample",
-)
 _FLOAT_OPTIONS = (
     "rate_hz", "sigma_ray_m", "sigma_bias_m", "max_range_m", "d_lower_m", "r_lower", "r_upper",
     "range_resolution_m", "simulation_interval_s",
@@ -154,11 +139,11 @@ DEFAULT_ECHO_SUBRAYS = (3, 5)
 
 
 @dataclass(frozen=True)
-class IbeoSpec:
+class IbeoSpec(RangeSpec, models=MODELS, default_model=MODEL_NAME, error=LidarSpecError):
     """An Ibeo LUX line LiDAR: options of one sensor (thesis §6.3.2).
 
     Build one with :meth:`from_options` (or :func:`ibeo_spec`); every default
-    comes from :data:`MODELS` (sources there).
+    comes from :data:`MODELS` (sources there); :meth:`replace` validates again.
 
     Attributes
     ----------
@@ -237,8 +222,7 @@ class IbeoSpec:
     pose_sample: str = "midpoint"
 
     def __post_init__(self):
-        if self.model not in MODELS:
-            raise LidarSpecError(f"option 'model' = {self.model!r} is unknown; allowed: {sorted(MODELS)}")
+        self._check_model()
         info = MODELS[self.model]
         rate = _check_number("rate_hz", self.rate_hz, allowed=f" in {list(info.rates_hz)} Hz")
         if rate not in info.rates_hz:
@@ -250,18 +234,9 @@ class IbeoSpec:
         object.__setattr__(self, "layers", int(self.layers))
         if self.angular_resolution_deg is not None:
             object.__setattr__(self, "angular_resolution_deg", self._checked_resolution(self.angular_resolution_deg, rate))
-        for name in ("noise", "incidence_cosine", "quantize_range"):
-            if not isinstance(getattr(self, name), (bool, np.bool_)):
-                raise LidarSpecError(f"option {name!r} must be true or false, got {getattr(self, name)!r}")
-            object.__setattr__(self, name, bool(getattr(self, name)))
-        _check_number("sigma_ray_m", self.sigma_ray_m, low=0.0, allowed=" >= 0")
-        _check_number("sigma_bias_m", self.sigma_bias_m, low=0.0, allowed=" >= 0")
-        d_lower = _check_number("d_lower_m", self.d_lower_m, low=0.0, allowed=" >= 0")
-        _check_number("max_range_m", self.max_range_m, low=d_lower, low_open=True, allowed=f" > d_lower_m = {d_lower:g}")
-        r_lower = _check_number("r_lower", self.r_lower, low=0.0, high=1.0, allowed=" in [0, 1]")
-        _check_number("r_upper", self.r_upper, low=r_lower, high=1.0, allowed=f" in [r_lower = {r_lower:g}, 1]")
-        if self.echo not in ECHOES:
-            raise LidarSpecError(f"option 'echo' = {self.echo!r}; allowed: {list(ECHOES)}")
+        check_flags(self, ("noise", "incidence_cosine", "quantize_range"), error=LidarSpecError)
+        check_detection_rule(self, error=LidarSpecError)
+        check_choice("echo", self.echo, ECHOES, error=LidarSpecError)
         if self.subrays is not None:
             try:
                 n_h, n_v = self.subrays
@@ -281,11 +256,8 @@ class IbeoSpec:
             _check_number("beam_divergence_deg", v, low=0.0, high=10.0, allowed=" in [0, 10] degrees")
         object.__setattr__(self, "beam_divergence_deg", (div_h, div_v))
         _check_number("range_resolution_m", self.range_resolution_m, low=0.0, low_open=True, allowed=" > 0")
-        _check_number("simulation_interval_s", self.simulation_interval_s, low=0.0, allowed=" >= 0")
-        if self.pose_sample not in POSE_SAMPLES:
-            raise LidarSpecError(f"option 'pose_sample' = {self.pose_sample!r}; allowed: {list(POSE_SAMPLES)}")
-        for name in _FLOAT_OPTIONS:
-            object.__setattr__(self, name, float(getattr(self, name)))
+        check_blocks(self, error=LidarSpecError)
+        as_floats(self, _FLOAT_OPTIONS)
 
     def _checked_resolution(self, value, rate):
         finest = MODELS[self.model].finest_resolution_deg[rate]
@@ -327,27 +299,10 @@ class IbeoSpec:
     # -- construction -----------------------------------------------------------
 
     @classmethod
-    def from_options(cls, options: Mapping[str, Any] | None = None, /, **overrides: Any) -> IbeoSpec:
-        """Spec from a dict of named options, every missing one at its default.
-
-        Parameters
-        ----------
-        options : mapping, optional
-            Option name -> value (names in :data:`OPTION_NAMES`).  Unknown
-            names are rejected, all named.
-        **overrides
-            More options, applied after ``options``.
-
-        Raises
-        ------
-        LidarSpecError
-            Unknown option names, or a value of the wrong type or out of range.
-        """
-        merged = merge_options(options, overrides, allowed=OPTION_NAMES, error=LidarSpecError)
-        name = pop_model(merged, default=MODEL_NAME, models=MODELS, error=LidarSpecError)
+    def _model_defaults(cls, name: str, merged: dict[str, Any]) -> dict[str, Any]:
+        """The data sheet's values (:data:`MODELS`)."""
         info = MODELS[name]
-        kwargs = {
-            "model": name,
+        return {
             "rate_hz": info.default_rate_hz,
             "layers": info.num_layers,
             "sigma_ray_m": info.sigma_ray_m,
@@ -359,12 +314,6 @@ class IbeoSpec:
             "beam_divergence_deg": info.beam_divergence_deg,
             "range_resolution_m": info.range_resolution_m,
         }
-        kwargs.update(merged)
-        return cls(**kwargs)
-
-    def replace(self, **changes: Any) -> IbeoSpec:
-        """A copy with some fields changed (validated again)."""
-        return replace(self, **changes)
 
     # -- derived quantities -----------------------------------------------------
 
@@ -431,10 +380,13 @@ class IbeoSpec:
         return self.steps_per_scan * len(self.layer_ids)
 
 
+#: Options accepted by :meth:`IbeoSpec.from_options` (its fields).
+OPTION_NAMES: tuple[str, ...] = IbeoSpec.option_names()
+
+
 def ibeo_spec(**options: Any) -> IbeoSpec:
     """Shorthand for ``IbeoSpec.from_options(options)``."""
     return IbeoSpec.from_options(options)
-
 
 
 # ---------------------------------------------------------------------------------------------

@@ -9,15 +9,22 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from railcert.sensors.options import merge_options, pop_model
 from railcert.sensors.range import RangeSensorError
+from railcert.sensors.range.slicing import POSE_SAMPLES
+from railcert.sensors.range.spec import (
+    RangeSpec,
+    as_floats,
+    check_blocks,
+    check_detection_rule,
+    check_flags,
+    check_number,
+)
 
 from .calibration import VelodyneCalibration, load_calibration
 
@@ -139,27 +146,6 @@ MODELS: dict[str, VelodyneModel] = {
 }
 DEFAULT_MODEL = "velodyne-hdl64e-s2"
 
-#: Options accepted by :meth:`VelodyneSpec.from_options` (besides their types/ranges, see the class).
-OPTION_NAMES: tuple[str, ...] = (
-    "model",
-    "calibration_file",
-    "rate_hz",
-    "firing_rate_hz",
-    "noise",
-    "sigma_ray_m",
-    "sigma_bias_m",
-    "max_range_m",
-    "d_lower_m",
-    "r_lower",
-    "r_upper",
-    "incidence_cosine",
-    "simulation_interval_s",
-    "pose_sample",
-    "start_azimuth_rad",
-    "sector_deg",
-)
-
-POSE_SAMPLES = ("midpoint", "start")
 _FLOAT_OPTIONS = (
     "rate_hz", "firing_rate_hz", "sigma_ray_m", "sigma_bias_m", "max_range_m", "d_lower_m",
     "r_lower", "r_upper", "simulation_interval_s", "start_azimuth_rad",
@@ -171,25 +157,20 @@ def _load_calibration_cached(path: str) -> VelodyneCalibration:
     return load_calibration(path)
 
 
-def _check_number(name, value, *, low=None, high=None, low_open=False, allowed=""):
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise LidarSpecError(f"option {name!r} must be a number{allowed}, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise LidarSpecError(f"option {name!r} must be finite{allowed}, got {value!r}")
-    if low is not None and (value < low or (low_open and value == low)):
-        raise LidarSpecError(f"option {name!r} = {value!r} is out of range{allowed}")
-    if high is not None and value > high:
-        raise LidarSpecError(f"option {name!r} = {value!r} is out of range{allowed}")
-    return value
+def _check_number(name: str, value: Any, **bounds: Any) -> float:
+    """:func:`railcert.sensors.range.spec.check_number` raising :class:`LidarSpecError`."""
+    return check_number(name, value, error=LidarSpecError, **bounds)
 
 
 @dataclass(frozen=True)
-class VelodyneSpec:
+class VelodyneSpec(RangeSpec, models=MODELS, default_model=DEFAULT_MODEL, error=LidarSpecError,
+                   field_options={"calibration": "calibration_file", "laser_firing_offset_s": None}):
     """A rotating Velodyne LiDAR: model, calibration and simulation options.
 
     Build one with :meth:`from_options` (or :func:`velodyne_spec`), which
-    fills every option from the model's data sheet and calibration file.
+    fills every option from the model's data sheet and calibration file
+    (``model`` defaults to ``"velodyne-hdl64e-s2"``, the ``calibration_file``
+    option, a path, to the model's file); :meth:`replace` validates again.
 
     Attributes
     ----------
@@ -284,8 +265,7 @@ class VelodyneSpec:
     sector_deg: tuple[float, float] | None = None
 
     def __post_init__(self):
-        if self.model not in MODELS:
-            raise LidarSpecError(f"option 'model' = {self.model!r} is unknown; allowed: {sorted(MODELS)}")
+        self._check_model()
         if not isinstance(self.calibration, VelodyneCalibration):
             raise LidarSpecError(f"VelodyneSpec.calibration must be a VelodyneCalibration, got {type(self.calibration).__name__}")
         low, high = MODELS[self.model].rate_range_hz
@@ -305,18 +285,9 @@ class VelodyneSpec:
                 f"laser_firing_offset_s must lie in [0, 1 / firing_rate_hz = {1.0 / firing:.6g} s), "
                 f"got [{min(offsets):.6g}, {max(offsets):.6g}]"
             )
-        for name in ("noise", "incidence_cosine"):
-            if not isinstance(getattr(self, name), (bool, np.bool_)):
-                raise LidarSpecError(f"option {name!r} must be true or false, got {getattr(self, name)!r}")
-        _check_number("sigma_ray_m", self.sigma_ray_m, low=0.0, allowed=" >= 0")
-        _check_number("sigma_bias_m", self.sigma_bias_m, low=0.0, allowed=" >= 0")
-        d_lower = _check_number("d_lower_m", self.d_lower_m, low=0.0, allowed=" >= 0")
-        _check_number("max_range_m", self.max_range_m, low=d_lower, low_open=True, allowed=f" > d_lower_m = {d_lower:g}")
-        r_lower = _check_number("r_lower", self.r_lower, low=0.0, high=1.0, allowed=" in [0, 1]")
-        _check_number("r_upper", self.r_upper, low=r_lower, high=1.0, allowed=f" in [r_lower = {r_lower:g}, 1]")
-        _check_number("simulation_interval_s", self.simulation_interval_s, low=0.0, allowed=" >= 0")
-        if self.pose_sample not in POSE_SAMPLES:
-            raise LidarSpecError(f"option 'pose_sample' = {self.pose_sample!r}; allowed: {list(POSE_SAMPLES)}")
+        check_flags(self, ("noise", "incidence_cosine"), error=LidarSpecError)
+        check_detection_rule(self, error=LidarSpecError)
+        check_blocks(self, error=LidarSpecError)
         azimuth = _check_number("start_azimuth_rad", self.start_azimuth_rad, low=0.0, allowed=" in [0, 2 pi)")
         if azimuth >= 2 * math.pi:
             raise LidarSpecError(f"option 'start_azimuth_rad' = {azimuth!r} is out of range; allowed [0, 2 pi)")
@@ -328,45 +299,20 @@ class VelodyneSpec:
             if not (-180.0 <= low < high <= 180.0):
                 raise LidarSpecError(f"option 'sector_deg' = {self.sector_deg!r}: need -180 <= low < high <= 180")
             object.__setattr__(self, "sector_deg", (low, high))
-        for name in _FLOAT_OPTIONS:
-            object.__setattr__(self, name, float(getattr(self, name)))
-        object.__setattr__(self, "noise", bool(self.noise))
-        object.__setattr__(self, "incidence_cosine", bool(self.incidence_cosine))
+        as_floats(self, _FLOAT_OPTIONS)
         object.__setattr__(self, "laser_firing_offset_s", offsets)
 
     # -- construction -----------------------------------------------------------
 
     @classmethod
-    def from_options(cls, options: Mapping[str, Any] | None = None, /, **overrides: Any) -> VelodyneSpec:
-        """Spec from a dict of named options, every missing one at its default.
-
-        Parameters
-        ----------
-        options : mapping, optional
-            Option name -> value (names in :data:`OPTION_NAMES`; ``model``
-            defaults to ``"velodyne-hdl64e-s2"``, ``calibration_file`` to the
-            model's file, a path).  Unknown names are rejected, all named.
-        **overrides
-            More options, applied after ``options``.
-
-        Returns
-        -------
-        VelodyneSpec
-
-        Raises
-        ------
-        LidarSpecError
-            Unknown option names, or a value of the wrong type or out of range.
-        """
-        merged = merge_options(options, overrides, allowed=OPTION_NAMES, error=LidarSpecError)
-        name = pop_model(merged, default=DEFAULT_MODEL, models=MODELS, error=LidarSpecError)
+    def _model_defaults(cls, name: str, merged: dict[str, Any]) -> dict[str, Any]:
+        """The data sheet's values and the calibration file's (``calibration_file``, taken out of ``merged``)."""
         model = MODELS[name]
         path = merged.pop("calibration_file", None)
         if path is None:
             path = CALIBRATION_DIR / model.calibration_file
         calibration = _load_calibration_cached(str(Path(path)))
-        kwargs = {
-            "model": name,
+        return {
             "calibration": calibration,
             "rate_hz": model.default_rate_hz,
             "firing_rate_hz": model.firing_rate_hz,
@@ -375,12 +321,6 @@ class VelodyneSpec:
             "sigma_bias_m": calibration.dist_correction_sample_std_m(),
             "max_range_m": model.max_range_m,
         }
-        kwargs.update(merged)
-        return cls(**kwargs)
-
-    def replace(self, **changes: Any) -> VelodyneSpec:
-        """A copy with some fields changed (validated again)."""
-        return replace(self, **changes)
 
     # -- derived quantities -----------------------------------------------------
 
@@ -411,6 +351,10 @@ class VelodyneSpec:
     def azimuth_step_rad(self) -> float:
         """Encoder azimuth between consecutive sequences, ``2 pi rate_hz / firing_rate_hz``."""
         return 2.0 * math.pi * self.rate_hz / self.firing_rate_hz
+
+
+#: Options accepted by :meth:`VelodyneSpec.from_options` (its fields; ``calibration_file``, a path, sets ``calibration`` and the firing offsets follow the model).
+OPTION_NAMES: tuple[str, ...] = VelodyneSpec.option_names()
 
 
 def velodyne_spec(model: str = DEFAULT_MODEL, **options: Any) -> VelodyneSpec:

@@ -13,7 +13,8 @@ vocabulary of :mod:`.slicing`.
 
 * :mod:`.request` -- :class:`FrameRequest`, the one parameter vocabulary (``start_time_s``, ``part`` ...);
 * :mod:`.steps` -- the shared steps;
-* :mod:`.slicing` -- scan units, time slices, simulation blocks.
+* :mod:`.slicing` -- scan units, time slices, simulation blocks;
+* :mod:`.spec` -- :class:`~.spec.RangeSpec`, a spec's construction from named options, and the option checks.
 """
 
 from railcert.harness.scene import SceneOptics

@@ -15,7 +15,10 @@ import numpy as np
 
 from .errors import RangeSensorError
 
-__all__ = ["check_slice", "even_slices", "simulation_blocks"]
+__all__ = ["POSE_SAMPLES", "check_slice", "even_slices", "simulation_blocks"]
+
+#: Where in its simulation interval a block's sensor pose is evaluated (:func:`simulation_blocks`).
+POSE_SAMPLES = ("midpoint", "start")
 
 
 def check_slice(value: Any, n: int, *, name: str = "part", total: str = "n_units",
