@@ -32,14 +32,12 @@ from __future__ import annotations
 
 from typing import Any, Callable, Iterable, Iterator, Protocol
 
+from railcert.harness.defaults import DEFAULT_EXECUTOR  # defined once, for the parsers; public here
 from railcert.harness.errors import RailcertError
 from railcert.harness.executor import Outcome, Task
 from railcert.harness.registry import Registry, RegistryError
 
 __all__ = ["CaseExecutor", "EXECUTORS", "DEFAULT_EXECUTOR", "ExecutorError", "open_executor"]
-
-#: What ``railcert run`` uses without ``--executor``: the process pool, which needs nothing installed or started.
-DEFAULT_EXECUTOR = "process"
 
 
 class ExecutorError(RegistryError):

@@ -31,16 +31,24 @@ register in ``harness/cli/bundle.py``.
 
 from __future__ import annotations
 
-from railcert.harness.bundle.archive import (BUNDLE_FORMAT, BUNDLE_FORMAT_VERSION, EXIT_MISMATCH, EXIT_UNREADABLE,
-                                             EXIT_VERIFIED, LOCK_NAME, MANIFEST_NAME, SIGNATURE_NAME, BundleError,
-                                             BundleReadError, _json_bytes, _sha256, pack_members, read_bundle_members)
-from railcert.harness.bundle.cli import (DESCRIPTION_BUNDLE, DESCRIPTION_KEYGEN, DESCRIPTION_VERIFY, EPILOG_BUNDLE,
-                                         EPILOG_KEYGEN, EPILOG_VERIFY, add_arguments_bundle, add_arguments_keygen,
-                                         add_arguments_verify, main_bundle, main_keygen, main_verify)
-from railcert.harness.bundle.keys import keygen
-from railcert.harness.bundle.verify import (Mismatch, VerifyReport, replay_draw, run_document_id, values_equal,
-                                            verify_bundle)
-from railcert.harness.bundle.write import check_run_dir, write_bundle
+import importlib
+
+#: public name -> the module that defines it; they load on first use, so that building the command line's
+#: parser (harness/cli/bundle.py reads the descriptions and arguments in .cli) imports no archive, key or
+#: determinism code
+_LAZY = {
+    **{name: "archive" for name in ("BUNDLE_FORMAT", "BUNDLE_FORMAT_VERSION", "EXIT_MISMATCH", "EXIT_UNREADABLE",
+                                    "EXIT_VERIFIED", "LOCK_NAME", "MANIFEST_NAME", "SIGNATURE_NAME", "BundleError",
+                                    "BundleReadError", "_json_bytes", "_sha256", "pack_members",
+                                    "read_bundle_members")},
+    **{name: "cli" for name in ("DESCRIPTION_BUNDLE", "DESCRIPTION_KEYGEN", "DESCRIPTION_VERIFY", "EPILOG_BUNDLE",
+                                "EPILOG_KEYGEN", "EPILOG_VERIFY", "add_arguments_bundle", "add_arguments_keygen",
+                                "add_arguments_verify", "main_bundle", "main_keygen", "main_verify")},
+    "keygen": "keys",
+    **{name: "verify" for name in ("Mismatch", "VerifyReport", "replay_draw", "run_document_id", "values_equal",
+                                   "verify_bundle")},
+    **{name: "write" for name in ("check_run_dir", "write_bundle")},
+}
 
 __all__ = ["BUNDLE_FORMAT", "BUNDLE_FORMAT_VERSION", "MANIFEST_NAME", "SIGNATURE_NAME", "LOCK_NAME",
            "BundleError", "BundleReadError", "Mismatch", "VerifyReport", "write_bundle", "verify_bundle", "keygen",
@@ -49,3 +57,16 @@ __all__ = ["BUNDLE_FORMAT", "BUNDLE_FORMAT_VERSION", "MANIFEST_NAME", "SIGNATURE
            "DESCRIPTION_BUNDLE", "EPILOG_BUNDLE", "DESCRIPTION_VERIFY", "EPILOG_VERIFY",
            "DESCRIPTION_KEYGEN", "EPILOG_KEYGEN", "add_arguments_bundle", "add_arguments_verify",
            "add_arguments_keygen", "main_bundle", "main_verify", "main_keygen"]
+
+
+def __getattr__(name: str):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'railcert.harness.bundle' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"railcert.harness.bundle.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(__all__)

@@ -5,11 +5,6 @@ from __future__ import annotations
 import argparse
 import sys
 
-from railcert.harness.bundle.archive import EXIT_UNREADABLE, EXIT_VERIFIED, BundleError, BundleReadError
-from railcert.harness.bundle.keys import keygen
-from railcert.harness.bundle.verify import verify_bundle
-from railcert.harness.bundle.write import write_bundle
-
 __all__ = ["DESCRIPTION_BUNDLE", "EPILOG_BUNDLE", "DESCRIPTION_VERIFY", "EPILOG_VERIFY", "DESCRIPTION_KEYGEN",
            "EPILOG_KEYGEN", "add_arguments_bundle", "add_arguments_verify", "add_arguments_keygen", "main_bundle",
            "main_verify", "main_keygen"]
@@ -102,6 +97,10 @@ def add_arguments_keygen(parser: argparse.ArgumentParser) -> None:
 
 def main_bundle(args: argparse.Namespace) -> int:
     """Handler of ``railcert bundle``: 0 written, 2 refused (every problem printed)."""
+    from railcert.harness.bundle.archive import (  # lazy: only this command loads it
+        EXIT_UNREADABLE, EXIT_VERIFIED, BundleError)
+    from railcert.harness.bundle.write import write_bundle  # lazy: only this command loads it
+
     try:
         out = write_bundle(args.run_dir, args.out, sign_key=args.sign_key, base_dir=getattr(args, "base_dir", None))
     except BundleError as error:
@@ -113,6 +112,9 @@ def main_bundle(args: argparse.Namespace) -> int:
 
 def main_verify(args: argparse.Namespace) -> int:
     """Handler of ``railcert verify``: 0 verified, 1 a mismatch, 2 not a bundle (one line, no traceback)."""
+    from railcert.harness.bundle.archive import EXIT_UNREADABLE, BundleReadError  # lazy: only this command loads it
+    from railcert.harness.bundle.verify import verify_bundle  # lazy: only this command loads it
+
     try:
         report = verify_bundle(args.bundle, replay=args.replay, public_key=args.public_key)
     except BundleReadError as error:
@@ -124,6 +126,10 @@ def main_verify(args: argparse.Namespace) -> int:
 
 def main_keygen(args: argparse.Namespace) -> int:
     """Handler of ``railcert keygen``: 0 written, 2 a key exists or cannot be written."""
+    from railcert.harness.bundle.archive import (  # lazy: only this command loads it
+        EXIT_UNREADABLE, EXIT_VERIFIED, BundleError)
+    from railcert.harness.bundle.keys import keygen  # lazy: only this command loads it
+
     try:
         private_path, public_path = keygen(args.out)
     except BundleError as error:

@@ -20,7 +20,6 @@ from railcert.harness.bundle.archive import (BUNDLE_FORMAT, BUNDLE_FORMAT_VERSIO
                                             SIGNATURE_NAME, BundleReadError, _read_parquet_rows, _sha256,
                                             read_bundle_members)
 from railcert.harness.bundle.keys import check_signature
-from railcert.harness.determinism import determinism_key, pin_portable_target, tolerance_for
 from railcert.harness.errors import RailcertError, ScenarioError
 from railcert.harness.fileio import sha256_file
 from railcert.harness.identity import DISTRIBUTION, document_id
@@ -354,6 +353,8 @@ def _replay(folder: Path, top: Path, manifest: dict, spec, expanded: Mapping, re
             chosen: list[str], report: VerifyReport) -> None:
     # the simulation (Mitsuba, Dr.Jit, the detectors): only when cases are replayed
     from railcert.harness.campaign import run_one  # heavy: loads the runner and the sensors (replay only)
+    from railcert.harness.determinism import (  # heavy: numpy, the engines' JIT (replay only; keeps the parser light)
+        determinism_key, pin_portable_target, tolerance_for)
     from railcert.harness.scenario.loader import DEFAULT_MAX_CASES  # heavy: the scenario stack (replay only)
     from railcert.sensors.rig import calibration_file_of  # heavy: the sensor rig (replay only)
 

@@ -6,7 +6,7 @@ import argparse
 
 
 def register(commands: argparse._SubParsersAction) -> None:
-    from railcert.harness import bundle  # light: archives and signatures are imported when used; lazy
+    from railcert.harness.bundle import cli as bundle  # lazy, light: archives, keys, verification load in handlers
 
     for name, helptext in (("bundle", "pack a finished run into an audit bundle"),
                            ("verify", "verify an audit bundle offline (hashes, signature, expansion, replay)"),

@@ -8,6 +8,7 @@ import os
 import sys
 from typing import TYPE_CHECKING
 
+from railcert.harness.defaults import DEFAULT_MAX_CASES
 from railcert.harness.errors import RailcertError
 
 if TYPE_CHECKING:  # annotations only (the CLI imports them when a command runs: `railcert --version` stays fast)
@@ -41,8 +42,6 @@ def scenario(file: str | os.PathLike, args: argparse.Namespace) -> ScenarioSpec:
 
 
 def case_arguments(command: argparse.ArgumentParser) -> None:
-    from railcert.harness.scenario import DEFAULT_MAX_CASES  # lazy: only this command loads it
-
     command.add_argument("file", metavar="FILE", help="scenario file (YAML)")
     command.add_argument("--case", required=True, metavar="ID",
                          help="case id, a unique prefix of one, or 'first' (ids: railcert expand FILE)")

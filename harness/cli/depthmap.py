@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from railcert.harness.cli.case import UsageError, case_arguments, load_case
+from railcert.harness.defaults import ENGINE_NAMES
 from railcert.harness.outcomes import EXIT_OK
 
 
@@ -33,7 +34,7 @@ def register(commands: argparse._SubParsersAction) -> None:
                           help="horizontal field of view, square pixels (default 90)")
     depthmap.add_argument("--max-distance-m", type=float, default=200.0, metavar="M",
                           help="range cut-off and 16-bit PNG scale (default 200)")
-    depthmap.add_argument("--engine", choices=("mitsuba", "open3d"), default=None, help="ray engine")
+    depthmap.add_argument("--engine", choices=ENGINE_NAMES, default=None, help="ray engine")
     depthmap.add_argument("--out", required=True, metavar="OUT", help="output file: .npz, .pfm or .png (16-bit)")
     depthmap.set_defaults(handler=_depthmap)
 

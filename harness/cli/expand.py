@@ -7,6 +7,7 @@ import json
 import sys
 
 from railcert.harness.cli.case import scenario, scenario_options
+from railcert.harness.defaults import DEFAULT_MAX_CASES
 from railcert.harness.outcomes import EXIT_OK
 
 
@@ -23,8 +24,6 @@ examples:
 
 
 def register(commands: argparse._SubParsersAction) -> None:
-    from railcert.harness.scenario import DEFAULT_MAX_CASES  # lazy: only this command loads it
-
     expand = commands.add_parser("expand", help="list the cases of a campaign", epilog=_EXPAND_EPILOG,
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
                                  description="Expand a scenario file into its cases.")

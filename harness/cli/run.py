@@ -6,6 +6,7 @@ import argparse
 import shlex
 
 from railcert.harness.cli.case import UsageError, scenario_options
+from railcert.harness.defaults import DEFAULT_EXECUTOR, DEFAULT_MAX_CASES, ENGINE_NAMES
 
 
 _RUN_EPILOG = """\
@@ -33,20 +34,25 @@ names or the one `ray start` last started on this machine, else it starts an
 instance of its own for the run. The driver writes DIR as cases finish; resume, retries,
 timeouts, exit status and results are those of the process pool.
 
+With --history H (a SQLite file or postgresql:// URL, see railcert history) a case
+whose inputs did not change -- the case and its resolved world, the detector's
+name, version and source, railcert's version and commit, the engine, the
+environment -- is taken from the newest run of H that holds it instead of
+simulated again; results.parquet's reused_from names that run. --rerun-all
+simulates every case (and still writes each case's input key for later runs).
+
 examples:
   railcert run scenarios/person_on_track.yaml --repeats 1
   railcert run scenarios/person_on_track.yaml --all --workers 2 --out runs/nightly
   railcert run scenarios/person_on_track.yaml --cases 1054e3f8e1e5 --workers 1
   railcert run scenarios/stop_before_person.yaml --record --out runs/loop
+  railcert run scenarios/person_on_track.yaml --repeats 1 --history runs/history.sqlite --out runs/pot-2
   railcert run scenarios/person_on_track.yaml --all --executor ray --address auto
 """
 
 
 def register(commands: argparse._SubParsersAction) -> None:
     """Add ``railcert run`` to the command parser."""
-    from railcert.harness.executors import DEFAULT_EXECUTOR  # lazy: only this command loads it
-    from railcert.harness.scenario import DEFAULT_MAX_CASES  # lazy: only this command loads it
-
     run = commands.add_parser("run", help="run a campaign and write its results and report", epilog=_RUN_EPILOG,
                               formatter_class=argparse.RawDescriptionHelpFormatter,
                               description="Run the cases of a campaign.")
@@ -62,7 +68,7 @@ def register(commands: argparse._SubParsersAction) -> None:
                      help="with --executor ray: the cluster, auto (the running one), HOST:PORT of its head or "
                           "ray://HOST:PORT (Ray Client); default: RAY_ADDRESS, a cluster `ray start` started "
                           "on this machine, else a Ray instance of its own for the run")
-    run.add_argument("--engine", choices=("mitsuba", "open3d"), default=None,
+    run.add_argument("--engine", choices=ENGINE_NAMES, default=None,
                      help="ray engine (default: mitsuba, or open3d where libLLVM 19 is missing)")
     run.add_argument("--detector", default=None, metavar="NAME",
                      help="detector under test (registered name or entry point; default: reference)")
@@ -73,6 +79,11 @@ def register(commands: argparse._SubParsersAction) -> None:
     run.add_argument("--all", action="store_true", help="every case of the campaign (ignores --repeats and --limit)")
     run.add_argument("--record", action="store_true",
                      help="record closed-loop cases to DIR/artefacts/<case_id>/loop.mcap and loop.asc")
+    run.add_argument("--history", default=None, metavar="PATH|URL",
+                     help="take the cases whose inputs did not change from this run history (SQLite file or "
+                          "postgresql:// URL) instead of simulating them again")
+    run.add_argument("--rerun-all", action="store_true",
+                     help="with --history: simulate every case, take none from the history")
     run.add_argument("--junit", default=None, metavar="FILE",
                      help="also write the JUnit XML (one testcase per case; always written to DIR/junit.xml) to FILE")
     run.add_argument("--pdf", action="store_true", help="also write DIR/report.pdf (print layout)")
@@ -98,8 +109,9 @@ def _run(args: argparse.Namespace) -> int:
                            max_cases=args.max_cases, command=command, record=args.record, junit_path=args.junit,
                            pdf=args.pdf, case_timeout_s=args.case_timeout_s, scenario_root=args.scenario_root,
                            max_texture_mpixel=args.max_texture_mpixel, executor=args.executor,
-                           address=args.address)
+                           address=args.address, history=args.history, rerun_all=args.rerun_all)
     resumed = f", {summary.resumed} from an earlier run" if summary.resumed else ""
+    resumed += f", {summary.reused} from the history" if summary.reused else ""
     print(f"{summary.total} cases{resumed}: {summary.passed} passed, {summary.failed} failed, "
           f"{summary.not_applicable} not applicable, {summary.crashed} crashed; verdict {summary.verdict}")
     print(f"results: {summary.out_dir / 'results.parquet'}")

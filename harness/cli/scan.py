@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from railcert.harness.cli.case import UsageError, case_arguments, load_case
+from railcert.harness.defaults import ENGINE_NAMES
 from railcert.harness.outcomes import EXIT_OK
 
 
@@ -41,7 +42,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     case_arguments(scan)
     scan.add_argument("--sensor", required=True, metavar="NAME", help="sensor name from world.sensors")
     scan.add_argument("--time-s", type=float, default=0.0, metavar="T", help="start of the frame in seconds (default 0)")
-    scan.add_argument("--engine", choices=("mitsuba", "open3d"), default=None,
+    scan.add_argument("--engine", choices=ENGINE_NAMES, default=None,
                       help="ray engine (default: mitsuba, or open3d where libLLVM 19 is missing)")
     scan.add_argument("--pcd-data", choices=("binary", "ascii"), default="binary", help="PCD encoding (default binary)")
     scan.add_argument("--out", required=True, metavar="OUT", help="output file: .parquet, .pcd, .ply or .evd")

@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from railcert.harness.cli.case import print_error, scenario, scenario_options
+from railcert.harness.defaults import DEFAULT_MAX_CASES
 from railcert.harness.errors import ScenarioError
 from railcert.harness.outcomes import EXIT_INVALID, EXIT_OK
 
@@ -23,8 +24,6 @@ examples:
 
 
 def register(commands: argparse._SubParsersAction) -> None:
-    from railcert.harness.scenario import DEFAULT_MAX_CASES  # lazy: only this command loads it
-
     validate = commands.add_parser("validate", help="check scenario files", epilog=_VALIDATE_EPILOG,
                                    formatter_class=argparse.RawDescriptionHelpFormatter,
                                    description="Validate scenario files.")

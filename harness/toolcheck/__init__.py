@@ -31,7 +31,8 @@ from __future__ import annotations
 import argparse
 import importlib
 
-from railcert.sensors.engines import ENGINE_NAMES
+# the names from the light module: the parser of `railcert validate-tool` is built without numpy or the engines
+from railcert.harness.defaults import ENGINE_NAMES
 
 #: The family modules, in report order; each registers its checks on import.  They import scipy and the sensor
 #: stack (about a second), so they load on first use of the suite, not when the CLI builds its parser.

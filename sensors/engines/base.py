@@ -36,6 +36,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 import numpy.typing as npt
 
+from railcert.harness.defaults import ENGINE_NAMES  # defined once, for the parsers; public here
 from railcert.harness.frames import invert_pose, transform_directions, transform_points
 # the mesh type and its input errors are core (a world hands meshes to an engine without importing it)
 from railcert.harness.scene import EngineError, MeshInstance, RayInputError
@@ -56,8 +57,6 @@ __all__ = [
     "rays_look_coherent",
 ]
 
-#: railcert's own engines (on :data:`railcert.sensors.engines.ENGINES`), in order of preference for the default.
-ENGINE_NAMES: tuple[str, ...] = ("mitsuba", "open3d")
 
 #: Largest accepted ``| |d|^2 - 1 |`` for a ray direction ``d``.  Float32 unit
 #: vectors are good to ~1e-7; 1e-4 (|d| within 5e-5 of 1) only rejects
