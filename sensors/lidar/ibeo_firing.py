@@ -15,9 +15,9 @@ import numpy as np
 
 from railcert.harness.frames import rotation_rpy
 from railcert.sensors.range import simulation_blocks
+from railcert.sensors.range.firing import ScanTable, firing_order, readonly
 
 from .ibeo_model import IbeoSpec, LidarSpecError, _step_angles_deg
-from .velodyne_firing import _readonly
 
 __all__ = ["mirror_normal", "reflect", "emitter_direction", "beam_direction", "IbeoFiringTable", "fire"]
 
@@ -148,9 +148,7 @@ def _geometry(spec: IbeoSpec) -> _Geometry:
     layer_id = np.repeat(layers, n_steps).astype(np.int16)
     step_index = np.tile(np.arange(n_steps, dtype=np.int32), n_layers)
     time_offset = step_t[step_index]
-    firing_order = np.lexsort((layer_id, time_offset)).astype(np.intp)
-    scanline_position = np.empty(n, dtype=np.intp)
-    scanline_position[firing_order] = np.arange(n, dtype=np.intp)
+    order, scanline_position = firing_order(layer_id, time_offset)
     # Simulation intervals (blocks), as for the Velodyne: a step belongs to the interval holding it.
     step_block, block_start, block_pose = simulation_blocks(
         step_t, period_s=spec.rotation_period_s, interval_s=spec.simulation_interval_s, pose_sample=spec.pose_sample)
@@ -161,9 +159,9 @@ def _geometry(spec: IbeoSpec) -> _Geometry:
         direction=direction, subray_direction=sub,
         subray_components=tuple(np.ascontiguousarray(sub[..., c], dtype=np.float32) for c in range(3)),
         yaw_rad=yaw, pitch_rad=pitch,
-        block_index=step_block[step_index], firing_order=firing_order, scanline_position=scanline_position,
+        block_index=step_block[step_index], firing_order=order, scanline_position=scanline_position,
     )
-    _readonly(
+    readonly(
         geo.mirror_angle_rad, geo.step_time_offset_s, geo.step_block, geo.block_start_offset_s, geo.block_pose_offset_s,
         geo.layer_id, geo.step_index, geo.time_offset_s, geo.direction, geo.subray_direction,
         *geo.subray_components, geo.yaw_rad,
@@ -173,64 +171,37 @@ def _geometry(spec: IbeoSpec) -> _Geometry:
 
 
 @dataclass(frozen=True, eq=False)
-class IbeoFiringTable:
+class IbeoFiringTable(ScanTable):
     """Every beam of one scan, in **scan-line order** (one layer's sweep contiguous).
 
     Beam ``i`` is layer ``layer_id[i]`` at firing step ``step_index[i]``;
     ``i = j * n_steps + step`` for the j-th active layer.
-    ``time_s[firing_order]`` is non-decreasing (simultaneous beams by ascending layer).
+    ``time_s[firing_order]`` is non-decreasing (simultaneous beams by ascending
+    layer).  The timing, directions and blocks are
+    :class:`railcert.sensors.range.firing.ScanTable`'s (``time_offset_s <
+    sweep_duration_s``; the direction is the coupled beam axis, the origin the
+    mirror centre, the sensor origin: zeros).
 
     Attributes
     ----------
-    start_time_s : float
     n_layers, n_steps, n_subrays : int
         Active layers, firing steps and sub-rays per beam.
     layer_id : ndarray of shape (N,), int16
         Physical layer 0..3 (0 = lowest).
     step_index : ndarray of shape (N,), int32
-    time_offset_s : ndarray of shape (N,)
-        Firing time after the scan start (< ``sweep_duration_s``).
     mirror_angle_rad : ndarray of shape (N,)
         Mirror angle alpha at the firing (= yaw of the fan's centre).
-    yaw_rad, pitch_rad : ndarray of shape (N,)
-        REP 103 azimuth and elevation of the (coupled) beam direction.
-    origin_sensor : ndarray of shape (N, 3)
-        Beam origin: the mirror centre, the sensor origin (zeros).
-    direction_sensor : ndarray of shape (N, 3)
-        Unit beam axis in the sensor frame.
     subray_direction_sensor : ndarray of shape (N, S, 3)
         Unit sub-ray directions across each beam's footprint (S = 1: the axis).
-    block_index : ndarray of shape (N,), int32
-    block_start_time_s, block_pose_time_s : ndarray of shape (B,)
-    firing_order, scanline_position : ndarray of shape (N,), intp
     """
 
-    start_time_s: float
     n_layers: int
     n_steps: int
     n_subrays: int
     layer_id: np.ndarray
     step_index: np.ndarray
-    time_offset_s: np.ndarray
     mirror_angle_rad: np.ndarray
-    yaw_rad: np.ndarray
-    pitch_rad: np.ndarray
-    origin_sensor: np.ndarray
-    direction_sensor: np.ndarray
     subray_direction_sensor: np.ndarray
-    block_index: np.ndarray
-    block_start_time_s: np.ndarray
-    block_pose_time_s: np.ndarray
-    firing_order: np.ndarray
-    scanline_position: np.ndarray
-
-    def __len__(self) -> int:
-        return len(self.layer_id)
-
-    @property
-    def time_s(self) -> np.ndarray:
-        """Absolute firing time of each beam, s."""
-        return self.start_time_s + self.time_offset_s
 
 
 def fire(spec: IbeoSpec, start_time_s: float = 0.0) -> IbeoFiringTable:
@@ -241,18 +212,10 @@ def fire(spec: IbeoSpec, start_time_s: float = 0.0) -> IbeoFiringTable:
     IbeoFiringTable
         ``spec.rays_per_scan`` beams in scan-line order (arrays shared with a per-spec cache, read-only).
     """
-    start = float(start_time_s)
-    if not math.isfinite(start):
-        raise LidarSpecError(f"start_time_s must be finite, got {start_time_s!r}")
     geo = _geometry(spec)
     n = geo.n_layers * geo.n_steps
-    return IbeoFiringTable(
-        start_time_s=start, n_layers=geo.n_layers, n_steps=geo.n_steps, n_subrays=geo.n_subrays,
-        layer_id=geo.layer_id, step_index=geo.step_index, time_offset_s=geo.time_offset_s,
-        mirror_angle_rad=geo.mirror_angle_rad[geo.step_index], yaw_rad=geo.yaw_rad, pitch_rad=geo.pitch_rad,
-        origin_sensor=np.zeros((n, 3)), direction_sensor=geo.direction,
-        subray_direction_sensor=geo.subray_direction.reshape(n, geo.n_subrays, 3),
-        block_index=geo.block_index, block_start_time_s=start + geo.block_start_offset_s,
-        block_pose_time_s=start + geo.block_pose_offset_s, firing_order=geo.firing_order,
-        scanline_position=geo.scanline_position,
-    )
+    return IbeoFiringTable.of_geometry(
+        geo, start_time_s, error=LidarSpecError, n_layers=geo.n_layers, n_steps=geo.n_steps,
+        n_subrays=geo.n_subrays, layer_id=geo.layer_id, step_index=geo.step_index,
+        mirror_angle_rad=geo.mirror_angle_rad[geo.step_index], origin_sensor=np.zeros((n, 3)),
+        direction_sensor=geo.direction, subray_direction_sensor=geo.subray_direction.reshape(n, geo.n_subrays, 3))

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from railcert.sensors.range import simulation_blocks
+from railcert.sensors.range.firing import ScanTable, firing_order, readonly
 
 from .velodyne_model import LidarSpecError, VelodyneSpec
 
@@ -23,11 +24,6 @@ __all__ = ["FiringTable", "fire"]
 # ---------------------------------------------------------------------------------------------
 # Firing table
 # ---------------------------------------------------------------------------------------------
-
-
-def _readonly(*arrays):
-    for a in arrays:
-        a.setflags(write=False)
 
 
 @dataclass(frozen=True, eq=False)
@@ -103,12 +99,10 @@ def _geometry(spec: VelodyneSpec) -> _Geometry:
     laser_id = np.repeat(lasers, n_seq).astype(np.int16)
     sequence_index = np.tile(np.arange(n_seq, dtype=np.int32), n_lasers)
     time_flat = time_ls.reshape(n)
-    firing_order = np.lexsort((laser_id, time_flat)).astype(np.intp)
-    scanline_position = np.empty(n, dtype=np.intp)
-    scanline_position[firing_order] = np.arange(n, dtype=np.intp)
+    order, scanline_position = firing_order(laser_id, time_flat)
     # laser offsets lie in [0, 1 / firing_rate_hz) (VelodyneSpec validates it), so firing order is
     # sequence-major: sequence j occupies firing positions [j L, (j + 1) L) (time slicing relies on it)
-    assert np.array_equal(sequence_index[firing_order], np.repeat(np.arange(n_seq, dtype=np.int32), n_lasers))
+    assert np.array_equal(sequence_index[order], np.repeat(np.arange(n_seq, dtype=np.int32), n_lasers))
     sequence_block, block_start, block_pose = simulation_blocks(
         seq_offset, period_s=spec.rotation_period_s, interval_s=spec.simulation_interval_s,
         pose_sample=spec.pose_sample)
@@ -129,21 +123,21 @@ def _geometry(spec: VelodyneSpec) -> _Geometry:
         has_offsets=has_offsets,
         u_components=u32,
         o_components=o32,
-        firing_order=firing_order,
+        firing_order=order,
         scanline_position=scanline_position,
         sequence_block=sequence_block,
         block_index=block_index,
         block_start_offset_s=block_start,
         block_pose_offset_s=block_pose,
-        f_time_offset_s=time_flat[firing_order],
-        f_yaw32=yaw.reshape(n)[firing_order].astype(np.float32),
-        f_pitch32=np.repeat(cal.vert_correction_rad, n_seq)[firing_order].astype(np.float32),
-        f_laser_id=laser_id[firing_order].astype(np.uint16),
-        f_direction32=_components(direction.reshape(n, 3)[firing_order]),
-        f_origin32=_components(origin.reshape(n, 3)[firing_order]) if has_offsets else (),
-        f_block_index=block_index[firing_order].astype(np.int32),
+        f_time_offset_s=time_flat[order],
+        f_yaw32=yaw.reshape(n)[order].astype(np.float32),
+        f_pitch32=np.repeat(cal.vert_correction_rad, n_seq)[order].astype(np.float32),
+        f_laser_id=laser_id[order].astype(np.uint16),
+        f_direction32=_components(direction.reshape(n, 3)[order]),
+        f_origin32=_components(origin.reshape(n, 3)[order]) if has_offsets else (),
+        f_block_index=block_index[order].astype(np.int32),
     )
-    _readonly(
+    readonly(
         geo.laser_id, geo.sequence_index, geo.time_offset_s, geo.azimuth_rad, geo.yaw_rad, geo.pitch_rad,
         geo.origin, geo.direction, geo.firing_order, geo.scanline_position, geo.sequence_block, geo.block_index,
         geo.block_start_offset_s, geo.block_pose_offset_s, geo.f_time_offset_s, geo.f_yaw32, geo.f_pitch32,
@@ -154,68 +148,32 @@ def _geometry(spec: VelodyneSpec) -> _Geometry:
 
 
 @dataclass(frozen=True, eq=False)
-class FiringTable:
+class FiringTable(ScanTable):
     """Every laser pulse of one rotation, in **scan-line order** (one laser's sweep contiguous).
 
     Ray ``i`` of the table is laser ``laser_id[i]``'s pulse number
     ``sequence_index[i]``; ``i = laser_id * n_sequences + sequence_index``.
     ``firing_order`` restores the true firing order: ``table.time_s[table.firing_order]``
-    is non-decreasing (simultaneous pulses by ascending laser id).
+    is non-decreasing (simultaneous pulses by ascending laser id).  The timing,
+    directions and blocks are :class:`railcert.sensors.range.firing.ScanTable`'s
+    (``time_offset_s < rotation_period_s``; ``pitch_rad`` is the laser's
+    ``vert_correction``; ``origin_sensor`` the offset corrections).
 
     Attributes
     ----------
-    start_time_s : float
-        Start of the rotation, s.
     n_lasers, n_sequences : int
         ``L`` and the firing sequences ``S`` per rotation; ``N = L * S`` rays.
     laser_id : ndarray of shape (N,), int16
     sequence_index : ndarray of shape (N,), int32
-    time_offset_s : ndarray of shape (N,), float64
-        Firing time after the rotation start (``< rotation_period_s``).
     azimuth_rad : ndarray of shape (N,), float64
         Encoder azimuth (rotor angle, clockwise from +x) at the firing, ``[0, 2 pi)``.
-    yaw_rad : ndarray of shape (N,), float64
-        REP 103 azimuth of the beam direction, ``(-pi, pi]``.
-    pitch_rad : ndarray of shape (N,), float64
-        Beam elevation, equal to the laser's ``vert_correction``.
-    origin_sensor : ndarray of shape (N, 3), float64
-        Beam origin in the sensor frame (the offset corrections), metres.
-    direction_sensor : ndarray of shape (N, 3), float64
-        Unit beam direction in the sensor frame.
-    block_index : ndarray of shape (N,), int32
-        Simulation interval of each pulse.
-    block_start_time_s, block_pose_time_s : ndarray of shape (B,), float64
-        Start of each simulation interval and the time its sensor pose is evaluated.
-    firing_order : ndarray of shape (N,), intp
-        Scan-line indices of the pulses in firing order.
-    scanline_position : ndarray of shape (N,), intp
-        Inverse of ``firing_order``: position in firing order of scan-line ray i.
     """
 
-    start_time_s: float
     n_lasers: int
     n_sequences: int
     laser_id: np.ndarray
     sequence_index: np.ndarray
-    time_offset_s: np.ndarray
     azimuth_rad: np.ndarray
-    yaw_rad: np.ndarray
-    pitch_rad: np.ndarray
-    origin_sensor: np.ndarray
-    direction_sensor: np.ndarray
-    block_index: np.ndarray
-    block_start_time_s: np.ndarray
-    block_pose_time_s: np.ndarray
-    firing_order: np.ndarray
-    scanline_position: np.ndarray
-
-    def __len__(self) -> int:
-        return len(self.laser_id)
-
-    @property
-    def time_s(self) -> np.ndarray:
-        """Absolute firing time of each ray, ndarray of shape (N,) float64, s."""
-        return self.start_time_s + self.time_offset_s
 
 
 def fire(spec: VelodyneSpec, start_time_s: float = 0.0) -> FiringTable:
@@ -233,25 +191,8 @@ def fire(spec: VelodyneSpec, start_time_s: float = 0.0) -> FiringTable:
         ``spec.points_per_rotation`` rays (those of the sector with ``sector_deg``) in scan-line order (arrays shared with
         a per-spec cache, read-only).
     """
-    start = float(start_time_s)
-    if not math.isfinite(start):
-        raise LidarSpecError(f"start_time_s must be finite, got {start_time_s!r}")
     geo = _geometry(spec)
-    return FiringTable(
-        start_time_s=start,
-        n_lasers=geo.n_lasers,
-        n_sequences=geo.n_sequences,
-        laser_id=geo.laser_id,
-        sequence_index=geo.sequence_index,
-        time_offset_s=geo.time_offset_s,
-        azimuth_rad=geo.azimuth_rad,
-        yaw_rad=geo.yaw_rad,
-        pitch_rad=geo.pitch_rad,
-        origin_sensor=geo.origin,
-        direction_sensor=geo.direction,
-        block_index=geo.block_index,
-        block_start_time_s=start + geo.block_start_offset_s,
-        block_pose_time_s=start + geo.block_pose_offset_s,
-        firing_order=geo.firing_order,
-        scanline_position=geo.scanline_position,
-    )
+    return FiringTable.of_geometry(geo, start_time_s, error=LidarSpecError, n_lasers=geo.n_lasers,
+                                   n_sequences=geo.n_sequences, laser_id=geo.laser_id,
+                                   sequence_index=geo.sequence_index, azimuth_rad=geo.azimuth_rad,
+                                   origin_sensor=geo.origin, direction_sensor=geo.direction)
