@@ -6,6 +6,11 @@ One module per command or command family (``validate``, ``expand``, ``world``, `
 ``motion``, ``render``, ``openlabel``, ``run``, ``replay``, ``report``, and the registrations ``validate_tool``,
 ``bundle``, ``history`` of commands that live elsewhere); each has ``register(commands)``, which adds its
 subparser(s) with ``set_defaults(handler=...)``. The exit codes are those of :mod:`railcert.harness.outcomes`.
+
+Building the parser is cheap (``railcert --version`` and every ``--help`` load no numpy, YAML or scenario
+stack; ``tests/test_startup.py``): a command module imports argparse, the standard library and light railcert
+modules (errors, outcomes, the parser constants of :mod:`railcert.harness.defaults`) at its top, and its heavy
+imports inside its handler, each saying why on its line.
 """
 
 from __future__ import annotations

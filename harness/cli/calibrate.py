@@ -142,7 +142,7 @@ def _intrinsics(args) -> int:
 
 
 def _extrinsics(args) -> int:
-    import numpy as np
+    import numpy as np  # heavy: numpy (only this command loads it)
 
     from railcert.harness.calibration.common import DEFAULT_MAX_RMS_PX, write_raillabel  # heavy: OpenCV
     from railcert.harness.calibration.extrinsics import (  # heavy: OpenCV, SciPy

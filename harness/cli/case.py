@@ -58,7 +58,7 @@ def load_case(args: argparse.Namespace) -> tuple[ScenarioSpec, Case]:
 
 def parse_times(text: str) -> np.ndarray:
     """``START:STOP:STEP`` (seconds, stop exclusive) to an array of times."""
-    import numpy as np
+    import numpy as np  # heavy: numpy (only the commands that take --times load it)
 
     try:
         start, stop, step = (float(v) for v in text.split(":"))

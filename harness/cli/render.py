@@ -102,7 +102,7 @@ def _render(args) -> int:
 def _detect_track(args) -> int:
     import json
 
-    import numpy as np
+    import numpy as np  # heavy: numpy (only this command loads it)
 
     from railcert.detectors.track import centreline_error_m, track_detector_names  # lazy: only this command loads it
     from railcert.harness.fileio import atomic_write_bytes  # lazy: only this command loads it

@@ -138,7 +138,7 @@ def _write_lidar(frame, args, root, suffix):
 def _write_depth(frame, args, root, suffix):
     import io
 
-    import numpy as np
+    import numpy as np  # heavy: numpy (only this command loads it)
 
     from railcert.harness.fileio import atomic_write_bytes  # lazy: only this command loads it
     from railcert.sensors.lidar import io as lidar_io  # lazy: only this command loads it
@@ -154,7 +154,7 @@ def _write_depth(frame, args, root, suffix):
                             rays_sensor=frame.rays_sensor, pose_world=frame.pose_world,
                             **{f"extra_{k}": v for k, v in frame.extras.items()})
         return [atomic_write_bytes(args.out, buffer.getvalue())]
-    from PIL import Image
+    from PIL import Image  # heavy: Pillow (only depth images written as PNG load it)
 
     def png(array, path):
         buffer = io.BytesIO()
