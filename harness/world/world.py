@@ -55,6 +55,7 @@ from railcert.harness.world.materials import (AMBIENT_TEMPERATURE_K, Material, l
                                               material)
 from railcert.harness.world.objects import build_object
 from railcert.harness.world.primitives import Part
+from railcert.harness.world.static_cache import static_key, static_parts
 from railcert.harness.world.rails import GAUGE_DEPTH_M
 from railcert.harness.world.surface import TrackSurface
 from railcert.harness.world.terrain import GROUND_WIDTH_M, Terrain, build_ground
@@ -412,6 +413,35 @@ def _stations(alignment: Alignment, s_lo: float, s_hi: float) -> np.ndarray:
     return np.linspace(s_lo, s_hi, n + 1)
 
 
+def _unrandom_parts(spec: WorldSpec, alignment: Alignment, bed: TrackBed, terrain: Terrain, surface: TrackSurface,
+                    section_s_m: tuple[float, float], stations: np.ndarray, frames: np.ndarray,
+                    toes: tuple[np.ndarray, np.ndarray]) -> tuple[Part, ...]:
+    """Ground, sleepers, rails, masts, signals and platforms: the parts no random stream draws for, in id order.
+
+    Built once per process for their inputs (:mod:`railcert.harness.world.static_cache`): the key holds the
+    track, the trackside, the drawn terrain, the section's stations and sweep frames and the ballast toes the
+    ground meets (exact, the roughness leaves them alone), so a hit is what building them would give.
+    """
+    (s_lo, s_hi), (toe_left, toe_right) = section_s_m, toes
+    key = static_key(spec.track, spec.trackside, terrain.kind, terrain.amplitude_m, terrain.wavelength_m,
+                     terrain.wave_vectors, terrain.phases, terrain.weights, s_lo, s_hi, stations, frames, toe_left,
+                     toe_right)
+
+    def build() -> list[Part]:
+        width_left, width_right = _ground_widths(spec, alignment, bed, s_lo, s_hi)
+        return [
+            build_ground(alignment.heading_rad(stations), toe_left, toe_right, terrain, width_left_m=width_left,
+                         width_right_m=width_right),
+            build_sleepers(bed, alignment, s_lo, s_hi),
+            *build_rails(bed, frames),
+            *build_masts(spec.trackside.masts, alignment, surface, s_lo, s_hi),
+            *build_signals(spec.trackside.signals, alignment, surface),
+            *build_platforms(spec.trackside.platforms, alignment, surface, s_lo, s_hi, STATION_M),
+        ]
+
+    return static_parts(key, build)
+
+
 def _ground_widths(spec: WorldSpec, alignment: Alignment, bed: TrackBed, s_lo: float, s_hi: float):
     need = GROUND_WIDTH_M
     trackside = spec.trackside
@@ -503,17 +533,13 @@ def build_world(spec: WorldSpec, *, rng: np.random.Generator, section_m: float |
 
     stations = _stations(alignment, s_lo, s_hi)
     frames = alignment.frame_at(stations)
-    headings = alignment.heading_rad(stations)
     ballast, toe_left, toe_right = build_ballast(bed, frames, ballast_rng)
-    width_left, width_right = _ground_widths(spec, alignment, bed, s_lo, s_hi)
+    ground, *fixed = _unrandom_parts(spec, alignment, bed, terrain, surface, (s_lo, s_hi), stations, frames,
+                                     (toe_left, toe_right))
     parts: list[Part] = [
-        build_ground(headings, toe_left, toe_right, terrain, width_left_m=width_left, width_right_m=width_right),
+        ground,
         ballast,
-        build_sleepers(bed, alignment, s_lo, s_hi),
-        *build_rails(bed, frames),
-        *build_masts(spec.trackside.masts, alignment, surface, s_lo, s_hi),
-        *build_signals(spec.trackside.signals, alignment, surface),
-        *build_platforms(spec.trackside.platforms, alignment, surface, s_lo, s_hi, STATION_M),
+        *fixed,
         *build_trees(spec.trackside.trees, alignment, surface, s_lo, s_hi, tree_rng),
     ]
     objects: list[SceneObject] = []
