@@ -202,7 +202,7 @@ import numpy as np
 from railcert.harness.scene import SceneOptics
 from railcert.sensors import optics
 from railcert.sensors.engines.base import Engine
-from railcert.sensors.range import FrameRequest, check_slice, even_slices, steps
+from railcert.sensors.range import FrameRequest, even_slices, steps
 from railcert.sensors.weather import DetectionRule
 from railcert.sensors.weather.power import transmission_sq
 
@@ -222,28 +222,11 @@ from .ibeo_model import (
     required_reflectivity,
 )
 from .merge import merge_frames
+from .scan import begin_scan, scan_frame
 
-__all__ = [
-    "MODEL_NAME",
-    "IbeoModel",
-    "MODELS",
-    "OPTION_NAMES",
-    "ECHOES",
-    "IbeoSpec",
-    "ibeo_spec",
-    "mirror_normal",
-    "reflect",
-    "emitter_direction",
-    "beam_direction",
-    "IbeoFiringTable",
-    "fire",
-    "required_reflectivity",
-    "detected",
-    "draw_laser_bias",
-    "simulate",
-    "slice_bounds",
-    "merge_frames",
-]
+__all__ = ["MODEL_NAME", "IbeoModel", "MODELS", "OPTION_NAMES", "ECHOES", "IbeoSpec", "ibeo_spec", "mirror_normal",
+           "reflect", "emitter_direction", "beam_direction", "IbeoFiringTable", "fire", "required_reflectivity",
+           "detected", "draw_laser_bias", "simulate", "slice_bounds", "merge_frames"]
 
 # Simulation
 # ---------------------------------------------------------------------------------------------
@@ -347,14 +330,8 @@ class _Beams:
     sigma_scale: np.ndarray | None = None
 
 
-def simulate(
-    spec: IbeoSpec,
-    engine: Engine,
-    sensor_pose_fn: Callable[[np.ndarray], np.ndarray],
-    *,
-    scene: SceneOptics,
-    request: FrameRequest,
-) -> LidarFrame:
+def simulate(spec: IbeoSpec, engine: Engine, sensor_pose_fn: Callable[[np.ndarray], np.ndarray], *,
+             scene: SceneOptics, request: FrameRequest) -> LidarFrame:
     """Simulate one scan of an Ibeo LUX (thesis §6.3.2, §6.4.1), or a time slice of it.
 
     The contracts of ``request`` and ``scene`` are those of
@@ -400,49 +377,33 @@ def simulate(
         bias source, ``part`` outside ``[0, steps_per_scan]``, or an active
         mirror with several sub-rays per beam.
     """
-    start = float(request.start_time_s)
     geo = _geometry(spec)
-    first, last = check_slice(request.part, geo.n_steps, name="part (mirror steps)", total="steps_per_scan",
-                              error=LidarSpecError)
-    weather = steps.weather_model_for(request.weather, request.rng, error=LidarSpecError)
-    bias = steps.instance_bias(spec, request, draw_laser_bias, error=LidarSpecError)
-    pose_times = start + geo.block_pose_offset_s
-    poses = steps.sensor_poses(sensor_pose_fn, pose_times, error=LidarSpecError)
-    rays = _world_rays(geo, first, last, poses, start)
+    scan = begin_scan(spec, request, sensor_pose_fn, geo, n_units=geo.n_steps, part="part (mirror steps)",
+                      total="steps_per_scan", draw_bias=draw_laser_bias, error=LidarSpecError)
+    start, first, last = scan.start_s, scan.first, scan.last
+    rays = _world_rays(geo, first, last, scan.poses, start)
     cast = steps.cast_rays(engine, rays.origins, rays.directions, rays.times, mirrors=_mirrors(spec, scene, rays),
                            max_bounces=request.max_mirror_bounces)
-    beams = _beam_echoes(spec, scene, rays, cast, weather)
+    beams = _beam_echoes(spec, scene, rays, cast, scan.weather)
     n_l, n_k = geo.n_layers, geo.n_steps
     # returns in firing order (step-major: step k holds firing positions [k L, (k + 1) L))
     fo = geo.firing_order[first * n_l:last * n_l]  # full scan-line indices of the slice, in firing order
     order = (fo // n_k) * (last - first) + (fo % n_k - first) if rays.sliced else fo
     # one normal per beam of the full scan, by firing position (the stream contract, see rng)
     eps_all = request.rng.standard_normal(n_l * n_k, dtype=np.float32) if spec.noise else None
-    if weather is not None:
-        beams = _weather_echoes(spec, geo, rays, cast, beams, weather, request.rng)
+    if scan.weather is not None:
+        beams = _weather_echoes(spec, geo, rays, cast, beams, scan.weather, request.rng)
     sel = order[beams.has[order]]  # the slice's scan-line indices of the returns, in firing order
     full = rays.full_index[sel] if rays.sliced else sel
-    points = _records(spec, geo, scene, beams, sel, full, eps_all, bias, start)
+    points = _records(spec, geo, scene, beams, sel, full, eps_all, scan.bias, start)
     hard = None if beams.kind is None else beams.kind[sel] == ReturnKind.HARD
     n_hit = int(np.count_nonzero(beams.hit_any))
-    return LidarFrame(
-        points=points,
-        block_index=geo.block_index[full].astype(np.int32),
-        block_pose_world=poses,
-        block_start_time_s=start + geo.block_start_offset_s,
-        block_pose_time_s=pose_times,
-        start_time_s=start,
-        rotation_period_s=spec.rotation_period_s,
-        sensor_model=spec.model,
-        n_rays=rays.n_beams,
+    return scan_frame(
+        spec, scan, scene, points, block_index=geo.block_index[full].astype(np.int32), n_rays=rays.n_beams,
         n_no_hit=int(rays.n_beams - n_hit),
         n_below_threshold=int(n_hit - (len(sel) if beams.n_hard is None else beams.n_hard)),
-        laser_bias_m=bias,
-        object_table=scene.object_table,
         mirror_object_id=None if cast.trace is None else steps.mirror_ids_of_returns(
-            np.take(cast.trace.first_mirror_id, sel), hard),
-        sequence_range=(first, last, n_k),  # the slice's place in the scan, for merge_frames
-    )
+            np.take(cast.trace.first_mirror_id, sel), hard))
 
 
 def _mirrors(spec: IbeoSpec, scene: SceneOptics, rays: _Rays) -> np.ndarray | None:

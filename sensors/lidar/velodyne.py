@@ -160,6 +160,7 @@ from railcert.sensors.range import FrameRequest, check_slice, even_slices, steps
 
 from .frame import POINT_DTYPE, LidarFrame, ReturnKind
 from .merge import merge_frames
+from .scan import begin_scan, scan_frame
 from .velodyne_firing import FiringTable, _Geometry, _geometry, fire
 from .velodyne_model import (
     CALIBRATION_DIR,
@@ -175,26 +176,9 @@ from .velodyne_model import (
     velodyne_spec,
 )
 
-__all__ = [
-    "LidarSpecError",
-    "VelodyneModel",
-    "MODELS",
-    "DEFAULT_MODEL",
-    "CALIBRATION_DIR",
-    "OPTION_NAMES",
-    "VelodyneSpec",
-    "velodyne_spec",
-    "FiringTable",
-    "fire",
-    "required_reflectivity",
-    "detected",
-    "draw_laser_bias",
-    "simulate",
-    "slice_bounds",
-    "merge_frames",
-    "check_slice",
-    "even_slices",
-]
+__all__ = ["LidarSpecError", "VelodyneModel", "MODELS", "DEFAULT_MODEL", "CALIBRATION_DIR", "OPTION_NAMES",
+           "VelodyneSpec", "velodyne_spec", "FiringTable", "fire", "required_reflectivity", "detected",
+           "draw_laser_bias", "simulate", "slice_bounds", "merge_frames", "check_slice", "even_slices"]
 
 
 #: Records filled per pass in :func:`simulate` (8192 x 64 B = 512 KiB stays in L2 with its inputs).
@@ -253,14 +237,8 @@ class _Returns:
     hard: np.ndarray | None = None
 
 
-def simulate(
-    spec: VelodyneSpec,
-    engine: Engine,
-    sensor_pose_fn: Callable[[np.ndarray], np.ndarray],
-    *,
-    scene: SceneOptics,
-    request: FrameRequest,
-) -> LidarFrame:
+def simulate(spec: VelodyneSpec, engine: Engine, sensor_pose_fn: Callable[[np.ndarray], np.ndarray], *,
+             scene: SceneOptics, request: FrameRequest) -> LidarFrame:
     """Simulate one rotation of a Velodyne sensor (thesis §6.3.1, §6.4.1), or a time slice of it.
 
     The contracts of ``request`` and ``scene`` (noise stream, slices, weather,
@@ -305,43 +283,25 @@ def simulate(
         requested without a bias source, or ``part`` outside
         ``[0, n_sequences]`` or empty.
     """
-    start = float(request.start_time_s)
     geo = _geometry(spec)
-    first, last = check_slice(request.part, geo.n_sequences, name="part (firing sequences)", total="n_sequences",
-                              error=LidarSpecError)
+    scan = begin_scan(spec, request, sensor_pose_fn, geo, n_units=geo.n_sequences, part="part (firing sequences)",
+                      total="n_sequences", draw_bias=draw_laser_bias, error=LidarSpecError)
+    start, first, last = scan.start_s, scan.first, scan.last
     part = _Part(first, last, geo.n_sequences, geo.n_lasers)
-    weather = steps.weather_model_for(request.weather, request.rng, error=LidarSpecError)
-    bias = steps.instance_bias(spec, request, draw_laser_bias, error=LidarSpecError)
-    pose_times = start + geo.block_pose_offset_s
-    poses = steps.sensor_poses(sensor_pose_fn, pose_times, error=LidarSpecError)
-    origins, directions, order = _world_rays(geo, part, poses)
+    origins, directions, order = _world_rays(geo, part, scan.poses)
     time_offset = (geo.time_offset_s.reshape(part.n_lasers, part.n_seq)[:, first:last].reshape(part.n_rays)
                    if part.sliced else geo.time_offset_s)
     cast = steps.cast_rays(engine, origins, directions, start + time_offset, mirrors=scene.active_mirrors,
                            max_bounces=request.max_mirror_bounces)
     t_f = np.take(cast.path_m, order)  # everything below runs in true firing order
     obj_f = np.take(cast.hits.object_id, order)
-    returns = _returns(spec, part, scene, cast, order, t_f, obj_f, request.rng, weather)
-    points = _records(spec, geo, part, scene, returns, t_f, obj_f, bias, start)
+    returns = _returns(spec, part, scene, cast, order, t_f, obj_f, request.rng, scan.weather)
+    points = _records(spec, geo, part, scene, returns, t_f, obj_f, scan.bias, start)
     mirror_ids = None if cast.trace is None else steps.mirror_ids_of_returns(
         np.take(np.take(cast.trace.first_mirror_id, order), returns.idx), returns.hard)
-    return LidarFrame(
-        points=points,
-        block_index=np.take(geo.f_block_index[part.positions], returns.idx),
-        block_pose_world=poses,
-        block_start_time_s=start + geo.block_start_offset_s,
-        block_pose_time_s=pose_times,
-        start_time_s=start,
-        rotation_period_s=spec.rotation_period_s,
-        sensor_model=spec.model,
-        n_rays=part.n_rays,
-        n_no_hit=part.n_rays - returns.n_hit_any,
-        n_below_threshold=returns.n_hit_any - returns.n_hard,
-        laser_bias_m=bias,
-        object_table=scene.object_table,
-        mirror_object_id=mirror_ids,
-        sequence_range=(first, last, part.n_seq),  # the slice's place in the rotation, for merge_frames
-    )
+    return scan_frame(spec, scan, scene, points, block_index=np.take(geo.f_block_index[part.positions], returns.idx),
+                      n_rays=part.n_rays, n_no_hit=part.n_rays - returns.n_hit_any,
+                      n_below_threshold=returns.n_hit_any - returns.n_hard, mirror_object_id=mirror_ids)
 
 
 def _world_rays(geo: _Geometry, part: _Part, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
