@@ -27,7 +27,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -37,6 +37,9 @@ from railcert.harness.scene import ObjectEntry, SceneOptics
 from railcert.sensors.engines.base import Engine
 from railcert.sensors.lidar.frame import POINT_DTYPE, ReturnKind
 from railcert.sensors.range import FrameRequest, check_slice, even_slices
+
+if TYPE_CHECKING:  # the casting step (engines, weather) is not loaded for reading frames
+    from railcert.sensors.range.steps import Cast
 
 __all__ = ["DepthFrame", "DepthSequence", "DepthSequenceError", "frame_times_s", "frame_slice_bounds",
            "simulate_frames", "merge_sequences", "same_frame"]
@@ -102,6 +105,26 @@ class DepthFrame:
             raise ValueError(f"DepthFrame.rays_sensor must have shape {shape + (3,)}, got {self.rays_sensor.shape}")
         if self.pose_world.shape != (4, 4):
             raise ValueError(f"DepthFrame.pose_world must have shape (4, 4), got {self.pose_world.shape}")
+
+    @classmethod
+    def of_cast(cls, spec: Any, cast: Cast, *, time_s: float, pose: np.ndarray, rays_sensor: np.ndarray,
+                range_m: np.ndarray, valid: np.ndarray, intensity: np.ndarray, max_distance_m: float,
+                scene: SceneOptics, extras: dict) -> DepthFrame:
+        """A camera's image from its pixel cast (N = H W rays, scan-line order) and its measurement (N,).
+
+        The ground truth is the cast's: ``range_clean_m`` its path (the ghost's
+        range behind a mirror), ``object_id`` the surface finally hit and, with
+        mirrors on the path, ``extras["mirror_object_id"]`` the first mirror
+        (-1 for none), after the camera's own ``extras`` (images (H, W)).
+        """
+        image = (spec.height_px, spec.width_px)
+        if cast.trace is not None:
+            extras = {**extras, "mirror_object_id": cast.trace.first_mirror_id.reshape(image)}
+        return cls(sensor_model=spec.model, time_s=time_s, pose_world=pose, rays_sensor=rays_sensor,
+                   range_clean_m=cast.path_m.reshape(image), range_m=range_m.reshape(image),
+                   valid=valid.reshape(image), object_id=cast.hits.object_id.reshape(image),
+                   intensity=intensity.reshape(image), max_distance_m=max_distance_m,
+                   object_table=scene.object_table, extras=extras)
 
     @property
     def shape(self) -> tuple[int, int]:

@@ -213,14 +213,8 @@ class _Camera:
     in_range: np.ndarray  # (n,) pixels with min_distance_m <= depth <= max_distance_m
 
 
-def simulate(
-    spec: KinectSpec,
-    engine: Engine,
-    sensor_pose_fn: Callable[[np.ndarray], np.ndarray],
-    *,
-    scene: SceneOptics,
-    request: FrameRequest,
-) -> DepthFrame:
+def simulate(spec: KinectSpec, engine: Engine, sensor_pose_fn: Callable[[np.ndarray], np.ndarray], *,
+             scene: SceneOptics, request: FrameRequest) -> DepthFrame:
     """Simulate one depth image of a Kinect-v1-like structured-light camera (thesis §6.3.4).
 
     Parameters
@@ -424,25 +418,13 @@ def _frame(spec: KinectSpec, geo: _Geometry, pose: np.ndarray, time_s: float, sc
     window_valid = np.zeros(n, dtype=bool)
     window_valid[stored] = True
     image = (spec.height_px, spec.width_px)
-    trace = camera.cast.trace
-    return DepthFrame(
-        sensor_model=spec.model,
-        time_s=time_s,
-        pose_world=pose,
-        rays_sensor=geo.rays_image,
-        range_clean_m=camera.cast.path_m.reshape(image),
-        range_m=range_m.reshape(image),
-        valid=valid.reshape(image),
-        object_id=camera.cast.hits.object_id.reshape(image),
-        intensity=camera.intensity.reshape(image),
-        max_distance_m=spec.max_distance_m,
-        object_table=scene.object_table,
+    return DepthFrame.of_cast(
+        spec, camera.cast, time_s=time_s, pose=pose, rays_sensor=geo.rays_image, range_m=range_m, valid=valid,
+        intensity=camera.intensity, max_distance_m=spec.max_distance_m, scene=scene,
         extras={
             "disparity_px": disparity.reshape(image),
             "disparity_measured_px": measured.reshape(image),
             "visible_both": visible_both.reshape(image),
             "speckle": speckle.reshape(image),
             "window_valid": window_valid.reshape(image),
-            **({} if trace is None else {"mirror_object_id": trace.first_mirror_id.reshape(image)}),
-        },
-    )
+        })

@@ -317,14 +317,8 @@ def max_valid_range_m(spec: TofSpec, reflectivity: float, cos_incidence: float =
 # ---------------------------------------------------------------------------------------------
 
 
-def simulate(
-    spec: TofSpec,
-    engine: Engine,
-    sensor_pose_fn: Callable[[np.ndarray], np.ndarray],
-    *,
-    scene: SceneOptics,
-    request: FrameRequest,
-) -> DepthFrame:
+def simulate(spec: TofSpec, engine: Engine, sensor_pose_fn: Callable[[np.ndarray], np.ndarray], *,
+             scene: SceneOptics, request: FrameRequest) -> DepthFrame:
     """Simulate one frame of a ToF camera (thesis §6.3.3).
 
     Parameters
@@ -395,23 +389,9 @@ def simulate(
     valid &= (amp >= threshold) if threshold > 0 else (amp > 0)  # ... bright enough (confidence)
     range_m, sigma, wraps = _reported_range(spec, t_hit, amp, valid, request.rng)
     shape = (spec.height_px, spec.width_px)
-    extras = {"sigma_m": sigma.reshape(shape), "wraps": wraps.reshape(shape)}
-    if cast.trace is not None:
-        extras["mirror_object_id"] = cast.trace.first_mirror_id.reshape(shape)
-    return DepthFrame(
-        sensor_model=spec.model,
-        time_s=t,
-        pose_world=pose,
-        rays_sensor=pixel_rays(spec),
-        range_clean_m=t_hit.reshape(shape),
-        range_m=range_m.reshape(shape),
-        valid=valid.reshape(shape),
-        object_id=cast.hits.object_id.reshape(shape),
-        intensity=amp.reshape(shape),
-        max_distance_m=float(spec.scan_distance_m),
-        object_table=scene.object_table,
-        extras=extras,
-    )
+    return DepthFrame.of_cast(spec, cast, time_s=t, pose=pose, rays_sensor=pixel_rays(spec), range_m=range_m,
+                              valid=valid, intensity=amp, max_distance_m=float(spec.scan_distance_m), scene=scene,
+                              extras={"sigma_m": sigma.reshape(shape), "wraps": wraps.reshape(shape)})
 
 
 def _cast_pixels(spec: TofSpec, engine: Engine, pose: np.ndarray, t: float, scene: SceneOptics,
