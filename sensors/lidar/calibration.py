@@ -233,10 +233,12 @@ def load_calibration(path: str | os.PathLike) -> VelodyneCalibration:
     Parameters
     ----------
     path : str or Path
+        The file; its extension picks the reader (:func:`read_ros_yaml`, :func:`read_db_xml`).
 
     Returns
     -------
     VelodyneCalibration
+        The table in SI units, sorted by laser id, ``source`` the file.
 
     Raises
     ------
@@ -293,10 +295,12 @@ def read_ros_yaml(path: str | os.PathLike) -> VelodyneCalibration:
     Parameters
     ----------
     path : str or Path
+        A ``velodyne_pointcloud/params`` YAML file (a ``lasers:`` list, module docstring).
 
     Returns
     -------
     VelodyneCalibration
+        Its lasers sorted by ``laser_id``, values as read.
 
     Notes
     -----
@@ -403,10 +407,12 @@ def read_db_xml(path: str | os.PathLike) -> VelodyneCalibration:
     Parameters
     ----------
     path : str or Path
+        A boost-serialisation archive with a ``DB/points_`` list (module docstring).
 
     Returns
     -------
     VelodyneCalibration
+        The enabled lasers, in radians and metres, sorted by ``id_``.
 
     Notes
     -----
