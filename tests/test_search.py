@@ -158,8 +158,11 @@ def test_a_second_search_on_the_same_directory_starts_from_its_database_and_case
     first = _search(path, tmp_path / "run", budget=20)
     assert first.ran == first.evaluations and any((tmp_path / "run" / "hypothesis").iterdir())
     again = _search(path, tmp_path / "run", budget=20)
-    assert again.ran == 0 and again.evaluations < first.evaluations  # the database replays the failure first
-    assert again.minimal.case_id == first.minimal.case_id
+    assert again.ran == 0 and again.minimal.case_id == first.minimal.case_id  # every case read, none run again
+    trace = [json.loads(line) for line in (tmp_path / "run" / "trace.jsonl").read_text().splitlines()]
+    second = [entry for entry in trace if entry["session"] == 2]
+    assert second[0]["case_id"] == first.minimal.case_id  # the database replays the failure first
+    assert not any(entry["run"] for entry in second)
 
 
 def test_constraints_are_never_tried(tmp_path):

@@ -36,7 +36,7 @@ that allow nothing), 3 none found but some case crashed.
 
 examples:
   railcert search scenarios/person_on_track.yaml --requirement REQ-OD-001 --budget 30
-  railcert search my_speed_range.yaml --requirement REQ-OD-001 --budget 40 --boundary speed_kmh
+  railcert search scenarios/person_on_track.yaml --requirement REQ-OD-001 --budget 30 --boundary speed_kmh
 """
 
 

@@ -114,7 +114,7 @@ def _strategy(space: SearchSpace):
 
 
 def falsify(space: SearchSpace, runner: PointRunner, trace: Trace, *, budget: int, seed: int,
-            database_dir: str) -> Evaluation | None:
+            database_dir: str, resume: bool = False) -> Evaluation | None:
     """Search for a point failing ``trace.requirement``; returns the simplest failure found (None: none).
 
     Parameters
@@ -125,11 +125,11 @@ def falsify(space: SearchSpace, runner: PointRunner, trace: Trace, *, budget: in
         Seeds Hypothesis's random generator: the same seed, the same points.
     database_dir : str
         Hypothesis's :class:`~hypothesis.database.DirectoryBasedExampleDatabase`.
+    resume : bool
+        The run directory holds an earlier session of this search: a failure replayed from the database is
+        shrunk further by a second pass (see the code).
     """
-    from hypothesis import HealthCheck, Phase, Verbosity, assume, given, settings  # heavy: hypothesis
-    from hypothesis import seed as seeded  # heavy: hypothesis
-    from hypothesis.database import DirectoryBasedExampleDatabase  # heavy: hypothesis
-    from hypothesis.errors import Unsatisfiable  # heavy: hypothesis
+    from hypothesis import assume  # heavy: hypothesis, only a search loads it
 
     def fails(indices: dict) -> bool:
         assume(space.allowed(indices))  # a point a constraint removes is never run
@@ -139,13 +139,35 @@ def falsify(space: SearchSpace, runner: PointRunner, trace: Trace, *, budget: in
         phase = "shrink" if trace.first_failure is not None else "generate"
         return evaluate_point(space, runner, trace, indices, phase=phase).outcome == outcomes.FAILED
 
+    found = [_hypothesis_pass(space, trace, fails, budget=budget, seed=seed, database_dir=database_dir,
+                              reuse=True)]
+    if found[0] is not None and resume:
+        # Hypothesis does not shrink an example it replays from its database (it was shrunk when saved), but a
+        # search killed while shrinking saved one half-way: a second pass generates the same points again with
+        # the same seed (read from their records, free) and its shrinker goes on from where the first stopped
+        found.append(_hypothesis_pass(space, trace, fails, budget=budget, seed=seed, database_dir=database_dir,
+                                      reuse=False))
+    failing = [indices for indices in found if indices is not None]
+    if not failing:
+        return None
+    return trace.by_case[space.case_id(min(failing, key=space.simplicity))]
+
+
+def _hypothesis_pass(space: SearchSpace, trace: Trace, fails: Callable[[dict], bool], *, budget: int, seed: int,
+                     database_dir: str, reuse: bool) -> dict | None:
+    """One run of Hypothesis's engine on ``fails``; the simplest failing point's grid indices (None: none)."""
+    from hypothesis import HealthCheck, Phase, Verbosity, given, settings  # heavy: hypothesis
+    from hypothesis import seed as seeded  # heavy: hypothesis
+    from hypothesis.database import DirectoryBasedExampleDatabase  # heavy: hypothesis
+    from hypothesis.errors import Unsatisfiable  # heavy: hypothesis
+
     last: list[dict] = []
+    phases = (Phase.explicit, Phase.reuse, Phase.generate, Phase.shrink) if reuse else (Phase.generate, Phase.shrink)
 
     # hypothesis.find with a seed would leave the database out (an explicit @seed turns it off): the same
     # test as find's, with the settings applied over the seed, so both hold
-    @settings(max_examples=budget, phases=(Phase.explicit, Phase.reuse, Phase.generate, Phase.shrink),
-              database=DirectoryBasedExampleDatabase(database_dir), deadline=None,
-              suppress_health_check=list(HealthCheck), derandomize=False, report_multiple_bugs=False,
+    @settings(max_examples=budget, phases=phases, database=DirectoryBasedExampleDatabase(database_dir),
+              deadline=None, suppress_health_check=list(HealthCheck), derandomize=False, report_multiple_bugs=False,
               verbosity=Verbosity.quiet)
     @seeded(seed)
     @given(_strategy(space))
@@ -158,7 +180,7 @@ def falsify(space: SearchSpace, runner: PointRunner, trace: Trace, *, budget: in
     try:
         property_holds()
     except _Falsified:
-        return trace.by_case[space.case_id(last[0])]
+        return last[0]
     except Unsatisfiable:
         return None
     return None

@@ -205,7 +205,7 @@ def search(path: str, *, requirement: str | None = None, budget: int | None = No
 
         trace = Trace(settings.requirement, listener=evaluated)
         minimal = falsify(space, runner, trace, budget=settings.budget, seed=settings.seed,
-                          database_dir=str(out / "hypothesis"))
+                          database_dir=str(out / "hypothesis"), resume=bool(earlier))
         evaluations = len(trace.evaluations)
         found = _boundary(space, runner, trace, settings, minimal, boundary_repeats or spec.repeats, note)
         found_file, replay = (None, None)
