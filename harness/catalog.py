@@ -3,14 +3,15 @@
 The schema validates against these sets; the modules that give a name its
 physics (world builder, sensors, clearance) look their data up by the same
 name.  Adding a kind means adding it here *and* implementing it there; the
-tests check that both sides agree.  Sensor models are the exception: each is
-a descriptor registered in its own folder (railcert.harness.sensor_model), and
-the model tuples here are views of that registry.
+tests check that both sides agree.  Sensor models and weather kinds are the
+exception: each is a descriptor registered in its own folder
+(railcert.harness.sensor_model, railcert.harness.weather_kind), and the model
+tuples and ``WEATHER_KINDS`` here are views of those registries.
 """
 
 from __future__ import annotations
 
-from railcert.harness import sensor_model
+from railcert.harness import sensor_model, weather_kind
 
 #: Scenario format versions this release reads.
 FORMAT_VERSIONS = (1,)
@@ -32,7 +33,10 @@ _SENSOR_MODEL_VIEWS = {
 
 
 def __getattr__(name: str) -> tuple[str, ...]:
-    """The sensor model views (:data:`_SENSOR_MODEL_VIEWS`) and ``OSDAR23_CAMERA_STREAMS``, from the registry."""
+    """The sensor model views (:data:`_SENSOR_MODEL_VIEWS`), ``OSDAR23_CAMERA_STREAMS`` and ``WEATHER_KINDS``
+    (every registered weather kind, sorted), from the registries."""
+    if name == "WEATHER_KINDS":
+        return weather_kind.weather_kind_names()
     if name in _SENSOR_MODEL_VIEWS:
         return sensor_model.model_names(family=_SENSOR_MODEL_VIEWS[name])
     if name == "OSDAR23_CAMERA_STREAMS":
@@ -75,8 +79,6 @@ TRACK_DETECTORS_BUILTIN = ("thesis-polynomial", "thesis-hough")
 TERRAIN_KINDS = ("flat", "heightfield")
 SIDES = ("left", "right", "both")
 TURNS = ("left", "right")
-
-WEATHER_KINDS = ("clear", "fog", "rain", "snow")
 
 FAILURE_MODES = (
     "dead",             # no frames at all

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Iterator, Mapping
+from typing import Any, ClassVar, Iterator, Mapping
 
 __all__ = [
     "StraightSegment", "ArcSegment", "ClothoidSegment", "Segment", "TrackSpec",
@@ -312,10 +312,35 @@ class TracksideSpec:
 
 @dataclass(frozen=True)
 class WeatherSpec:
+    """``world.weather``: its kind (:data:`railcert.harness.weather_kind.WEATHER_KINDS`) and its fields.
+
+    The built-in kinds' fields are attributes; a plug-in kind's own fields are in ``options`` (a field a
+    plug-in names like an attribute is that attribute).  :meth:`get` reads either.
+    """
     kind: str = "clear"
     visibility_m: float | None = None  #: fog: meteorological optical range
     rate_mm_h: float | None = None     #: rain or snow (water equivalent)
     ground_cover: bool = True          #: snow: it lies on bed, sleepers and ground (false: it has just begun)
+    options: Mapping[str, Any] = field(default_factory=frozen_mapping)  #: a plug-in kind's own fields
+
+    #: The fields that are attributes (the rest of a kind's fields are ``options``).
+    ATTRIBUTES: ClassVar[tuple[str, ...]] = ("visibility_m", "rate_mm_h", "ground_cover")
+
+    @classmethod
+    def of(cls, kind: str, values: Mapping[str, Any]) -> WeatherSpec:
+        """The spec of a validated ``world.weather`` record of ``kind``: the values of :data:`ATTRIBUTES` as
+        attributes, the others in ``options`` (``kind`` itself, and None -- an optional field left out -- in
+        neither)."""
+        given = {key: value for key, value in values.items() if key != "kind" and value is not None}
+        options = {key: value for key, value in given.items() if key not in cls.ATTRIBUTES}
+        return cls(kind=kind, **{key: value for key, value in given.items() if key in cls.ATTRIBUTES},
+                   options=frozen_mapping(options))
+
+    def get(self, name: str, default: Any = None) -> Any:
+        """The field ``name``: an attribute's value (None included) or an option's, else ``default``."""
+        if name in self.ATTRIBUTES or name == "kind":
+            return getattr(self, name)
+        return self.options.get(name, default)
 
 
 @dataclass(frozen=True)

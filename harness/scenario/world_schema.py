@@ -24,6 +24,7 @@ from railcert.harness.scenario.schema import (
 from railcert.harness.scenario.sensor_schema import MOUNT, SENSOR, SENSORS, laser_count, sensor_rate_range_hz
 from railcert.harness.scenario.validators import Validator
 from railcert.harness.scenario.validators import path_exists as _path_exists
+from railcert.harness.scenario.weather_schema import WEATHER
 from railcert.harness.sensor_model import IMAGE, find_sensor_model
 
 __all__ = ["WORLD", "EXPECT", "MAX_TEXTURE_MPIXEL_KEY", "NAME", "MOUNT", "SENSOR", "SENSORS", "sensor_rate_range_hz",
@@ -433,28 +434,6 @@ TRACKSIDE = Record({
 }, build=lambda v: model.TracksideSpec(**v), what="trackside")
 
 
-# --- weather -----------------------------------------------------------------
-
-WEATHER = Tagged("kind", {
-    "clear": Record({"kind": Field(Str(), required=True)}, build=lambda v: model.WeatherSpec(kind="clear")),
-    "fog": Record({"kind": Field(Str(), required=True),
-                   "visibility_m": Field(Float(min=5.0, max=100_000.0, unit="m",
-                                               why="meteorological optical range; fog is below 1000 m"),
-                                         required=True)},
-                  build=lambda v: model.WeatherSpec(kind="fog", visibility_m=v["visibility_m"])),
-    "rain": Record({"kind": Field(Str(), required=True),
-                    "rate_mm_h": Field(Float(min=0.0, max=300.0, unit="mm/h"), required=True)},
-                   build=lambda v: model.WeatherSpec(kind="rain", rate_mm_h=v["rate_mm_h"])),
-    "snow": Record({"kind": Field(Str(), required=True),
-                    "rate_mm_h": Field(Float(min=0.0, max=50.0, unit="mm/h", why="water equivalent"),
-                                       required=True),
-                    "ground_cover": Field(Bool(), default=_default(model.WeatherSpec, "ground_cover"),
-                                          doc="snow lies on bed, sleepers and ground (false: it has just begun)")},
-                   build=lambda v: model.WeatherSpec(kind="snow", rate_mm_h=v["rate_mm_h"],
-                                                     ground_cover=v["ground_cover"])),
-}, what="weather kind", default="clear")
-
-
 # --- failures ----------------------------------------------------------------
 
 def _failure(mode: str, extra: dict[str, Field] | None = None, validators=()) -> Record:
@@ -664,4 +643,3 @@ WORLD = Record({
 
 assert set(FAILURE.variants) == set(catalog.FAILURE_MODES)
 assert set(OBJECT.variants) == set(catalog.OBJECT_KINDS)
-assert set(WEATHER.variants) == set(catalog.WEATHER_KINDS)

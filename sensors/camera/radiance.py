@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -31,10 +31,13 @@ from .shading import LUMA, shading_tables
 from .sky import FAR_GROUND_ALBEDO, SunSky, sun_sky
 from .streaks import accumulate_streaks, composite
 
-__all__ = ["render_radiance", "resolve_weather", "MAX_LANES"]
+__all__ = ["render_radiance", "resolve_weather", "MAX_LANES", "CAMERA_WEATHER_KINDS"]
 
 #: Largest number of samples (lanes) one kernel launch handles; bounds the memory.
 MAX_LANES = 1 << 22
+#: The weather kinds the camera renders (fog's extinction and airlight, rain and snow particles); another
+#: registered kind acts on the LiDARs only, and a camera render refuses it by name.
+CAMERA_WEATHER_KINDS = ("clear", "fog", "rain", "snow")
 
 
 def _sample_times(time_s: float, window_s: float, spp: int, rng: np.random.Generator) -> np.ndarray:
@@ -48,15 +51,16 @@ def resolve_weather(world: Scene, weather: WeatherSpec | Mapping[str, Any] | Non
     Raises
     ------
     RenderError
-        Unknown keys, an unknown kind, a visibility <= 0 m or a negative rate; the message names the value.
+        Unknown keys, an unknown kind, a registered kind the camera does not render (a LiDAR-only plug-in
+        kind, named), a visibility <= 0 m or a negative rate; the message names the value.
     """
     if weather is None:
         weather = world.weather
     if weather is None:
         return None
     if isinstance(weather, dict):
-        # the keys and their defaults are WeatherSpec's (ground_cover included), the kinds the catalog's
-        allowed = [f.name for f in fields(WeatherSpec)]
+        # the keys and their defaults are WeatherSpec's built-in fields (ground_cover included)
+        allowed = ["kind", *WeatherSpec.ATTRIBUTES]
         unknown = set(weather) - set(allowed)
         if unknown:
             raise RenderError(f"weather has unknown keys {sorted(unknown)}; allowed: {', '.join(allowed)}")
@@ -64,6 +68,9 @@ def resolve_weather(world: Scene, weather: WeatherSpec | Mapping[str, Any] | Non
     kind = getattr(weather, "kind", None)
     if kind not in catalog.WEATHER_KINDS:
         raise RenderError(f"weather={weather!r}: kind must be one of {', '.join(catalog.WEATHER_KINDS)}")
+    if kind not in CAMERA_WEATHER_KINDS:
+        raise RenderError(f"weather kind {kind!r} is not rendered by the camera simulation (it renders "
+                          f"{', '.join(CAMERA_WEATHER_KINDS)}); a {kind} world can be simulated by the LiDARs only")
     if kind == "fog" and weather.visibility_m is not None and not float(weather.visibility_m) > 0.0:
         raise RenderError(f"fog visibility_m={weather.visibility_m!r} must be > 0 m")
     if kind in ("rain", "snow") and weather.rate_mm_h is not None and not float(weather.rate_mm_h) >= 0.0:

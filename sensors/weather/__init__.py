@@ -10,16 +10,18 @@
 * :mod:`railcert.sensors.weather.snow` -- Gunn-Marshall flakes after Hahner et al. (CVPR 2022);
 * :mod:`railcert.sensors.weather.scatterers` -- the particle sampling shared by rain and snow;
 * :mod:`railcert.sensors.weather.streams` -- order-independent per-ray random streams (time slicing);
-* :mod:`railcert.sensors.weather.kinds` -- :class:`WeatherKind`, one descriptor per kind of
-  ``world.weather`` (clear, fog, rain, snow, or a plug-in's), on the :data:`WEATHER_KINDS` registry
-  (entry-point group ``railcert.weather_kinds``);
+* :mod:`railcert.sensors.weather.kinds` -- :class:`WeatherPhysics`, what one kind of ``world.weather``
+  (clear, fog, rain, snow, or a plug-in's) does to the rays: the ``simulation`` of its descriptor
+  (:class:`railcert.harness.weather_kind.WeatherKind`) on the :data:`WEATHER_KINDS` registry (entry-point group
+  ``railcert.weather_kinds``; railcert's own descriptors, with their schema fragments, are
+  :mod:`railcert.sensors.weather_schema`, which imports none of this package);
 * :mod:`railcert.sensors.weather.model` -- :func:`weather_model` (from ``world.weather``) and
   :func:`apply_weather`, the entry the LiDAR simulations call
   (``railcert.sensors.lidar.velodyne.simulate(..., weather=)``, ``railcert.sensors.lidar.ibeo.simulate(..., weather=)``).
 """
 
 from .fog import FogModel
-from .kinds import WeatherCandidates, WeatherKind, WeatherRays, weather_kind
+from .kinds import WeatherCandidates, WeatherPhysics, WeatherRays, weather_kind
 from .model import (ECHOES, KIND_CODES, WEATHER_KINDS, ClearWeather, WeatherModel, WeatherReturns, apply_weather,
                     is_stochastic, weather_model)
 from .power import VELODYNE_OPTICS, DetectionRule, LidarOptics, optics_for, received_power
@@ -35,7 +37,7 @@ __all__ = [
     "WeatherModel",
     "WeatherReturns",
     "WEATHER_KINDS",
-    "WeatherKind",
+    "WeatherPhysics",
     "WeatherRays",
     "WeatherCandidates",
     "weather_kind",

@@ -98,7 +98,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from .kinds import FieldGetter, WeatherCandidates, WeatherKind, WeatherRays
+from .kinds import FieldGetter, WeatherCandidates, WeatherPhysics, WeatherRays
 from .power import LidarOptics
 
 __all__ = ["FOG_EXTINCTION_PER_MOR", "FOG_BACKSCATTER_PER_MOR", "FogModel", "FogPeakTable", "fog_peak_table",
@@ -272,5 +272,6 @@ def _build_fog(get: FieldGetter) -> FogModel:
     return FogModel(visibility)
 
 
-#: Fog as a weather kind (``{kind: fog, visibility_m}``); its returns are ``ReturnKind.FOG``.
-FOG = WeatherKind("fog", FogModel, _build_fog, fog_candidates, return_code=1)
+#: Fog's physics (``{kind: fog, visibility_m}``, :data:`railcert.sensors.weather_schema.FOG`); its returns are
+#: ``ReturnKind.FOG``.
+FOG = WeatherPhysics(FogModel, _build_fog, fog_candidates, return_code=1)

@@ -1,15 +1,18 @@
-"""Weather kinds: one descriptor per kind of ``world.weather``, all on one registry.
+"""Weather kinds' physics: what each kind of ``world.weather`` does to the rays of a LiDAR.
 
-A :class:`WeatherKind` says what its kind does to the rays of a LiDAR, in the
-terms of :func:`railcert.sensors.weather.model.apply_weather`: how to build its
-model from a scenario's ``world.weather`` (step 0), and which weather return
-each ray offers (step 2, the fog's soft-target peak or the best drop or flake).
+A :class:`WeatherPhysics` says what its kind does in the terms of
+:func:`railcert.sensors.weather.model.apply_weather`: how to build its model
+from a scenario's ``world.weather`` (step 0), and which weather return each
+ray offers (step 2, the fog's soft-target peak or the best drop or flake).
 Steps 1, 3 and 4 (hard-return attenuation by the model's ``alpha_per_m``, the
 echo choice, the range-noise scale) are the same for every kind.
 
-The kinds live on :data:`WEATHER_KINDS` (entry-point group
-``railcert.weather_kinds``); railcert's own ``clear``, ``fog``, ``rain`` and
-``snow`` are declared in its ``pyproject.toml`` like a third-party kind
+The kinds live on :data:`railcert.harness.weather_kind.WEATHER_KINDS` (entry-point
+group ``railcert.weather_kinds``) as light descriptors
+(:class:`railcert.harness.weather_kind.WeatherKind`: name, schema fragment) that
+name their physics as ``"module:object"``; railcert's own ``clear``, ``fog``,
+``rain`` and ``snow`` are declared in its ``pyproject.toml``
+(:mod:`railcert.sensors.weather_schema`) like a third-party kind
 (docs/ARCHITECTURE.md, "Recipe: add a weather kind").
 """
 
@@ -21,11 +24,12 @@ from typing import Any
 
 import numpy as np
 
-from railcert.harness.registry import Registry, RegistryError
+from railcert.harness.registry import RegistryError
+from railcert.harness.weather_kind import WEATHER_KINDS, find_weather_kind
 
 from .power import DetectionRule, LidarOptics
 
-__all__ = ["ClearWeather", "CLEAR", "WeatherCandidates", "WeatherKind", "WeatherRays", "WEATHER_KINDS",
+__all__ = ["ClearWeather", "CLEAR", "WeatherCandidates", "WeatherPhysics", "WeatherRays", "WEATHER_KINDS",
            "weather_kind"]
 
 #: ``get(name, default=None)``: one field of a scenario's ``world.weather`` (a mapping's or a WeatherSpec's).
@@ -96,19 +100,18 @@ class WeatherCandidates:
 
 
 @dataclass(frozen=True)
-class WeatherKind:
-    """One kind of ``world.weather``, as the LiDAR simulations apply it.
+class WeatherPhysics:
+    """What one kind of ``world.weather`` does to the rays of a LiDAR (its descriptor's ``simulation``).
 
     Attributes
     ----------
-    name : str
-        The ``kind`` of ``world.weather`` (and the models' ``kind`` attribute).
     model_type : type or tuple of type
         The model class(es) the kind builds; an instance of one is taken as it is.
     build : callable
         ``build(get) -> model``: the model of a ``world.weather`` whose fields ``get(name, default=None)``
-        reads; raises ValueError naming a missing or invalid field.  The model has ``kind`` and
-        ``alpha_per_m`` (extinction, 1/m).
+        reads (a validated :class:`~railcert.harness.scenario.model.WeatherSpec`'s attributes and
+        ``options``, or a mapping's keys); raises ValueError naming a missing or invalid field.  The model
+        has ``kind`` and ``alpha_per_m`` (extinction, 1/m).
     candidates : callable or None
         ``candidates(model, rays: WeatherRays) -> WeatherCandidates``: the weather return each ray offers
         (step 2 of ``apply_weather``); None: the kind has none (clear air, or attenuation only).
@@ -119,7 +122,6 @@ class WeatherKind:
         Whether ``candidates`` draws random numbers (then ``apply_weather`` needs ``key`` and ``ray_ids``).
     """
 
-    name: str
     model_type: type | tuple[type, ...]
     build: Callable[[FieldGetter], Any]
     candidates: Callable[[Any, WeatherRays], WeatherCandidates] | None = None
@@ -132,26 +134,25 @@ def _build_clear(get: FieldGetter) -> ClearWeather:
 
 
 #: Clear air (no weather path at all: the simulations' frame of today, byte for byte).
-CLEAR = WeatherKind("clear", ClearWeather, _build_clear)
-
-#: Every weather kind, by name (entry-point group ``railcert.weather_kinds``).
-WEATHER_KINDS: Registry[WeatherKind] = Registry("weather kind", "railcert.weather_kinds")
+CLEAR = WeatherPhysics(ClearWeather, _build_clear)
 
 
-def weather_kind(name: object) -> WeatherKind:
-    """The weather kind called ``name`` (found once, then cached by the registry).
+def weather_kind(name: object) -> WeatherPhysics:
+    """The physics of the weather kind called ``name`` (its descriptor found once, its module imported once).
 
     Raises
     ------
     ValueError
         ``name`` is not a registered kind (the message lists them).
     RegistryError
-        Its entry point fails to load (the message names the entry point and its distribution).
+        Its entry point or its ``simulation`` reference fails to load, or the reference holds no
+        :class:`WeatherPhysics` (the message names the kind and where it comes from).
     """
-    if isinstance(name, str):
-        try:
-            return WEATHER_KINDS.get(name)
-        except RegistryError:
-            if name in WEATHER_KINDS:
-                raise
-    raise ValueError(f"unknown weather kind {name!r}; allowed: {list(WEATHER_KINDS)}")
+    descriptor = find_weather_kind(name) if isinstance(name, str) else None
+    if descriptor is None:
+        raise ValueError(f"unknown weather kind {name!r}; allowed: {list(WEATHER_KINDS)}")
+    physics = descriptor.physics()
+    if not isinstance(physics, WeatherPhysics):
+        raise RegistryError(f"weather kind {name!r} ({WEATHER_KINDS.origin(name)}): its simulation is a "
+                            f"{type(physics).__name__}, not a railcert.sensors.weather.WeatherPhysics")
+    return physics

@@ -40,8 +40,10 @@ from typing import Any, Union
 
 import numpy as np
 
+from railcert.harness.scenario.model import WeatherSpec
+
 from .fog import FogModel
-from .kinds import WEATHER_KINDS, ClearWeather, WeatherCandidates, WeatherKind, WeatherRays, weather_kind
+from .kinds import WEATHER_KINDS, ClearWeather, WeatherCandidates, WeatherPhysics, WeatherRays, weather_kind
 from .power import DetectionRule, LidarOptics, transmission_sq
 from .rain import RainModel
 from .snow import SnowModel
@@ -58,8 +60,9 @@ WeatherModel = Union[ClearWeather, FogModel, RainModel, SnowModel]
 
 
 def _field_getter(weather: Any) -> Any:
-    """``get(name, default=None)`` over a mapping's keys or an object's attributes."""
-    if isinstance(weather, Mapping):
+    """``get(name, default=None)`` over a mapping's keys, a WeatherSpec's fields (attributes and ``options``)
+    or an object's attributes."""
+    if isinstance(weather, (Mapping, WeatherSpec)):
         return weather.get
     return lambda name, default=None: getattr(weather, name, default)
 
@@ -72,8 +75,8 @@ def weather_model(weather: Any) -> Any:
     weather : None, a weather model, railcert.harness.scenario.model.WeatherSpec or mapping
         ``None`` or kind ``"clear"``: :class:`ClearWeather`; ``{kind: fog,
         visibility_m}``, ``{kind: rain, rate_mm_h}``, ``{kind: snow, rate_mm_h}``
-        (the ``world_schema`` syntax; a WeatherSpec has the same attributes),
-        or the fields of any kind on :data:`WEATHER_KINDS`.
+        (the ``world_schema`` syntax; a WeatherSpec has the same fields, a plug-in kind's own in its
+        ``options``), or the fields of any kind on :data:`WEATHER_KINDS`.
         A rain or snow rate of 0 is clear weather.  A model is returned as it is.
 
     Returns
@@ -184,7 +187,7 @@ def _weather_wins(w: WeatherCandidates, hard: np.ndarray, hard_range: np.ndarray
     return ~h_at_w
 
 
-def _merge_returns(kind: WeatherKind, w: WeatherCandidates, hard: np.ndarray, ranges: np.ndarray,
+def _merge_returns(kind: WeatherPhysics, w: WeatherCandidates, hard: np.ndarray, ranges: np.ndarray,
                    hard_rho: np.ndarray, alpha: float, clear: bool) -> WeatherReturns:
     """Steps 3 and 4: the reported echoes (hard and weather, in ray order) and their range-noise scale."""
     reported = hard.copy()

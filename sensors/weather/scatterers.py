@@ -77,7 +77,7 @@ import numpy as np
 import numpy.typing as npt
 
 from . import streams
-from .kinds import ClearWeather, FieldGetter, WeatherCandidates, WeatherKind, WeatherRays
+from .kinds import ClearWeather, FieldGetter, WeatherCandidates, WeatherPhysics, WeatherRays
 from .power import DetectionRule, LidarOptics
 
 __all__ = [
@@ -470,8 +470,8 @@ def precipitation_candidates(model: PrecipitationModel, rays: WeatherRays) -> We
     return WeatherCandidates(ray, p_range[pick], p_rho[pick])
 
 
-def precipitation_kind(model_type: type[PrecipitationModel], return_code: int) -> WeatherKind:
-    """The weather kind of a precipitation model (``{kind, rate_mm_h}``; a rate of 0 is clear weather)."""
+def precipitation_kind(model_type: type[PrecipitationModel], return_code: int) -> WeatherPhysics:
+    """The physics of a precipitation model's weather kind (``{kind, rate_mm_h}``; a rate of 0 is clear weather)."""
     kind = model_type.kind
 
     def build(get: FieldGetter) -> PrecipitationModel | ClearWeather:
@@ -482,4 +482,4 @@ def precipitation_kind(model_type: type[PrecipitationModel], return_code: int) -
             return ClearWeather()
         return model_type(rate)
 
-    return WeatherKind(kind, model_type, build, precipitation_candidates, return_code=return_code, stochastic=True)
+    return WeatherPhysics(model_type, build, precipitation_candidates, return_code=return_code, stochastic=True)
