@@ -158,6 +158,7 @@ from railcert.sensors.lidar import ReturnKind, simulate, velodyne_spec
 from railcert.sensors.lidar.testing import static_pose_fn, wall_x
 from railcert.sensors.range import FrameRequest, SceneOptics
 from railcert.sensors.weather import WEATHER_KINDS
+from railcert.harness.results_schema import find_column
 
 engine = make_engine("open3d", [MeshInstance(3, *wall_x(30.0, 150.0, -25.0, 25.0))])
 frames = [simulate(velodyne_spec(sector_deg=(-20, 20)), engine, static_pose_fn(np.eye(4)),
@@ -166,7 +167,7 @@ frames = [simulate(velodyne_spec(sector_deg=(-20, 20)), engine, static_pose_fn(n
                                         rng_bias=np.random.default_rng(4)))
           for weather in (None, {"kind": "dust", "density": 0.8})]
 dust = frames[1].points
-print(WEATHER_KINDS.origin("dust"))
+print(WEATHER_KINDS.origin("dust"), *find_column("weather_kind").categories)
 print(len(frames[0].points), int(np.count_nonzero(frames[0].points["return_kind"] == ReturnKind.HARD)))
 print(len(dust), int(np.count_nonzero(dust["return_kind"] == ReturnKind.FOG)), int(np.count_nonzero(dust["object_id"] == -1)))
 """
@@ -216,7 +217,8 @@ def test_a_weather_kind_from_a_separate_distribution_reaches_the_lidar_frame(tmp
     run = _run(["-c", _SIMULATE], dust_site, tmp_path)
     assert run.returncode == 0, run.stdout + run.stderr
     origin, clear, dust = run.stdout.strip().splitlines()
-    assert origin == "entry point toy_weather:DUST (toy_weather)"
+    # the results' weather_kind categories are the registered kinds of the process that writes them
+    assert origin == "entry point toy_weather:DUST (toy_weather) clear dust fog rain snow"
     n_clear, n_clear_hard = map(int, clear.split())
     n_dust, n_dust_fog, n_no_object = map(int, dust.split())
     assert n_clear > 1000 and n_clear_hard == n_clear
