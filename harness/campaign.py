@@ -58,6 +58,7 @@ from railcert.harness.executors import DEFAULT_EXECUTOR, EXECUTORS, open_executo
 from railcert.harness.expand import Case, expand, find_case, json_safe
 from railcert.harness.fileio import sha256_file
 from railcert.harness.determinism import determinism_info
+from railcert.harness.history.reuse import RunInputs, take_from_history
 from railcert.harness.identity import distribution_of_module, document_id, run_identity
 from railcert.harness.junit import junit_xml
 from railcert.harness.labels import case_label
@@ -98,6 +99,7 @@ class CampaignSummary:
     crashed: int            #: crashed or not run: no outcome
     report: Path | None
     not_applicable: int = 0  #: cases to which no requirement applies (no evidence either way)
+    reused: int = 0          #: cases taken from the history instead of simulated (``history=``)
     verdict: str = "INCOMPLETE"  #: railcert.harness.outcomes.run_verdict of the run
     exit_status: int = EXIT_CRASHED  #: railcert.harness.outcomes.exit_code of the run
 
@@ -320,9 +322,36 @@ def _case_tasks(spec: ScenarioSpec, todo: list, *, max_cases: int, engine: str, 
             for case in ordered]
 
 
+@dataclass(frozen=True)
+class Reuse:
+    """The input key of every case of a run (railcert.harness.history.reuse; written into each record), and the
+    history to take unchanged cases from (None: every case is simulated)."""
+
+    keys: dict          #: case id -> input key
+    history: Any = None  #: a History, SQLite path or postgresql:// URL
+
+
+def _take_reused(spec, out: Path, todo: list, reuse: Reuse, *, engine: str, detector: str, record: bool,
+                 bar: _Progress) -> dict[str, dict]:
+    """The cases of ``todo`` taken from ``reuse.history`` (their records written into ``out``)."""
+    if reuse.history is None or not todo:
+        return {}
+
+    def is_loop(case: Case) -> bool:
+        return spec.resolve(case.axis_indices).world.loop.enabled
+
+    taken = take_from_history(reuse.history, out, todo, reuse.keys, note=bar.note, record=record, is_loop=is_loop,
+                              replay_of=lambda case: replay_command(case.scenario, case.case_id, engine, detector))
+    for record_of_case in taken.values():
+        bar.update(record_of_case["row"])
+    return taken
+
+
 def _run_cases(spec, out: Path, cases, *, max_cases: int, engine: str, detector: str, executor: ExecutorChoice,
-               record: bool, case_timeout_s: float | None, bar: _Progress) -> tuple[dict[str, dict], list]:
-    """Run the cases of ``cases`` without an intact record; returns (record by case id, the cases run).
+               record: bool, case_timeout_s: float | None, bar: _Progress,
+               reuse: Reuse | None = None) -> tuple[dict[str, dict], list, int]:
+    """Run the cases of ``cases`` without an intact record; returns (record by case id, the cases run, the
+    number taken from the history).
 
     Call with the run directory locked (:class:`railcert.harness.rundir.RunLock`).  Cases always run in
     worker processes, also with one worker: a plug-in that ends its process (``os._exit``, a native crash)
@@ -343,8 +372,12 @@ def _run_cases(spec, out: Path, cases, *, max_cases: int, engine: str, detector:
         bar.done += 1
         bar.failed += kept["row"]["passed"] is False and kept["row"]["error"] is None
         bar.crashed += kept["row"]["error"] is not None
+    reuse = reuse or Reuse(keys={})
+    taken = _take_reused(spec, out, todo, reuse, engine=engine, detector=detector, record=record, bar=bar)
+    done.update(taken)
+    todo = [case for case in todo if case.case_id not in taken]
     if not todo:
-        return done, todo
+        return done, todo, len(taken)
     # Dr.Jit threads per case: this machine's cores over the cases that run at once (a cluster's nodes are
     # taken to be alike)
     at_once = max(1, min(executor.workers or os.cpu_count() or 1, len(todo)))
@@ -363,18 +396,22 @@ def _run_cases(spec, out: Path, cases, *, max_cases: int, engine: str, detector:
             case = by_id[outcome.key]
             if outcome.status == "done":
                 result = outcome.value.record
+                if case.case_id in reuse.keys:
+                    result["input_key"] = reuse.keys[case.case_id]
                 store_case(out, case.case_id, outcome.value)
             elif outcome.status == "raised" and isinstance(outcome.error, RunWriteError):
                 raise outcome.error  # a full worker disk stops the run: no further case could be recorded
             else:
                 result = infrastructure_record(spec, case, outcome, engine=engine, detector=detector)
+                if case.case_id in reuse.keys:
+                    result["input_key"] = reuse.keys[case.case_id]
                 write_case_record(out, case.case_id, result)
                 if outcome.status == "timeout":
                     bar.note(f"case {case.case_id}: timed out after {outcome.timeout_s:g} s; its worker was killed "
                              "and replaced")
             done[case.case_id] = result
             bar.update(result["row"])
-    return done, todo
+    return done, todo, len(taken)
 
 
 def _write_table(path: Path, table) -> None:
@@ -395,7 +432,8 @@ def run_campaign(path: str, *, out_dir: str | os.PathLike | None = None, workers
                  write_report: bool = True, record: bool = False, junit_path: str | os.PathLike | None = None,
                  pdf: bool = False, case_timeout_s: float | None = None,
                  scenario_root: str | os.PathLike | None = None, max_texture_mpixel: float | None = None,
-                 executor: str = DEFAULT_EXECUTOR, address: str | None = None) -> CampaignSummary:
+                 executor: str = DEFAULT_EXECUTOR, address: str | None = None, history: Any = None,
+                 rerun_all: bool = False) -> CampaignSummary:
     """Run (or resume) a campaign and write its directory.
 
     ``executor``: where the cases run, a name of :data:`railcert.harness.executors.EXECUTORS`
@@ -407,6 +445,11 @@ def run_campaign(path: str, *, out_dir: str | os.PathLike | None = None, workers
     ``case_timeout_s``: a case still running after this many seconds is
     crashed ("timed out after N s") and its worker killed; None: each case's
     :func:`default_case_timeout_s`.
+
+    ``history``: a run history (:mod:`railcert.harness.history`: SQLite path, ``postgresql://`` URL or an open
+    ``History``); a case whose input key it holds is taken from it instead of simulated
+    (:mod:`railcert.harness.history.reuse`; its row's ``reused_from`` names the run that simulated it), unless
+    ``rerun_all``.  Every case record carries its input key either way.
 
     ``record``: record every closed-loop case that runs to
     ``artefacts/<case_id>/loop.mcap`` and ``loop.asc``
@@ -437,11 +480,14 @@ def run_campaign(path: str, *, out_dir: str | os.PathLike | None = None, workers
     check_case_timeout_s(case_timeout_s)
     bar = _Progress(len(cases), progress)
     # the lock covers the whole run: a second `railcert run` on the same --out is refused, naming this one
+    inputs = RunInputs.of(spec, engine=engine, detector=_detector_identity(detector))
+    reuse = Reuse(keys={case.case_id: inputs.case_key(spec, case) for case in cases},
+                  history=None if rerun_all else history)
     with RunLock(out, notice=bar.note):
         prepare_run(spec, out, engine=engine, detector=detector, all_cases=cases)
-        done, todo = _run_cases(spec, out, cases, max_cases=max_cases, engine=engine, detector=detector,
-                                executor=ExecutorChoice(executor, workers, address), record=recording,
-                                case_timeout_s=case_timeout_s, bar=bar)
+        done, todo, reused = _run_cases(spec, out, cases, max_cases=max_cases, engine=engine, detector=detector,
+                                        executor=ExecutorChoice(executor, workers, address), record=recording,
+                                        case_timeout_s=case_timeout_s, bar=bar, reuse=reuse)
         finished = finish_run(spec, out, cases, engine=engine, detector=detector, command=command,
                               write_report=write_report, junit_path=junit_path, pdf=pdf,
                               case_timeout_s=case_timeout_s)
@@ -449,7 +495,8 @@ def run_campaign(path: str, *, out_dir: str | os.PathLike | None = None, workers
     for case in cases:
         record = done.get(case.case_id)
         by_outcome[outcomes.case_outcome(record["row"] if record else None, case.requirements)] += 1
-    return CampaignSummary(out_dir=out, total=len(cases), ran=len(todo), resumed=len(cases) - len(todo),
+    return CampaignSummary(out_dir=out, total=len(cases), ran=len(todo), resumed=len(cases) - len(todo) - reused,
+                           reused=reused,
                            passed=by_outcome[outcomes.PASSED], failed=by_outcome[outcomes.FAILED],
                            crashed=by_outcome[outcomes.CRASHED] + by_outcome[outcomes.NOT_RUN],
                            not_applicable=by_outcome[outcomes.NOT_APPLICABLE], report=finished.report,

@@ -52,7 +52,7 @@ __all__ = [
     "LOOP_OUTCOMES", "SENSOR_METRICS", "REQUIREMENT_PATTERNS", "SENSOR_PATTERNS", "TIMING_COLUMNS", "CASE_COLUMNS",
     "NAME_UNITS", "ENUM_TYPE", "unit_of_name", "column", "find_column", "is_result_column", "kind_of",
     "requirement_columns", "sensor_columns", "parameter_column", "parameter_columns", "result_schema", "cases_schema",
-    "timings_schema", "table_from_rows", "field_of", "complete_schema", "conform",
+    "timings_schema", "table_from_rows", "field_of", "complete_schema", "conform", "REUSED_FROM",
 ]
 
 #: Arrow type of every enum column (outcomes, causes, weather kinds, return kinds ...): few distinct strings in
@@ -224,6 +224,11 @@ _LOOP = (
     _c("can_frames", _INT, None, "Closed loop: CAN frames on the bus", _RR),
 )
 _TAIL = (_c("replay", _STR, None, "The railcert run command that replays this case alone", _RRJ),)
+#: A case taken from the history instead of simulated (``railcert run --history``, railcert.harness.history.reuse):
+#: the id of the run that simulated it.  Only a run that re-used a case has the column (after ``replay``).
+REUSED_FROM = _c("reused_from", _STR, None,
+                 "Id of the run that simulated this case when it was taken from the history (railcert run --history) "
+                 "instead of simulated again; null: simulated in this run", _R)
 
 #: Every fixed column of results.parquet, in the order the file has them (the parameters follow ``seed``, the
 #: requirement columns ``passed``, the per-sensor columns precede ``replay``).
@@ -279,6 +284,8 @@ def find_column(name: str) -> Column | None:
     (a scenario parameter)."""
     if name in _BY_NAME:
         return _BY_NAME[name]
+    if name == REUSED_FROM.name:
+        return REUSED_FROM
     for pattern in SENSOR_PATTERNS + REQUIREMENT_PATTERNS:
         key = pattern.key_of(name)
         if key is not None:
@@ -381,6 +388,7 @@ def result_schema(spec: ScenarioSpec, *, rows: Iterable[Mapping] = ()) -> pa.Sch
         Result rows; a per-sensor column they hold of a sensor the base world
         lacks (an axis that changes the rig) is declared too.
     """
+    rows = list(rows)
     sensors = _lidar_names(spec)
     for row in rows:
         for name in row:
@@ -395,6 +403,8 @@ def result_schema(spec: ScenarioSpec, *, rows: Iterable[Mapping] = ()) -> pa.Sch
     for sensor in sensors:
         columns.extend(sensor_columns(sensor))
     columns.extend(_TAIL)
+    if any(REUSED_FROM.name in row for row in rows):
+        columns.append(REUSED_FROM)
     return pa.schema([c.field() for c in columns], metadata={b"railcert.schema": b"results 1"})
 
 

@@ -60,7 +60,8 @@ CONFIG is a YAML file starting with `railcert: 1` (keys: campaigns, detector, en
 baseline, thresholds {max_pass_rate_drop, alpha}, history, out, nights; see
 railcert.harness.history.nightly). The night's folder OUT/<date>-<commit>/ holds the run directories,
 nightly.html and nightly.junit.xml; the same night run again for the same commit resumes and reuses
-finished cases.
+finished cases. A case whose inputs did not change since a run of the history is taken from it instead
+of simulated (--rerun-all: simulate every case).
 
 exit status: 0 no regression, 1 a regression, 2 invalid input (configuration, history, baseline).
 
@@ -105,10 +106,12 @@ def add_arguments_diff(parser: argparse.ArgumentParser) -> None:
 
 
 def add_arguments_nightly(parser: argparse.ArgumentParser) -> None:
-    """Add ``CONFIG`` and ``--date``."""
+    """Add ``CONFIG``, ``--date`` and ``--rerun-all``."""
     parser.add_argument("config", metavar="CONFIG", help="nightly configuration (YAML, `railcert: 1`)")
     parser.add_argument("--date", default=None, metavar="YYYY-MM-DD",
                         help="the night to run or resume (default today, UTC)")
+    parser.add_argument("--rerun-all", action="store_true",
+                        help="simulate every case; take none from the history")
 
 
 def _failed(error: RailcertError) -> int:
@@ -166,7 +169,7 @@ def main_nightly(args: argparse.Namespace) -> int:
     from railcert.harness.history.nightly import run_nightly  # heavy: the simulation stack, SciPy, SQLAlchemy
 
     try:
-        result = run_nightly(args.config, date=args.date)
+        result = run_nightly(args.config, date=args.date, rerun_all=args.rerun_all)
     except RailcertError as error:
         return _failed(error)
     for night in result.campaigns:

@@ -21,7 +21,9 @@ to their reports, runtime per case over the nights) and ``nightly.junit.xml``
 (one test per campaign and requirement, failed on a regression).  The night's
 folder is keyed by the date and the git commit, so an interrupted night run
 again for the same commit resumes: finished cases are kept, a finished run is
-not run again.
+not run again.  Cases whose inputs did not change since a run the history holds
+are taken from it instead of simulated (:mod:`railcert.harness.history.reuse`;
+``rerun_all`` simulates them all).
 
 Exit status: 0 no regression, 1 a regression (:func:`railcert.harness.history.
 diff.diff_runs`), 2 invalid input (configuration, history, baseline).
@@ -242,8 +244,8 @@ def _baseline(store, config: NightlyConfig, campaign: str | None, run_dir: Path)
         raise MissingBaselineError(f"{config.path}: baseline={config.baseline!r}: {error}") from None
 
 
-def run_nightly(config_path: str | os.PathLike, *, date: str | None = None, progress: TextIO = sys.stderr
-               ) -> NightlyResult:
+def run_nightly(config_path: str | os.PathLike, *, date: str | None = None, progress: TextIO = sys.stderr,
+                rerun_all: bool = False) -> NightlyResult:
     """Run one night of ``config_path`` (module docstring); ``date`` (YYYY-MM-DD) names the night (default today).
 
     Raises
@@ -267,7 +269,7 @@ def run_nightly(config_path: str | os.PathLike, *, date: str | None = None, prog
             if not reused:
                 run_campaign(str(scenario), out_dir=run_dir, workers=config.workers, engine=config.engine,
                              detector=config.detector, repeats=config.repeats, command=command_line(),
-                             progress=progress)
+                             progress=progress, history=store, rerun_all=rerun_all)
             run = read_run(run_dir)
             baseline = _baseline(store, config, run.info.campaign, run_dir)
             add_run(store, run_dir)

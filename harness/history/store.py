@@ -16,7 +16,9 @@ Tables (schema version :data:`SCHEMA_VERSION`, see :data:`MIGRATIONS`)::
                     (the determinism key), verdict, requirements (JSON),
                     run_dir, cases, added_utc
     cases           run_id, case_id, passed, first_detection_m,
-                    first_visible_m, false_alarms, total_s, params (JSON), replay
+                    first_visible_m, false_alarms, total_s, params (JSON), replay,
+                    input_key, record (the sealed case record), artefacts
+                    (JSON: run-directory path -> SHA-256 of the case's files)
     outcomes        run_id, case_id, requirement, outcome, cause
     tags            name, run_id, tagged_utc                  a tag names one run
 
@@ -25,6 +27,10 @@ it or nothing; SQLite writers queue behind ``BEGIN IMMEDIATE`` and PostgreSQL
 serialises the schema migration with an advisory lock, so two processes adding
 at once both land.  Adding a run that is already there is a no-op; adding a run
 directory that was finished again (a resumed night) replaces its earlier run.
+
+:func:`stored_cases` finds, by input key (:mod:`railcert.harness.history.reuse`),
+the newest stored case of the same inputs: ``railcert run --history`` takes it
+instead of simulating the case again.
 """
 
 from __future__ import annotations
@@ -44,12 +50,13 @@ from sqlalchemy import event, exc
 from railcert.harness import outcomes
 from railcert.harness.errors import RailcertError
 from railcert.harness.history.settings import DEFAULT_HISTORY, LAST_GREEN
+from railcert.harness.rundir import CaseRecordError, open_record
 
 __all__ = [
     "DEFAULT_HISTORY", "SCHEMA_VERSION", "MIGRATIONS", "LAST_GREEN",
     "HistoryError", "HistorySchemaError", "HistoryCorruptError", "RunNotFoundError", "RunReadError",
     "CaseData", "RunData", "RunInfo", "History", "open_history",
-    "read_run", "add_run", "list_runs", "tag_run", "resolve", "load_run",
+    "read_run", "add_run", "list_runs", "tag_run", "resolve", "load_run", "StoredCase", "stored_cases",
 ]
 
 
@@ -113,6 +120,10 @@ _CASES = sa.Table(
     sa.Column("total_s", sa.Float(precision=53)),
     sa.Column("params", sa.Text, nullable=False),
     sa.Column("replay", sa.Text),
+    # schema version 3 (re-use): a history made before has them added by _migrate_3
+    sa.Column("input_key", sa.String(64)),
+    sa.Column("record", sa.Text),
+    sa.Column("artefacts", sa.Text),
 )
 _OUTCOMES = sa.Table(
     "outcomes", _META,
@@ -143,8 +154,23 @@ def _migrate_2(connection) -> None:
     connection.execute(sa.text("CREATE INDEX IF NOT EXISTS ix_runs_campaign_created ON runs (campaign, created_utc)"))
 
 
+#: The columns schema version 3 adds to ``cases`` (their types are those of the ``cases`` table).
+_REUSE_COLUMNS = ("input_key", "record", "artefacts")
+
+
+def _migrate_3(connection) -> None:
+    """Re-use (issue 16): per case its input key, its sealed record and its artefacts' hashes, and the index
+    :func:`stored_cases` reads.  A history made by migration 1 of this release has the columns already."""
+    present = {column["name"] for column in sa.inspect(connection).get_columns("cases")}
+    for name in _REUSE_COLUMNS:
+        if name not in present:
+            kind = _CASES.c[name].type.compile(dialect=connection.dialect)
+            connection.execute(sa.text(f"ALTER TABLE cases ADD COLUMN {name} {kind}"))
+    connection.execute(sa.text("CREATE INDEX IF NOT EXISTS ix_cases_input_key ON cases (input_key)"))
+
+
 #: (version, migration): applied in order, each once, in the transaction that records it.
-MIGRATIONS = ((1, _migrate_1), (2, _migrate_2))
+MIGRATIONS = ((1, _migrate_1), (2, _migrate_2), (3, _migrate_3))
 #: The schema version this railcert writes and reads.
 SCHEMA_VERSION = MIGRATIONS[-1][0]
 
@@ -452,6 +478,30 @@ def read_run(run_dir: str | os.PathLike) -> RunData:
     return RunData(info=info, cases=dict(sorted(data.items())))
 
 
+def _case_evidence(out: Path, case_ids: Iterable[str]) -> dict[str, dict]:
+    """Per case of a finished run directory what re-use needs: ``input_key`` and ``record`` (the sealed case
+    record as written) -- both None where the record is unreadable or has no input key (an older run) -- and
+    ``artefacts`` (JSON: path -> SHA-256 from the manifest of the case's files under ``artefacts/<case_id>/``)."""
+    try:
+        files = json.loads((out / "manifest.json").read_text()).get("files") or {}
+    except (OSError, ValueError):
+        files = {}
+    evidence = {}
+    for case_id in case_ids:
+        path = out / "cases" / f"{case_id}.json"
+        key, text = None, None
+        try:
+            record = open_record(path)
+            if isinstance(record.get("input_key"), str):
+                key, text = record["input_key"], path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError, CaseRecordError):
+            pass  # not re-usable: the case is stored for the diff only
+        prefix = f"artefacts/{case_id}/"
+        artefacts = {name: digest for name, digest in sorted(files.items()) if name.startswith(prefix)}
+        evidence[case_id] = {"input_key": key, "record": text, "artefacts": json.dumps(artefacts, sort_keys=True)}
+    return evidence
+
+
 # --- writing and reading the history ----------------------------------------------------------------------------
 
 def add_run(history: History | str | os.PathLike | None, run_dir: str | os.PathLike) -> str:
@@ -461,6 +511,7 @@ def add_run(history: History | str | os.PathLike | None, run_dir: str | os.PathL
     """
     run = read_run(run_dir)
     info = run.info
+    evidence = _case_evidence(Path(run_dir), run.cases)
     superseded: list = []
     with _Borrowed(history) as store:
         def work(connection) -> None:
@@ -484,7 +535,8 @@ def add_run(history: History | str | os.PathLike | None, run_dir: str | os.PathL
                     {"run_id": info.id, "case_id": c.case_id, "passed": c.passed,
                      "first_detection_m": c.first_detection_m, "first_visible_m": c.first_visible_m,
                      "false_alarms": c.false_alarms, "total_s": c.total_s,
-                     "params": json.dumps(dict(c.params), sort_keys=True), "replay": c.replay}
+                     "params": json.dumps(dict(c.params), sort_keys=True), "replay": c.replay,
+                     **evidence[c.case_id]}
                     for c in run.cases.values()])
                 outcome_rows = [{"run_id": info.id, "case_id": c.case_id, "requirement": req, "outcome": outcome,
                                  "cause": cause}
@@ -650,3 +702,45 @@ def load_run(history: History | str | os.PathLike | None, ref: str | os.PathLike
 
         cases = store._run(work)
     return RunData(info=info, cases=dict(sorted(cases.items())))
+
+
+# --- re-use ---------------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class StoredCase:
+    """A stored case found by its input key: where it ran and what re-using it needs."""
+
+    input_key: str
+    run_id: str
+    run_dir: str          #: the run directory it was added from (its artefacts are read there)
+    case_id: str
+    record: str           #: the sealed case record, as the run wrote it
+    artefacts: Mapping    #: run-directory path -> SHA-256 of the case's artefact files
+
+
+#: Input keys per query: well below SQLite's and PostgreSQL's limits on bound parameters.
+_KEYS_PER_QUERY = 500
+
+
+def stored_cases(history: History | str | os.PathLike | None, input_keys: Iterable[str]) -> dict[str, StoredCase]:
+    """The newest stored case (by its run's creation time) of each of ``input_keys`` the history holds."""
+    keys = sorted(set(input_keys))
+    found: dict[str, StoredCase] = {}
+    with _Borrowed(history) as store:
+        def work(connection) -> None:
+            found.clear()  # a retried transaction starts afresh
+            for start in range(0, len(keys), _KEYS_PER_QUERY):
+                query = (sa.select(_CASES.c.input_key, _CASES.c.run_id, _RUNS.c.run_dir, _CASES.c.case_id,
+                                   _CASES.c.record, _CASES.c.artefacts)
+                         .join(_RUNS, _RUNS.c.id == _CASES.c.run_id)
+                         .where(_CASES.c.input_key.in_(keys[start:start + _KEYS_PER_QUERY]),
+                                _CASES.c.record.is_not(None))
+                         .order_by(*(c.desc() for c in _ORDER)))
+                for row in connection.execute(query):
+                    if row.input_key not in found:
+                        found[row.input_key] = StoredCase(
+                            input_key=row.input_key, run_id=row.run_id, run_dir=row.run_dir, case_id=row.case_id,
+                            record=row.record, artefacts=json.loads(row.artefacts or "{}"))
+
+        store._run(work)
+    return found
