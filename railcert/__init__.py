@@ -18,6 +18,10 @@ from __future__ import annotations
 import importlib
 import os
 import sys
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # the registry module is core, but importing it here would cost every start-up
+    from railcert.harness.registry import Registry
 
 __version__ = "0.1.0"
 
@@ -32,11 +36,25 @@ if "numpy" not in sys.modules:
 
 #: public name -> module that defines it
 _EXPORTS = {
-    "Case": "railcert.harness.expand",
-    "expand": "railcert.harness.expand",
-    "stream_rng": "railcert.harness.expand",
-    "ScenarioSpec": "railcert.harness.scenario",
+    # load, expand, run
     "load_scenario": "railcert.harness.scenario",
+    "expand": "railcert.harness.expand",
+    "resolve_case": "railcert.harness.expand",
+    "run_campaign": "railcert.harness.campaign",
+    "stream_rng": "railcert.harness.expand",
+    # the spec types
+    "ScenarioSpec": "railcert.harness.scenario",
+    "Case": "railcert.harness.expand",
+    "ResolvedCase": "railcert.harness.expand",
+    "WorldSpec": "railcert.harness.scenario.model",
+    "SensorSpec": "railcert.harness.scenario.model",
+    "WeatherSpec": "railcert.harness.scenario.model",
+    # the frame types
+    "LidarFrame": "railcert.sensors.lidar.frame",
+    "DepthFrame": "railcert.sensors.depth.frame",
+    "CameraFrame": "railcert.sensors.camera.frame",
+    "Detection": "railcert.detectors.api",
+    # the errors
     "ExpansionError": "railcert.harness.errors",
     "IncludeError": "railcert.harness.errors",
     "Issue": "railcert.harness.errors",
@@ -48,10 +66,46 @@ _EXPORTS = {
     "SchemaError": "railcert.harness.errors",
 }
 
-__all__ = sorted(_EXPORTS) + ["__version__"]
+#: plug-in kind -> "module:registry" (docs/ARCHITECTURE.md, "Plug-ins: one registry")
+PLUGIN_REGISTRIES = {
+    "detector": "railcert.detectors.api:DETECTORS",
+    "track_detector": "railcert.detectors.track:TRACK_DETECTORS",
+    "policy": "railcert.harness.loop.policy:POLICIES",
+    "sensor_model": "railcert.harness.sensor_model:SENSOR_MODELS",
+    "weather_kind": "railcert.harness.weather_kind:WEATHER_KINDS",
+    "engine": "railcert.sensors.engines:ENGINES",
+    "executor": "railcert.harness.executors:EXECUTORS",
+}
+
+__all__ = sorted([*_EXPORTS, "register", "registry"]) + ["__version__"]
 
 
-def __getattr__(name: str):
+def registry(kind: str) -> Registry[Any]:
+    """The plug-in registry of ``kind`` (a key of :data:`PLUGIN_REGISTRIES`).
+
+    Raises
+    ------
+    ValueError
+        Unknown kind; the message lists the kinds.
+    """
+    target = PLUGIN_REGISTRIES.get(kind)
+    if target is None:
+        raise ValueError(f"kind={kind!r} is not a plug-in kind; kinds: {', '.join(PLUGIN_REGISTRIES)}")
+    module, _, attribute = target.partition(":")
+    return getattr(importlib.import_module(module), attribute)
+
+
+def register(kind: str, name: str, obj: object = None) -> object:
+    """Register a plug-in in code: ``railcert.register("detector", "mine", detect)`` (or as a decorator).
+
+    Plug-ins registered in code exist in this process only; ``railcert run`` runs its cases in worker
+    processes, which find plug-ins through their distribution's entry points (the recipes in
+    ``docs/ARCHITECTURE.md``).
+    """
+    return registry(kind).register(name, obj)
+
+
+def __getattr__(name: str) -> object:
     module = _EXPORTS.get(name)
     if module is None:
         raise AttributeError(f"module 'railcert' has no attribute {name!r}")
