@@ -101,7 +101,7 @@ def test_bundle_holds_the_evidence_and_hashes_every_member(run_dir, bundle_path)
                 "scenario/person_on_track.yaml", "scenario/common/branch_line.yaml",
                 "inputs/calibration/fixtures/velodyne/64e_utexas.yaml",
                 "tool_validation/tool_validation.json", "tool_validation/tool_validation.html",
-                f"artefacts/{FAILING}/birdseye.json"}
+                f"artefacts/{FAILING}/birdseye.json", f"artefacts/{FAILING}/birdseye.png"}
     assert set(members) == expected | {MANIFEST_NAME}
     assert manifest["format"] == "railcert-audit-bundle" and manifest["format_version"] == 1
     assert manifest["document_id"] == run_manifest["document_id"]
