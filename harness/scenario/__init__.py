@@ -1,8 +1,8 @@
 """The scenario language: loading, validating and resolving campaign files."""
 
 from railcert.harness.scenario.loader import (
-    DEFAULT_MAX_CASES, Axis, Constraint, ExpandMode, Matcher, ResolvedCase, ScenarioSpec, load_scenario,
+    DEFAULT_MAX_CASES, Axis, Constraint, ExpandMode, Matcher, ResolvedTemplates, ScenarioSpec, load_scenario,
 )
 
-__all__ = ["DEFAULT_MAX_CASES", "Axis", "Constraint", "ExpandMode", "Matcher", "ResolvedCase", "ScenarioSpec",
+__all__ = ["DEFAULT_MAX_CASES", "Axis", "Constraint", "ExpandMode", "Matcher", "ResolvedTemplates", "ScenarioSpec",
            "load_scenario"]

@@ -31,13 +31,13 @@ from railcert.harness.scenario.nodes import MapNode, Node, ScalarNode, SeqNode, 
 from railcert.harness.scenario.params import PARAMETER_NAME, references
 from railcert.harness.scenario.schema import INVALID, Checker, Int, Str, suggest
 from railcert.harness.scenario.spec import (
-    DEFAULT_MAX_CASES, Axis, Constraint, ExpandMode, Matcher, ResolvedCase, ScenarioSpec, checker_context,
+    DEFAULT_MAX_CASES, Axis, Constraint, ExpandMode, Matcher, ResolvedTemplates, ScenarioSpec, checker_context,
     resolve_or_record,
 )
 
 __all__ = [
     "DEFAULT_MAX_CASES", "EXHAUSTIVE_CHECK_LIMIT", "Axis", "Matcher", "Constraint", "ExpandMode",
-    "ScenarioSpec", "ResolvedCase", "load_scenario", "display_path", "scenario_root_of",
+    "ScenarioSpec", "ResolvedTemplates", "load_scenario", "display_path", "scenario_root_of",
 ]
 
 #: Up to this many distinct parameter combinations, validation resolves every one.

@@ -24,7 +24,7 @@ from railcert.harness.scenario.params import substitute
 from railcert.harness.scenario.schema import INVALID, Checker, describe, suggest
 
 __all__ = ["DEFAULT_MAX_CASES", "Axis", "ContinuousRange", "Matcher", "Constraint", "ExpandMode", "SearchSettings",
-           "ResolvedCase", "ScenarioSpec", "checker_context", "resolve_or_record"]
+           "ResolvedTemplates", "ScenarioSpec", "checker_context", "resolve_or_record"]
 
 
 #: Grid steps of a ``{from, to, log: true}`` range between its ends (values rounded to 6 significant digits).
@@ -165,8 +165,9 @@ class ExpandMode:
 
 
 @dataclass(frozen=True)
-class ResolvedCase:
-    """The validated world and expect rules of one combination of axis values."""
+class ResolvedTemplates:
+    """The validated world and expect rules of one combination of axis values (what :meth:`ScenarioSpec.resolve`
+    returns; :class:`railcert.harness.expand.ResolvedCase` pairs it with its case)."""
 
     world: WorldSpec
     expect: tuple[ExpectRule, ...]
@@ -221,7 +222,7 @@ class ScenarioSpec:
                 return axis
         raise KeyError(name)
 
-    def resolve(self, assignment: Mapping[str, int]) -> ResolvedCase:
+    def resolve(self, assignment: Mapping[str, int]) -> ResolvedTemplates:
         """World and expect rules for axis value indices ``{axis: index}`` (defaults elsewhere).
 
         Raises
@@ -247,7 +248,7 @@ def checker_context(base_dirs: Mapping[str, str], max_texture_mpixel: float | No
 
 
 def resolve_or_record(spec: ScenarioSpec, assignment: Mapping[str, int],
-                      issues: list[Issue]) -> ResolvedCase | None:
+                      issues: list[Issue]) -> ResolvedTemplates | None:
     """The case of axis value indices ``assignment``, or None after recording its problems in ``issues``."""
     values = dict(spec.parameter_nodes)
     for axis in spec.axes:
@@ -267,7 +268,7 @@ def resolve_or_record(spec: ScenarioSpec, assignment: Mapping[str, int],
     if world is INVALID or expect is INVALID:
         return None
     _check_rules_against_world(world, expect, expect_node, checker)
-    return ResolvedCase(world, expect)
+    return ResolvedTemplates(world, expect)
 
 
 def _check_declared_requirements(spec: ScenarioSpec, expect: tuple[ExpectRule, ...], expect_node: SeqNode,
