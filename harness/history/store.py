@@ -723,10 +723,17 @@ _KEYS_PER_QUERY = 500
 
 
 def stored_cases(history: History | str | os.PathLike | None, input_keys: Iterable[str]) -> dict[str, StoredCase]:
-    """The newest stored case (by its run's creation time) of each of ``input_keys`` the history holds."""
+    """The newest stored case (by its run's creation time) of each of ``input_keys`` the history holds.
+
+    Raises
+    ------
+    HistoryError
+        The history cannot be opened (a SQLite file that does not exist, an unreachable server).
+    """
     keys = sorted(set(input_keys))
     found: dict[str, StoredCase] = {}
-    with _Borrowed(history) as store:
+    # a mistyped SQLite path is refused (HistoryError), not created empty
+    with _Borrowed(history, create=False) as store:
         def work(connection) -> None:
             found.clear()  # a retried transaction starts afresh
             for start in range(0, len(keys), _KEYS_PER_QUERY):
