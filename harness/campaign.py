@@ -341,7 +341,8 @@ def _take_reused(spec, out: Path, todo: list, reuse: Reuse, *, engine: str, dete
         return spec.resolve(case.axis_indices).world.loop.enabled
 
     taken = take_from_history(reuse.history, out, todo, reuse.keys, note=bar.note, record=record, is_loop=is_loop,
-                              replay_of=lambda case: replay_command(case.scenario, case.case_id, engine, detector))
+                              replay_of=lambda case: replay_command(case.scenario, case.case_id, engine, detector,
+                                                                     spec.scenario_root))
     for record_of_case in taken.values():
         bar.update(record_of_case["row"])
     return taken

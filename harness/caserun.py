@@ -201,7 +201,7 @@ class WorkerHarnessError(RailcertError):
 
 def infrastructure_record(spec: Any, case: Any, outcome: Outcome, *, engine: str, detector: str) -> dict:
     """The record of a case whose worker died, timed out or failed outside the case (``"crash": "infrastructure"``)."""
-    replay = replay_command(case.scenario, case.case_id, engine, detector)
+    replay = replay_command(case.scenario, case.case_id, engine, detector, getattr(spec, "scenario_root", None))
     if outcome.status == "timeout":
         error = CaseTimeoutError(
             f"case {case.case_id}: timed out after {outcome.timeout_s:g} s (case_timeout_s={outcome.timeout_s:g}); "
