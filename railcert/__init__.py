@@ -75,6 +75,7 @@ PLUGIN_REGISTRIES = {
     "weather_kind": "railcert.harness.weather_kind:WEATHER_KINDS",
     "engine": "railcert.sensors.engines:ENGINES",
     "executor": "railcert.harness.executors:EXECUTORS",
+    "report_section": "railcert.reports.sections:REPORT_SECTIONS",
 }
 
 __all__ = sorted([*_EXPORTS, "register", "registry"]) + ["__version__"]

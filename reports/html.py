@@ -54,6 +54,7 @@ from railcert.harness.fileio import atomic_write_bytes
 from railcert.reports import evidence as ev
 from railcert.reports import plots
 from railcert.reports.errors import ReportError
+from railcert.reports.sections import plugin_sections
 
 __all__ = ["render_report", "write_report", "report_context", "check_run_files", "css_string", "OUTCOME_TEXT",
            "REPORT", "TEMPLATE"]
@@ -308,6 +309,7 @@ def report_context(run_dir: str | os.PathLike, *, alpha: float = 0.05, targets: 
     clearance = _clearance_counts(run)
     track = _track_summary(run)
     return {
+        "plugin_sections": plugin_sections(run, evidence),
         "track": track,
         "outcome_text": OUTCOME_TEXT,
         "conditions": _conditions_summary(run),

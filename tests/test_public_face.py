@@ -20,7 +20,7 @@ def test_every_plugin_kind_has_its_registry_with_its_built_ins():
     built_ins = {"detector": "reference", "track_detector": "thesis-hough", "policy": "reference",
                  "sensor_model": "velodyne-hdl64e-s2", "weather_kind": "fog", "engine": "open3d",
                  "executor": "process"}
-    assert set(built_ins) == set(railcert.PLUGIN_REGISTRIES)
+    assert set(built_ins) | {"report_section"} == set(railcert.PLUGIN_REGISTRIES)  # sections: plug-ins only
     for kind, name in built_ins.items():
         registry = railcert.registry(kind)
         assert isinstance(registry, Registry)
