@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import os
 import re
+import socket
 import time
 import warnings
 from dataclasses import dataclass
@@ -86,6 +87,32 @@ def _ray() -> Any:
     return ray
 
 
+#: How long the head's port may take to accept a TCP connection before the address counts as unreachable.
+REACH_TIMEOUT_S = 5.0
+
+
+def _check_reachable(address: str | None, *, timeout_s: float = REACH_TIMEOUT_S) -> None:
+    """Refuse an explicit ``HOST:PORT`` / ``ray://HOST:PORT`` whose port does not answer, at once.
+
+    Ray itself retries a dead address for minutes before it gives up; a TCP connect tells in seconds.
+    ``auto`` and None are Ray's own lookup and are left to it.
+    """
+    if address is None or address == "auto":
+        return
+    match = re.fullmatch(r"(?:ray://)?\[?([^\]]+?)\]?:(\d+)", address)
+    if match is None:
+        raise ExecutorSettingError(f"address={address!r}: not an address; give HOST:PORT, ray://HOST:PORT or auto")
+    host, port = match.group(1), int(match.group(2))
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        raise ExecutorSettingError(
+            f"address={address!r}: nothing answers at {host}:{port} within {timeout_s:g} s ({exc.strerror or exc}); "
+            "start the cluster first (ray start --head --port PORT), or give its head as --address HOST:PORT, "
+            "auto or ray://HOST:PORT") from None
+
+
 def _reason(error: BaseException) -> str:
     """Ray's account of a lost worker on one line: its exception type, first sentence and exit detail."""
     text = _ANSI.sub("", str(error))
@@ -118,6 +145,7 @@ class RayExecutor:
     def _connect(self) -> Any:
         ray = _ray()
         if not ray.is_initialized():
+            _check_reachable(self.address)
             env = {name: os.environ[name] for name in _FORWARDED_ENV if name in os.environ}
             with warnings.catch_warnings():  # Ray's notice about a future default of accelerator variables
                 warnings.simplefilter("ignore", FutureWarning)

@@ -157,3 +157,16 @@ def test_a_case_that_kills_its_worker_twice_and_one_that_hangs_are_crashed_the_r
     for row in rows:
         record = read_case_record(tmp_path / "run" / "cases" / f"{row['case_id']}.json")
         assert record["crash"] == CRASH_INFRASTRUCTURE
+
+
+@pytest.mark.parametrize("form", ["{}", "ray://{}"])
+def test_an_unreachable_address_is_one_line_exit_2_before_any_case_runs(scenario, tmp_path, form):
+    address = form.format(f"127.0.0.1:{_free_port()}")  # nothing listens there
+    out = tmp_path / "unreachable"
+    result = subprocess.run([str(Path(sys.executable).with_name("railcert")), "run", str(scenario), "--out", str(out),
+                             "--engine", "open3d", "--executor", "ray", "--address", address],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2, result.stderr
+    lines = [line for line in result.stderr.splitlines() if "address=" in line]
+    assert len(lines) == 1 and f"address={address!r}: nothing answers at 127.0.0.1:" in lines[0], result.stderr
+    assert not (out / "records").exists() and not (out / "results.parquet").exists()
