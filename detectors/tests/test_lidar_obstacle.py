@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import railcert
 import railcert.harness as harness
 import railcert.harness.scan
 from railcert.detectors import lidar_obstacle as lo
@@ -35,7 +36,7 @@ class Case:
     def __init__(self, path: Path):
         from railcert.sensors.engines import make_engine
 
-        self.spec = harness.load_scenario(path)
+        self.spec = railcert.load_scenario(path)
         self.case = railcert.expand(self.spec)[0]  # railcert.harness.expand is also the submodule's name
         self.world = harness.scan.build_case_world(self.spec, self.case)
         self.knowledge = TrackKnowledge.from_world(self.world)

@@ -7,7 +7,6 @@ import pyarrow.parquet as pq
 import pytest
 
 import railcert
-import railcert.harness as harness
 from railcert.harness import frames
 from railcert.harness.motion import MOTION_COLUMNS, object_motion_table, static_object_pose, write_motion_parquet
 from railcert.harness.scan import build_case_world
@@ -30,7 +29,7 @@ def world(tmp_path_factory):
         "    - {name: crosser, kind: person, height_m: 1.8, at: {s_m: 40, lateral_m: -3}, motion: {lateral_mps: 1.5}}\n"
         "    - {name: crate, kind: box, size_m: [1.0, 0.8, 0.6], at: {s_m: 60, lateral_m: 3}}\n"
     )
-    spec = harness.load_scenario(path)
+    spec = railcert.load_scenario(path)
     return build_case_world(spec, railcert.expand(spec)[0])  # railcert.harness.expand is also a submodule
 
 
