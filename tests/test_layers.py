@@ -248,14 +248,8 @@ def import_cycles() -> list[list[str]]:
     return components
 
 
-def _package_of(module: str) -> str:
-    return module.rpartition(".")[0]
-
-
 def test_no_import_cycles():
-    # A package's __init__ re-exporting its own submodules is not a cycle of design: the submodule
-    # importing a sibling through the package is; both show up as one component, so components made
-    # only of a package and its direct submodules are reported too.
+    # a package's __init__ that re-exports a submodule which imports the package back is a cycle too
     cycles = import_cycles()
     assert not cycles, "module-level import cycles:\n" + "\n".join(" <-> ".join(c) for c in cycles)
 
