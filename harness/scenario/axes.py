@@ -183,13 +183,23 @@ def _range_numbers(node: MapNode, path: str, checker: Checker) -> dict[str, int 
             checker.error(None, f"{path}.{key}", f"unknown key {key!r}{suggest(key, allowed)} "
                           "A range is {from, to, step}", loc=node.key_locs[key], kind="parameter")
             ok = False
-    numbers = {}
-    for key in allowed:
+    numbers = _finite_numbers(node, path, checker, required=allowed, optional=(),
+                              forms="a range is {from, to, step}")
+    return numbers if ok and numbers is not None else None
+
+
+def _finite_numbers(node: MapNode, path: str, checker: Checker, *, required: tuple[str, ...],
+                    optional: tuple[str, ...], forms: str) -> dict[str, int | float] | None:
+    """The keys of a range mapping as finite numbers (an absent optional key left out), or None after
+    recording every missing required key and every value that is not a finite number."""
+    ok = True
+    numbers: dict[str, int | float] = {}
+    for key in (*required, *optional):
         child = node.items.get(key)
         if child is None:
-            checker.error(node, f"{path}.{key}", f"required key {key!r} is missing; a range is {{from, to, step}}",
-                          kind="parameter")
-            ok = False
+            if key in required:
+                checker.error(node, f"{path}.{key}", f"required key {key!r} is missing; {forms}", kind="parameter")
+                ok = False
             continue
         value = child.value if isinstance(child, ScalarNode) else None
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
@@ -224,24 +234,10 @@ def continuous_range(node: MapNode, path: str, checker: Checker) -> ContinuousRa
             checker.error(None, f"{path}.{key}", f"unknown key {key!r}{suggest(key, _CONTINUOUS_KEYS + ('step',))} "
                           f"{_RANGE_FORMS[0].upper()}{_RANGE_FORMS[1:]}", loc=node.key_locs[key], kind="parameter")
             ok = False
-    numbers: dict[str, int | float] = {}
-    for key in ("from", "to", "resolution"):
-        child = node.items.get(key)
-        if child is None:
-            if key != "resolution":
-                checker.error(node, f"{path}.{key}", f"required key {key!r} is missing; {_RANGE_FORMS}",
-                              kind="parameter")
-                ok = False
-            continue
-        value = child.value if isinstance(child, ScalarNode) else None
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            checker.error(child, f"{path}.{key}={describe(to_python(child))}", "must be a finite number",
-                          kind="parameter")
-            ok = False
-            continue
-        numbers[key] = value
+    numbers = _finite_numbers(node, path, checker, required=("from", "to"), optional=("resolution",),
+                              forms=_RANGE_FORMS)
     log = _range_log(node, path, checker)
-    if not ok or log is None:
+    if not ok or numbers is None or log is None:
         return None
     return _checked_range(node, path, numbers, log, checker)
 
