@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import argparse
 
-from railcert.harness.cli.case import UsageError, case_arguments, load_case
+from railcert.harness.cli.case import UsageError, case_arguments, case_camera
 from railcert.harness.outcomes import EXIT_OK
 
 
@@ -149,18 +149,10 @@ def _extrinsics(args) -> int:
         extrinsics_from_points, extrinsics_from_rails_and_pole, mount_angles_deg)
     from railcert.harness.calibration.fieldwork import (  # heavy: OpenCV, Mitsuba
         pose_errors, rail_point_correspondences, render_with_mount, rendered_rail_and_pole_pixels)
-    from railcert.harness.scan import build_case_world  # lazy: only this command loads it
-    from railcert.sensors.rig import camera_spec_for, is_camera  # lazy: only this command loads it
 
     if not args.out.lower().endswith(".json"):
         raise UsageError(f"--out={args.out}: write a .json file (OSDaR23/raillabel calibration)")
-    spec, case = load_case(args)
-    world = build_case_world(spec, case)
-    cameras = [s.name for s in world.spec.sensors if is_camera(s)]
-    if args.camera not in cameras:
-        raise UsageError(f"--camera={args.camera}: not a camera of this scenario; cameras: "
-                         f"{', '.join(cameras) or 'none'}")
-    camera = camera_spec_for(world.spec.sensor(args.camera))
+    spec, case, world, camera = case_camera(args)
     k, dist, true = camera.camera_matrix, np.array(camera.distortion), world.mount_pose(args.camera)
     gauge, gate = world.track.rail_centre_distance_m, args.max_rms_px or DEFAULT_MAX_RMS_PX
     what = f"{args.file} case {case.case_id} camera {args.camera}"

@@ -16,6 +16,8 @@ if TYPE_CHECKING:  # annotations only (the CLI imports them when a command runs:
 
     from railcert.harness.expand import Case
     from railcert.harness.scenario.loader import ScenarioSpec
+    from railcert.harness.world.world import World
+    from railcert.sensors.camera.model import CameraSpec
 
 
 class UsageError(RailcertError):
@@ -54,6 +56,21 @@ def load_case(args: argparse.Namespace) -> tuple[ScenarioSpec, Case]:
 
     spec = scenario(args.file, args)
     return spec, find_case(expand(spec), args.case)
+
+
+def case_camera(args: argparse.Namespace) -> tuple[ScenarioSpec, Case, World, CameraSpec]:
+    """The case's built world and the spec of its camera ``--camera`` (a usage error naming the cameras if it is
+    not one)."""
+    from railcert.harness.scan import build_case_world  # lazy: only this command loads it
+    from railcert.sensors.rig import camera_spec_for, is_camera  # lazy: only this command loads it
+
+    spec, case = load_case(args)
+    world = build_case_world(spec, case)
+    cameras = [s.name for s in world.spec.sensors if is_camera(s)]
+    if args.camera not in cameras:
+        raise UsageError(f"--camera={args.camera}: not a camera of this scenario; cameras: "
+                         f"{', '.join(cameras) or 'none'}")
+    return spec, case, world, camera_spec_for(world.spec.sensor(args.camera))
 
 
 def parse_times(text: str) -> np.ndarray:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from railcert.harness.cli.case import UsageError, case_arguments, load_case
+from railcert.harness.cli.case import UsageError, case_arguments, case_camera
 from railcert.harness.outcomes import EXIT_OK
 
 
@@ -65,19 +65,11 @@ def _camera_arguments(command) -> None:
 
 def _render_case_frame(args, *, ground_truth: bool):
     """World, camera spec and rendered frame of ``--case`` / ``--camera`` / ``--time-s``."""
-    from railcert.harness.scan import build_case_world  # lazy: only this command loads it
     from railcert.harness.track_eval import render_case_camera  # lazy: only this command loads it
-    from railcert.sensors.rig import camera_spec_for, is_camera  # lazy: only this command loads it
 
     if args.samples is not None and not 1 <= args.samples <= 4096:
         raise UsageError(f"--samples={args.samples}: must be between 1 and 4096")
-    spec, case = load_case(args)
-    world = build_case_world(spec, case)
-    cameras = [s.name for s in world.spec.sensors if is_camera(s)]
-    if args.camera not in cameras:
-        raise UsageError(f"--camera={args.camera}: not a camera of this scenario; cameras: "
-                         f"{', '.join(cameras) or 'none'}")
-    camera = camera_spec_for(world.spec.sensor(args.camera))
+    spec, case, world, camera = case_camera(args)
     frame = render_case_camera(world, case, args.camera, args.time_s, samples_per_pixel=args.samples,
                                ground_truth=ground_truth)
     return world, case, camera, frame
