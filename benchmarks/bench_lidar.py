@@ -6,12 +6,14 @@ branch-line rig: metre gauge, 49E1 rails, sleepers, ballast, ground and masts;
 rotation (the campaign's forward sector option switched off).  For each engine:
 
 * ``raw_cast_s``: the engine's fastest cast of exactly the rays the simulation
-  casts (captured from it), against the static scene, t only; for Mitsuba the
-  better of ``coherent=True`` and the engine's automatic choice, rays in
-  scan-line order;
+  casts (captured from it), against one scene of the whole world, t only; for
+  Mitsuba the better of ``coherent=True`` and the engine's automatic choice,
+  rays in scan-line order;
 * ``simulate_s``: the whole frame: ray generation, per-block sensor poses,
   the full cast with ids and normals, eq. 6.1 detection, eq. 6.2 noise and
-  the point records;
+  the point records, on the engine a campaign's case builds (Mitsuba: the
+  static world's scene kept per process and a second scene of the case's
+  objects, both traced);
 * ``ratio = simulate_s / raw_cast_s`` and ``rays_per_s = rays / simulate_s``;
 * ``*_min_s`` and ``min_ratio``: the fastest run of each (less moved by other
   jobs on a shared machine than the medians);
@@ -52,7 +54,7 @@ sys.path.insert(0, str(ROOT))
 
 from railcert import expand, load_scenario  # noqa: E402
 from railcert.harness.scan import build_case_world, scan_case  # noqa: E402
-from railcert.sensors.engines import available_engines, make_engine  # noqa: E402
+from railcert.sensors.engines import MeshInstance, available_engines, make_engine  # noqa: E402
 from railcert.sensors.lidar import velodyne  # noqa: E402
 from railcert.sensors.range import steps  # noqa: E402
 
@@ -98,14 +100,17 @@ def measure(engine_name: str, repeat: int, workdir: pathlib.Path, stages: bool =
     case = expand(spec)[0]
     world = build_case_world(spec, case)
     meshes = world.to_mesh_instances()
+    # the simulation's engine as a campaign builds it (Mitsuba: the static world's scene kept per process, the
+    # case's objects in a second scene); the raw cast on one scene of every triangle, without keys
     engine = make_engine(engine_name, meshes)
+    one_scene = [MeshInstance(m.object_id, m.vertices, m.faces, m.motion) for m in meshes]
     recorder = _Recorder(engine)  # no fused trace: the general path, whose cast it records
     frame = scan_case(spec, case, "roof_lidar", world=world, engine=recorder)
     origins, directions = recorder.rays
-    raw_engines = [engine]
+    raw_engines = [make_engine(engine_name, one_scene)]
     general = None
     if engine_name == "mitsuba":
-        raw_engines.append(make_engine(engine_name, meshes, coherent=True))
+        raw_engines.append(make_engine(engine_name, one_scene, coherent=True))
         general = make_engine(engine_name, meshes, fused=False)
     raw_times, simulate_times, general_times = [], [], []
     for _ in range(repeat + 1):

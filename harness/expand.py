@@ -38,7 +38,8 @@ if TYPE_CHECKING:
     from railcert.harness.scenario.model import ExpectRule, WorldSpec
 
 __all__ = ["Case", "ResolvedCase", "resolve_case", "CaseSelectionError", "find_case", "canonical_json", "json_safe", "case_id_for", "case_seed", "stream_rng", "combinations", "expand",
-           "covering_array", "CASE_ID_LENGTH", "CaseCount", "count_cases", "case_seeds"]
+           "covering_array", "CASE_ID_LENGTH", "CaseCount", "count_cases", "case_seeds", "BALLAST_STREAM",
+           "ballast_rng"]
 
 #: Hex digits of a case id: 48 bits, so a million cases collide with probability below 2e-3;
 #: expansion checks for collisions anyway.
@@ -255,6 +256,19 @@ def stream_rng(seed: int, stream: str) -> np.random.Generator:
         # numpy's own checks and messages (a negative or non-integer seed)
         return np.random.Generator(np.random.PCG64(np.random.SeedSequence(entropy=seed, spawn_key=_words(stream))))
     return np.random.Generator(np.random.PCG64(_StreamSeed(int(seed), stream)))
+
+
+#: The one campaign-level stream a world draws from (of the campaign's ``seed``, not a case's): the ballast's
+#: stone-scale roughness.  Every case of a campaign on the same track section has the same ballast, as a real
+#: test site does, so the whole static world and its acceleration structure are built once per worker process
+#: (issue 15; :func:`railcert.harness.world.world.build_world`'s ``ballast_rng``).  The case's own ``world``
+#: stream still draws the terrain's waves, the trees and the objects.
+BALLAST_STREAM = "world/ballast"
+
+
+def ballast_rng(campaign_seed: int) -> np.random.Generator:
+    """A fresh generator of the campaign's ballast stream (:data:`BALLAST_STREAM` of ``campaign_seed``)."""
+    return stream_rng(campaign_seed, BALLAST_STREAM)
 
 
 @lru_cache(maxsize=4096)

@@ -40,7 +40,7 @@ from railcert.harness import outcomes
 from railcert.harness.errors import RailcertError
 from railcert.harness.evaluate import (CaseScore, ObjectTruth, checked_detections, failure_causes, object_truth,
                                        record_truth, requirement_verdicts, score_step)
-from railcert.harness.expand import Case, ResolvedCase, resolve_case
+from railcert.harness.expand import Case, ResolvedCase, ballast_rng, resolve_case
 # the result columns are declared, with types and units, in the schema module; these names are the public spelling
 from railcert.harness.results_schema import CONDITION_COLUMNS, LOOP_COLUMNS, TRACK_COLUMNS
 from railcert.harness.scan import scan_case
@@ -283,9 +283,10 @@ class _CaseSetup:
 
 def _set_up(spec: ScenarioSpec, resolved: ResolvedCase, *, engine_name: str | None,
             detector_name: str | None) -> _CaseSetup:
-    """Preflight, world (from the case's ``world`` stream), engine, track knowledge and detector of a case."""
+    """Preflight, world (from the case's ``world`` stream and the campaign's ballast stream), engine, track
+    knowledge and detector of a case."""
     preflight(resolved.world)
-    world = build_world(resolved.world, rng=resolved.case.rng("world"))
+    world = build_world(resolved.world, rng=resolved.case.rng("world"), ballast_rng=ballast_rng(spec.seed))
     engine = make_engine(engine_name, world.to_mesh_instances())
     knowledge = TrackKnowledge.from_world(world)
     detector = load_detector(detector_name)

@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from railcert.harness.errors import RailcertError
-from railcert.harness.expand import Case
+from railcert.harness.expand import Case, ballast_rng
 from railcert.harness.fileio import atomic_write_bytes
 from railcert.harness.scenario import ScenarioSpec
 from railcert.harness.scenario.model import FailureSpec
@@ -79,9 +79,10 @@ def frame_noise_stream(sensor_name: str, start_time_s: float) -> str:
 
 
 def build_case_world(spec: ScenarioSpec, case: Case, *, section_m: float | None = None) -> World:
-    """The :class:`~railcert.harness.world.world.World` of a case (geometry from the case's ``world`` stream)."""
+    """The :class:`~railcert.harness.world.world.World` of a case (geometry from the case's ``world`` stream, the
+    ballast from the campaign's: :data:`railcert.harness.expand.BALLAST_STREAM`), as a campaign builds it."""
     resolved = spec.resolve(case.axis_indices)
-    return build_world(resolved.world, rng=case.rng("world"), section_m=section_m)
+    return build_world(resolved.world, rng=case.rng("world"), section_m=section_m, ballast_rng=ballast_rng(spec.seed))
 
 
 def lidar_materials(world: World) -> list | None:

@@ -228,12 +228,21 @@ class MeshInstance:
         ``T_world_object`` at those times.  It must be vectorised (engines
         call it once per cast with every ray's time) and pure.  None for a
         static instance.
+    geometry_key : str or None
+        A name of this static instance's geometry that two instances share
+        only when their object ids, vertices and faces are equal (the world
+        builder's SHA-256 keys of its inputs:
+        :attr:`railcert.harness.world.world.SceneObject.geometry_key`).  An
+        engine may keep the acceleration structure of the keyed instances
+        for later engines of the same process (the Mitsuba engine does);
+        None: built with every engine.
     """
 
     object_id: int
     vertices: np.ndarray
     faces: np.ndarray
     motion: Callable[[np.ndarray], np.ndarray] | None = None
+    geometry_key: str | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.object_id, bool) or not isinstance(self.object_id, (int, np.integer)):
@@ -267,6 +276,11 @@ class MeshInstance:
         if self.motion is not None and not callable(self.motion):
             raise RayInputError(
                 f"MeshInstance {self.object_id}: motion must be callable or None, got {type(self.motion).__name__}"
+            )
+        if self.geometry_key is not None and (not isinstance(self.geometry_key, str) or self.motion is not None):
+            raise RayInputError(
+                f"MeshInstance {self.object_id}: geometry_key={self.geometry_key!r} must be a str on a static "
+                "instance, or None"
             )
         # Frozen dataclass: normalise the arrays once here so engines need no checks.
         object.__setattr__(self, "object_id", int(self.object_id))

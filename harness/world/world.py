@@ -121,6 +121,11 @@ class SceneObject:
     uv : ndarray of shape (V, 2), float64, or None
         Per-vertex texture coordinates (read-only), for the kinds in
         :data:`railcert.harness.catalog.UV_OBJECT_KINDS`; None for meshes without them.
+    geometry_key : str or None
+        For a static part of a world whose ballast comes from a shared stream (``build_world(...,
+        ballast_rng=...)``): the SHA-256 key of every input its geometry was built from
+        (:mod:`railcert.harness.world.static_cache`), equal only for equal vertices and faces.  Handed
+        to the engines as :attr:`railcert.harness.scene.MeshInstance.geometry_key`; None elsewhere.
     """
 
     object_id: int
@@ -132,6 +137,7 @@ class SceneObject:
     material: Material
     pose_at: Callable[[np.ndarray], np.ndarray] | None = None
     uv: np.ndarray | None = None
+    geometry_key: str | None = None
 
     @property
     def is_moving(self) -> bool:
@@ -410,7 +416,8 @@ class World:
 
     def to_mesh_instances(self) -> list[MeshInstance]:
         """The world as :class:`~railcert.harness.scene.MeshInstance` objects (one per object id), for the engines."""
-        return [MeshInstance(object_id=obj.object_id, vertices=obj.vertices, faces=obj.faces, motion=obj.pose_at)
+        return [MeshInstance(object_id=obj.object_id, vertices=obj.vertices, faces=obj.faces, motion=obj.pose_at,
+                             geometry_key=obj.geometry_key)
                 for obj in self.objects]
 
 
@@ -457,8 +464,9 @@ def _stations(alignment: Alignment, s_lo: float, s_hi: float) -> np.ndarray:
 
 def _unrandom_parts(spec: WorldSpec, alignment: Alignment, bed: TrackBed, terrain: Terrain, surface: TrackSurface,
                     section_s_m: tuple[float, float], stations: np.ndarray, frames: np.ndarray,
-                    toes: tuple[np.ndarray, np.ndarray]) -> tuple[Part, ...]:
-    """Ground, sleepers, rails, masts, signals and platforms: the parts no random stream draws for, in id order.
+                    toes: tuple[np.ndarray, np.ndarray]) -> tuple[tuple[Part, ...], str]:
+    """Ground, sleepers, rails, masts, signals and platforms: the parts no random stream draws for, in id order,
+    and their cache key.
 
     Built once per process for their inputs (:mod:`railcert.harness.world.static_cache`): the key holds the
     track, the trackside, the drawn terrain, the section's stations and sweep frames and the ballast toes the
@@ -481,7 +489,24 @@ def _unrandom_parts(spec: WorldSpec, alignment: Alignment, bed: TrackBed, terrai
             *build_platforms(spec.trackside.platforms, alignment, surface, s_lo, s_hi, STATION_M),
         ]
 
-    return static_parts(key, build)
+    return static_parts(key, build), key
+
+
+def _ballast(track, bed: TrackBed, frames: np.ndarray, shared_rng: np.random.Generator | None,
+             own_rng: np.random.Generator) -> tuple[Part, np.ndarray, np.ndarray, str | None]:
+    """The ballast, its toes and its cache key (None: drawn from the case's own stream, not cached).
+
+    With ``shared_rng`` (a fresh generator of the campaign's ballast stream) the ballast is built once per
+    process for the track, the sweep frames and the generator's state: a hit is the part building it would
+    give, and the generator is only drawn from on a miss.
+    """
+    if shared_rng is None:
+        part, toe_left, toe_right = build_ballast(bed, frames, own_rng)
+        return part, toe_left, toe_right, None
+    key = static_key("ballast", track, frames, shared_rng.bit_generator.state)
+    (part,) = static_parts(key, lambda: [build_ballast(bed, frames, shared_rng)[0]])
+    grid = part.vertices.reshape(len(frames), -1, 3)  # build_ballast's toes: the outermost columns
+    return part, grid[:, 0].copy(), grid[:, -1].copy(), key
 
 
 def _ground_widths(spec: WorldSpec, alignment: Alignment, bed: TrackBed, s_lo: float, s_hi: float):
@@ -524,7 +549,8 @@ def _track_material(kind: str, default, track, weather=None):
     return default if name is None else material(name)
 
 
-def build_world(spec: WorldSpec, *, rng: np.random.Generator, section_m: float | None = None) -> World:
+def build_world(spec: WorldSpec, *, rng: np.random.Generator, section_m: float | None = None,
+                ballast_rng: np.random.Generator | None = None) -> World:
     """Build the world of one scenario case.
 
     Parameters
@@ -534,6 +560,16 @@ def build_world(spec: WorldSpec, *, rng: np.random.Generator, section_m: float |
     rng : numpy.random.Generator
         The case's world stream; spawned into independent child streams (the
         caller's generator advances by the spawn only).
+    ballast_rng : numpy.random.Generator or None
+        A fresh generator of the campaign's ballast stream
+        (:data:`railcert.harness.expand.BALLAST_STREAM`, as the runner and
+        :func:`railcert.harness.scan.build_case_world` pass it): the ballast's
+        stone-scale roughness is drawn from it, so every case of a campaign on
+        the same track section has the same ballast, and the whole static
+        world (ground, ballast, sleepers, rails, trackside) is built once per
+        process and carries :attr:`SceneObject.geometry_key`, with which the
+        engines keep its acceleration structure (issue 15).  None: the
+        roughness is drawn from ``rng``'s first child, and no part has a key.
     section_m : float or None
         Length of track geometry ahead of the train's start; None: 300 m, or
         what is left of the track if that is shorter (at least 1 m).  The
@@ -569,28 +605,30 @@ def build_world(spec: WorldSpec, *, rng: np.random.Generator, section_m: float |
             raise ValueError(f"section_m={section_m!r}: must be a positive length in metres")
     s_lo, s_hi = start - SECTION_BEHIND_M, start + section
 
-    ballast_rng, terrain_rng, tree_rng, object_rng = rng.spawn(4)
+    own_ballast_rng, terrain_rng, tree_rng, object_rng = rng.spawn(4)
     terrain = Terrain.from_spec(spec.terrain, terrain_rng)
     surface = TrackSurface(alignment, bed, terrain, spec.trackside.platforms)
 
     stations = _stations(alignment, s_lo, s_hi)
     frames = alignment.frame_at(stations)
-    ballast, toe_left, toe_right = build_ballast(bed, frames, ballast_rng)
-    ground, *fixed = _unrandom_parts(spec, alignment, bed, terrain, surface, (s_lo, s_hi), stations, frames,
-                                     (toe_left, toe_right))
-    parts: list[Part] = [
-        ground,
-        ballast,
-        *fixed,
-        *build_trees(spec.trackside.trees, alignment, surface, s_lo, s_hi, tree_rng),
-    ]
+    ballast, toe_left, toe_right, ballast_key = _ballast(track, bed, frames, ballast_rng, own_ballast_rng)
+    (ground, *fixed), fixed_key = _unrandom_parts(spec, alignment, bed, terrain, surface, (s_lo, s_hi), stations,
+                                                  frames, (toe_left, toe_right))
+    trees = build_trees(spec.trackside.trees, alignment, surface, s_lo, s_hi, tree_rng)
+    parts: list[Part] = [ground, ballast, *fixed, *trees]
+    # The static parts' keys, only where the ballast is shared: then they are one static world, the same
+    # for every case that has it (a key on the fixed parts alone would split off the ballast per case).
+    keys: list[str | None] = [None] * len(parts)
+    if ballast_key is not None:
+        keys[:2 + len(fixed)] = [f"{fixed_key}#0", ballast_key, *(f"{fixed_key}#{i + 1}" for i in range(len(fixed)))]
     objects: list[SceneObject] = []
-    for part in parts:
+    for part, key in zip(parts, keys):
         objects.append(SceneObject(object_id=len(objects), name=part.name, kind=part.kind,
                                    semantic_class=SEMANTIC_CLASS_OF_KIND[part.kind],
                                    vertices=_read_only(part.vertices, np.float64),
                                    faces=_read_only(part.faces, np.int32),
-                                   material=_track_material(part.kind, part.material, track, spec.weather)))
+                                   material=_track_material(part.kind, part.material, track, spec.weather),
+                                   geometry_key=key))
     object_rngs = object_rng.spawn(len(spec.objects)) if spec.objects else []
     for index, (object_spec, child) in enumerate(zip(spec.objects, object_rngs)):
         built = build_object(object_spec, index=index, alignment=alignment, surface=surface, rng=child,

@@ -22,6 +22,11 @@ How it is used, and why:
   costs about what the bare trace does.  ``pi.compute_surface_interaction``
   would give normals too, but builds shading frames, partials and texture
   coordinates: 112 ms instead of ~4 ms for 256k rays.
+* A campaign's static world (instances with a ``geometry_key``) is one
+  scene per worker process, kept between cases; each case builds a scene of
+  its own objects only (a few thousand triangles: ~5 ms instead of ~170 ms
+  for the whole world) and its rays are traced through both, the second up
+  to the first's hit (issue 15: benchmarks/README.md).
 * :meth:`MitsubaEngine.fused_trace` lends the static trace to sensor kernels
   that generate their rays and post-process the hits in the same Dr.Jit
   kernels (:mod:`railcert.sensors.lidar.velodyne_fast`, issue 15);
@@ -37,8 +42,8 @@ import ctypes.util
 import functools
 import glob
 import os
-from collections.abc import Sequence
-from collections.abc import Callable
+from collections import OrderedDict
+from collections.abc import Callable, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
@@ -51,7 +56,7 @@ from .base import (EngineBackend, EngineError, MeshInstance, RayEngineBase, _dis
                    face_normals, ray_times)
 
 __all__ = ["MitsubaEngine", "FusedTrace", "find_libllvm", "configure_libllvm", "mitsuba_status", "MITSUBA_VARIANTS",
-           "MITSUBA"]
+           "MITSUBA", "MAX_SHARED_SCENES", "clear_shared_scenes"]
 
 #: Variants this engine runs on, in order of preference (GPU first).
 MITSUBA_VARIANTS: tuple[str, ...] = ("cuda_ad_rgb", "llvm_ad_rgb")
@@ -184,6 +189,32 @@ class FusedTrace:
     needs_times: bool = False
 
 
+@dataclass(frozen=True, eq=False)
+class _SceneGroup:
+    """One Mitsuba scene of static instances and the tables its traces gather from (Dr.Jit arrays).
+
+    ``object_id``: per Dr.Jit registry index of a shape, ``[instance index, object id]`` flattened
+    (:meth:`MitsubaEngine._shape_table`); ``face_offset``: each instance's first face in ``normals``,
+    the flat (3F,) face normals.
+    """
+
+    scene: Any
+    object_id: Any
+    face_offset: Any
+    normals: Any
+
+
+#: Scenes of keyed static instances (:attr:`railcert.harness.scene.MeshInstance.geometry_key`) this process
+#: keeps: a campaign's worker builds its static world's acceleration structure once (issue 15).
+MAX_SHARED_SCENES = 2
+_SHARED_GROUPS: OrderedDict[tuple, _SceneGroup] = OrderedDict()
+
+
+def clear_shared_scenes() -> None:
+    """Forget the kept scenes of keyed instances (tests; a process done with a campaign)."""
+    _SHARED_GROUPS.clear()
+
+
 @contextmanager
 def _variant_scope(mi, variant: str):
     """Run with ``variant`` active, restoring the caller's variant afterwards.
@@ -209,8 +240,13 @@ class MitsubaEngine(RayEngineBase):
     Parameters
     ----------
     meshes : sequence of MeshInstance
-        Static instances go into one scene (one Embree/OptiX BVH) built here;
-        each moving instance gets its own one-mesh scene in its own frame.
+        Static instances go into one scene (one Embree/OptiX BVH) built here,
+        except those with a :attr:`~railcert.harness.scene.MeshInstance.geometry_key`
+        (a campaign's static world): they go into a scene built by the first
+        engine of the process with the same keys and ids and kept for the
+        next ones (:data:`MAX_SHARED_SCENES`), and a ray's nearest hit is
+        taken over both scenes (:meth:`_static_hits`).  Each moving instance
+        gets its own one-mesh scene in its own frame.
     variant : str or None
         "llvm_ad_rgb" or "cuda_ad_rgb"; None picks :func:`mitsuba_status`'s.
     coherent : bool or "auto"
@@ -264,24 +300,50 @@ class MitsubaEngine(RayEngineBase):
         # variant other code (a camera renderer) has made global meanwhile.
         self._m = getattr(mi, variant)
         with _variant_scope(mi, variant):
-            scene_dict = {"type": "scene"}
-            for i, inst in enumerate(self._static):
-                scene_dict[f"s{i}"] = self._mesh(f"s{i}", inst)
-            self._scene = mi.load_dict(scene_dict, optimize=False) if self._static else None
+            # Instances with a geometry key (a campaign's static world) go into one scene kept for later
+            # engines of this process; the others (the case's objects) into a scene of this engine.
+            keyed = [inst for inst in self._static if inst.geometry_key is not None]
+            own = [inst for inst in self._static if inst.geometry_key is None]
+            self._groups = ([self._shared_group(keyed)] if keyed else []) + ([self._group(own)] if own else [])
             self._moving_scenes = [
                 mi.load_dict({"type": "scene", "m": self._mesh("m", inst)}, optimize=False) for inst in self._moving
             ]
         m = self._m
-        # Per-call lookups happen inside the Dr.Jit kernel that traces the
-        # rays (fused, on every core): registry index -> object id, instance
-        # -> first face, and face normals, all as flat device arrays.
-        self._dr_object_id = m.Int32(self._shape_table())
-        static_normals = [face_normals(inst.vertices, inst.faces) for inst in self._static]
-        self._dr_face_offset = m.UInt32(np.cumsum([0] + [len(n) for n in static_normals])[:-1].astype(np.uint32))
-        self._dr_static_normals = m.Float(
-            np.concatenate(static_normals).ravel() if static_normals else np.zeros(3, np.float32)
-        )
         self._dr_moving_normals = [m.Float(face_normals(i.vertices, i.faces).ravel()) for i in self._moving]
+
+    def _group(self, instances: list[MeshInstance]) -> _SceneGroup:
+        """One scene of static ``instances`` and its lookup tables (the variant is active).
+
+        The lookups happen inside the Dr.Jit kernel that traces the rays: registry index -> instance
+        and object id, instance -> first face, and face normals, as flat device arrays.
+        """
+        m = self._m
+        scene_dict = {"type": "scene"}
+        for i, inst in enumerate(instances):
+            scene_dict[f"s{i}"] = self._mesh(f"s{i}", inst)
+        scene = self._mi.load_dict(scene_dict, optimize=False)
+        normals = [face_normals(inst.vertices, inst.faces) for inst in instances]
+        ids = np.array([inst.object_id for inst in instances], dtype=np.int32)
+        return _SceneGroup(
+            scene=scene,
+            object_id=m.Int32(self._shape_table(scene, ids)),
+            face_offset=m.UInt32(np.cumsum([0] + [len(n) for n in normals])[:-1].astype(np.uint32)),
+            normals=m.Float(np.concatenate(normals).ravel()),
+        )
+
+    def _shared_group(self, instances: list[MeshInstance]) -> _SceneGroup:
+        """The scene of the keyed ``instances``: built on this process's first engine with these keys and
+        ids, then reused (:data:`MAX_SHARED_SCENES` kept, least recently used out)."""
+        key = (self.variant, tuple((inst.geometry_key, inst.object_id) for inst in instances))
+        group = _SHARED_GROUPS.get(key)
+        if group is None:
+            group = self._group(instances)
+            _SHARED_GROUPS[key] = group
+            while len(_SHARED_GROUPS) > MAX_SHARED_SCENES:
+                _SHARED_GROUPS.popitem(last=False)
+        else:
+            _SHARED_GROUPS.move_to_end(key)
+        return group
 
     def _mesh(self, name: str, inst: MeshInstance):
         mesh = self._m.Mesh(
@@ -293,20 +355,20 @@ class MitsubaEngine(RayEngineBase):
         params.update()
         return mesh
 
-    def _shape_table(self) -> np.ndarray:
-        """Lookup table: Dr.Jit registry index of a shape -> static instance index + its object id.
+    def _shape_table(self, scene, ids: np.ndarray) -> np.ndarray:
+        """Lookup table: Dr.Jit registry index of a shape of ``scene`` -> instance index + its object id.
+
+        ``ids`` (n,) are the object ids of the scene's instances ``s0 .. s<n-1>``.
 
         Returns ndarray of shape (R, 2) int32 flattened to (2R,):
         ``[instance index, object id]`` per registry index, -1 elsewhere.
         """
-        if self._scene is None:
-            return np.full(2, -1, dtype=np.int32)
-        shapes = self._scene.shapes()
-        registry = self._dr.reinterpret_array(self._m.UInt32, self._scene.shapes_dr()).numpy().astype(np.int64)
+        shapes = scene.shapes()
+        registry = self._dr.reinterpret_array(self._m.UInt32, scene.shapes_dr()).numpy().astype(np.int64)
         index = np.array([int(s.id()[1:]) for s in shapes], dtype=np.int32)
-        if sorted(index.tolist()) != list(range(len(self._static))):
+        if sorted(index.tolist()) != list(range(len(ids))):
             raise EngineError(
-                f"mitsuba scene lost mesh identity: expected shapes s0..s{len(self._static) - 1}, "
+                f"mitsuba scene lost mesh identity: expected shapes s0..s{len(ids) - 1}, "
                 f"got {sorted(s.id() for s in shapes)[:8]}..."
             )
         # Index 0 is the null shape (a miss); registry indices of shapes start at 1.
@@ -314,7 +376,7 @@ class MitsubaEngine(RayEngineBase):
             raise EngineError(f"unexpected Dr.Jit registry index {int(registry.min())} for a mitsuba shape")
         lut = np.full((int(registry.max()) + 1, 2), -1, dtype=np.int32)
         lut[registry, 0] = index
-        lut[registry, 1] = self._static_ids[index]
+        lut[registry, 1] = ids[index]
         return lut.ravel()
 
     def _ray(self, o: np.ndarray, d: np.ndarray):
@@ -331,15 +393,13 @@ class MitsubaEngine(RayEngineBase):
         direction = m.Vector3f(*(dr.gather(m.Float, flat_d, i3 + k) for k in range(3)))
         return m.Ray3f(origin, direction)
 
-    def _trace(self, scene, ray, coherent, normals, object_id=None, face_offset=None, moving_id=0, flat: bool = True):
-        """Trace ``ray`` and map ids, gather and orient normals, mask misses: one Dr.Jit kernel.
+    def _hit(self, scene, ray, coherent, normals, object_id=None, face_offset=None, moving_id=0):
+        """Trace ``ray`` through one scene and map ids, gather and orient normals, mask misses (lazy Dr.Jit).
 
         ``normals`` is the flat (3F,) face-normal table of the structure;
         ``object_id`` and ``face_offset`` map a hit shape to its object id and
-        first face (static scene), else every hit is ``moving_id``, face = prim.
-        With ``flat`` the result is evaluated into a :class:`_StaticResult`,
-        else the lazy Dr.Jit arrays ``(t, object_id, prim, uv, normal)`` are
-        returned for more work in the same kernel.
+        first face (a static group), else every hit is ``moving_id``, face = prim.
+        Returns the lazy arrays ``(t, valid, object_id, prim, uv, normal)``.
         """
         dr, m = self._dr, self._m
         pi = scene.ray_intersect_preliminary(ray, coherent=coherent)
@@ -358,17 +418,46 @@ class MitsubaEngine(RayEngineBase):
         # On a miss prim_index and prim_uv hold garbage: mask them.
         prim_out = dr.select(valid, m.Int32(prim), m.Int32(-1))
         uv = dr.select(valid, pi.prim_uv, m.Point2f(0.0))
-        if not flat:
-            return pi.t, oid, prim_out, uv, n
+        return pi.t, valid, oid, prim_out, uv, n
+
+    def _beyond(self, ray, t_now):
+        """``ray`` searching only up to ``t_now`` (the nearest hit so far): a later scene's trace."""
+        traced = self._m.Ray3f(ray.o, ray.d)
+        traced.maxt = t_now
+        return traced
+
+    def _static_hits(self, ray, coherent):
+        """The nearest static hit of ``ray`` over the engine's scene groups: lazy ``(t, id, prim, uv, normal)``.
+
+        One group: its trace.  Two (the shared static world, then the case's own instances): the second is
+        traced up to the first's hit and wins only where strictly nearer, so an exact tie of distances
+        between the two scenes goes to the static world (in one scene Embree's traversal order decides).
+        """
+        dr = self._dr
+        state = None
+        for group in self._groups:
+            traced = ray if state is None else self._beyond(ray, state[0])
+            t, valid, oid, prim, uv, n = self._hit(group.scene, traced, coherent, group.normals, group.object_id,
+                                                   group.face_offset)
+            if state is None:
+                state = (t, oid, prim, uv, n)
+            else:
+                nearer = valid & (t < state[0])
+                state = tuple(dr.select(nearer, new, old) for new, old in zip((t, oid, prim, uv, n), state))
+        return state
+
+    def _flat(self, t, oid, prim, uv, n) -> _StaticResult:
+        """Evaluate lazy hits into a :class:`_StaticResult` (one kernel with the trace)."""
+        dr = self._dr
         # order="F" interleaves (x0, y0, z0, x1, ...): C-contiguous (N, 3) for numpy.
         n_flat, uv_flat = dr.ravel(n, order="F"), dr.ravel(uv, order="F")
-        dr.eval(pi.t, oid, prim_out, n_flat, uv_flat)
-        count = dr.width(pi.t)
+        dr.eval(t, oid, prim, n_flat, uv_flat)
+        count = dr.width(t)
         # .numpy() views the kernel's fresh output buffers; nothing else holds them.
         return _StaticResult(
-            t=pi.t.numpy(),
+            t=t.numpy(),
             object_id=oid.numpy(),
-            prim=prim_out.numpy(),
+            prim=prim.numpy(),
             uv=uv_flat.numpy().reshape(count, 2),
             normal=n_flat.numpy().reshape(count, 3),
         )
@@ -380,16 +469,13 @@ class MitsubaEngine(RayEngineBase):
         return shape, dr.select(valid, dr.gather(m.Int32, object_id, shape + 1, valid), m.Int32(-1))
 
     def _cast_static(self, o, d, coherent) -> _StaticResult:
-        ray = self._ray(o, d)
-        return self._trace(
-            self._scene, ray, coherent, self._dr_static_normals, self._dr_object_id, self._dr_face_offset
-        )
+        return self._flat(*self._static_hits(self._ray(o, d), coherent))
 
     def _cast_moving(self, k, o, d, coherent) -> _StaticResult:
         # Used by the generic numpy path only (kept as a cross-check of _cast_scene in the tests).
-        ray = self._ray(o, d)
-        return self._trace(self._moving_scenes[k], ray, coherent, self._dr_moving_normals[k],
-                           moving_id=int(self._moving_ids[k]))
+        t, _valid, oid, prim, uv, n = self._hit(self._moving_scenes[k], self._ray(o, d), coherent,
+                                                self._dr_moving_normals[k], moving_id=int(self._moving_ids[k]))
+        return self._flat(t, oid, prim, uv, n)
 
     def _cast_scene(self, o, d, unique, inverse, coherent) -> _StaticResult:
         """Static scene and moving instances with all per-ray work in Dr.Jit (overrides the numpy path).
@@ -423,9 +509,8 @@ class MitsubaEngine(RayEngineBase):
         state is evaluated after each moving instance (see :meth:`_cast_scene`).
         """
         dr, m = self._dr, self._m
-        if self._scene is not None:
-            state = self._trace(self._scene, world, coherent, self._dr_static_normals,
-                                self._dr_object_id, self._dr_face_offset, flat=False)
+        if self._groups:
+            state = self._static_hits(world, coherent)
         else:
             state = (dr.full(m.Float, np.inf, count), dr.full(m.Int32, -1, count), dr.full(m.Int32, -1, count),
                      dr.zeros(m.Point2f, count), dr.zeros(m.Vector3f, count))
@@ -484,23 +569,36 @@ class MitsubaEngine(RayEngineBase):
         A subclass that changes what :meth:`cast` returns must override this
         too (None: its sensors take their general path through its ``cast``).
         """
-        if not self.fused or not self.variant.startswith("llvm") or (self._scene is None and not self._moving):
+        if not self.fused or not self.variant.startswith("llvm") or (not self._groups and not self._moving):
             return None
         return FusedTrace(self._dr, self._m, self._fused_trace, needs_times=bool(self._moving))
 
     def _fused_trace(self, ray, times_s: np.ndarray | None = None):
         if not self._moving:
             # t and the object id only: the sensor kernel needs no normal, primitive or uv (not even traced)
-            pi = self._scene.ray_intersect_preliminary(ray, coherent=True)
-            _, oid = self._static_object_ids(pi, pi.is_valid(), self._dr_object_id)
-            return pi.t, oid
+            dr, state = self._dr, None
+            for group in self._groups:
+                traced = ray if state is None else self._beyond(ray, state[0])
+                pi = group.scene.ray_intersect_preliminary(traced, coherent=True)
+                valid = pi.is_valid()
+                _, oid = self._static_object_ids(pi, valid, group.object_id)
+                if state is None:
+                    state = (pi.t, oid)
+                else:  # the case's own instances (see _static_hits)
+                    nearer = valid & (pi.t < state[0])
+                    state = (dr.select(nearer, pi.t, state[0]), dr.select(nearer, oid, state[1]))
+            return state
         times = ray_times(times_s, len(times_s))
         unique, inverse = _distinct_times(times, len(times))
         t, oid, _prim, _uv, _n = self._nearest_dr(ray, len(times), unique, inverse, True)
         return t, oid
 
     def _cast_static_t(self, o, d, coherent) -> np.ndarray:
-        return self._scene.ray_intersect_preliminary(self._ray(o, d), coherent=coherent).t.numpy()
+        ray, t = self._ray(o, d), None
+        for group in self._groups:
+            hit = group.scene.ray_intersect_preliminary(ray if t is None else self._beyond(ray, t), coherent=coherent)
+            t = hit.t if t is None else self._dr.minimum(hit.t, t)
+        return t.numpy()
 
 
 def _mitsuba_usable() -> tuple[bool, str]:

@@ -7,7 +7,10 @@ import pytest
 
 from railcert.harness.scenario.model import TerrainSpec
 from railcert.harness.world import build_world
+from railcert.harness.expand import ballast_rng
 from railcert.harness.world import static_cache
+from railcert.harness.world import world as world_module
+from railcert.harness.world.track_geometry import build_ballast
 from railcert.harness.world.primitives import Part
 
 
@@ -79,3 +82,44 @@ def test_the_cache_is_bounded_and_keys_hash_every_input():
     assert static_cache.static_key(1) != static_cache.static_key(1.0)
     assert static_cache.static_key(np.zeros(2)) != static_cache.static_key(np.zeros((1, 2)))
     assert static_cache.static_key(np.zeros(2)) != static_cache.static_key(np.zeros(2, np.float32))
+
+
+def _static_names(world) -> set:
+    return {obj.name for obj in world.objects if obj.geometry_key is not None}
+
+
+def test_with_the_campaign_ballast_stream_the_whole_static_world_is_shared_and_keyed(busy_spec):
+    spec = _flat_busy(busy_spec)
+    one = build_world(spec, rng=np.random.default_rng(1), ballast_rng=ballast_rng(7))
+    two = build_world(spec, rng=np.random.default_rng(2), ballast_rng=ballast_rng(7))  # another case
+    keyed = _static_names(one)
+    assert {"ground", "ballast", "sleepers", "rail_left", "rail_right_head"} <= keyed and keyed == _static_names(two)
+    assert not any(name.startswith("tree_") for name in keyed) and "stone" not in keyed
+    by_name = {obj.name: obj for obj in two.objects}
+    differ = set()
+    for obj in one.objects:
+        if (obj.vertices.tobytes(), obj.faces.tobytes()) != (by_name[obj.name].vertices.tobytes(),
+                                                             by_name[obj.name].faces.tobytes()):
+            differ.add(obj.name)
+        assert obj.geometry_key == by_name[obj.name].geometry_key
+    # keyed: shared; the trees and the objects: the case's draws
+    assert not differ & keyed and "stone" in differ and any(name.startswith("tree_") for name in differ)
+    instances = one.to_mesh_instances()
+    assert [m.geometry_key for m in instances] == [obj.geometry_key for obj in one.objects]
+    static_cache.clear_static_parts()  # a hit is what building it gives
+    assert _arrays(build_world(spec, rng=np.random.default_rng(2), ballast_rng=ballast_rng(7))) == _arrays(two)
+
+
+def test_another_campaign_seed_is_another_ballast_and_without_the_stream_nothing_is_keyed(busy_spec):
+    spec = _flat_busy(busy_spec)
+    seven = build_world(spec, rng=np.random.default_rng(1), ballast_rng=ballast_rng(7))
+    eight = build_world(spec, rng=np.random.default_rng(1), ballast_rng=ballast_rng(8))
+    assert seven.objects[1].name == "ballast" and seven.objects[1].geometry_key != eight.objects[1].geometry_key
+    assert seven.objects[1].vertices.tobytes() != eight.objects[1].vertices.tobytes()
+    assert seven.objects[0].geometry_key == eight.objects[0].geometry_key  # the ground does not draw
+    alone = build_world(spec, rng=np.random.default_rng(1))
+    assert _static_names(alone) == set()
+    # then the ballast is the case's own draw, from its world stream's first child, as before the campaign stream
+    frames = alone.track.frame_at(world_module._stations(alone.track, *alone.section_s_m))
+    expected = build_ballast(alone.bed, frames, np.random.default_rng(1).spawn(4)[0])[0]
+    assert alone.objects[1].vertices.tobytes() == expected.vertices.tobytes()
