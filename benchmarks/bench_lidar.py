@@ -17,6 +17,10 @@ rotation (the campaign's forward sector option switched off).  For each engine:
 * ``ratio = simulate_s / raw_cast_s`` and ``rays_per_s = rays / simulate_s``;
 * ``*_min_s`` and ``min_ratio``: the fastest run of each (less moved by other
   jobs on a shared machine than the medians);
+* Mitsuba, when the world has objects of its own besides the kept static world:
+  ``one_scene_s`` and ``one_scene_ratio``, the frame on an engine with every
+  triangle in one scene (as the raw cast), timed interleaved: what the second
+  scene's trace costs per frame (it saves the static world's build per case);
 * Mitsuba only: ``general_s`` and ``general_ratio``, the same frame through the
   general numpy path (``make_engine("mitsuba", ..., fused=False)``), timed
   interleaved with ``simulate_s``, whose frame goes through the fused kernels
@@ -107,12 +111,14 @@ def measure(engine_name: str, repeat: int, workdir: pathlib.Path, stages: bool =
     recorder = _Recorder(engine)  # no fused trace: the general path, whose cast it records
     frame = scan_case(spec, case, "roof_lidar", world=world, engine=recorder)
     origins, directions = recorder.rays
-    raw_engines = [make_engine(engine_name, one_scene)]
+    one_scene_engine = make_engine(engine_name, one_scene)
+    raw_engines = [one_scene_engine]
     general = None
     if engine_name == "mitsuba":
         raw_engines.append(make_engine(engine_name, one_scene, coherent=True))
         general = make_engine(engine_name, meshes, fused=False)
-    raw_times, simulate_times, general_times = [], [], []
+    split = engine_name == "mitsuba" and any(m.geometry_key is None for m in meshes if m.motion is None)
+    raw_times, simulate_times, general_times, one_scene_times = [], [], [], []
     for _ in range(repeat + 1):
         best = np.inf
         for raw_engine in raw_engines:
@@ -121,6 +127,8 @@ def measure(engine_name: str, repeat: int, workdir: pathlib.Path, stages: bool =
             best = min(best, time.perf_counter() - start)
         raw_times.append(best)
         simulate_times.append(_timed_scan(spec, case, world, engine))
+        if split:
+            one_scene_times.append(_timed_scan(spec, case, world, one_scene_engine))
         if general is not None:
             general_times.append(_timed_scan(spec, case, world, general))
     raw = float(np.median(raw_times[1:]))
@@ -130,6 +138,9 @@ def measure(engine_name: str, repeat: int, workdir: pathlib.Path, stages: bool =
               "triangles": int(world.triangle_count), "raw_cast_min_s": float(np.min(raw_times[1:])),
               "simulate_min_s": float(np.min(simulate_times[1:]))}
     result["min_ratio"] = result["simulate_min_s"] / result["raw_cast_min_s"]
+    if split:
+        result["one_scene_s"] = float(np.median(one_scene_times[1:]))
+        result["one_scene_ratio"] = result["one_scene_s"] / raw
     if general is not None:
         general_s = float(np.median(general_times[1:]))
         result["general_min_s"] = float(np.min(general_times[1:]))
@@ -210,6 +221,10 @@ def main(argv=None) -> int:
               f"{BLENSOR_S / result['simulate_s']:.0f}x BlenSor's {BLENSOR_S} s; fastest runs: raw "
               f"{result['raw_cast_min_s'] * 1e3:.2f} ms, simulate {result['simulate_min_s'] * 1e3:.2f} ms, ratio "
               f"{result['min_ratio']:.2f}")
+        if "one_scene_s" in result:
+            print(f"{name} with every triangle in one scene (no scene kept between cases): "
+                  f"{result['one_scene_s'] * 1e3:.2f} ms, ratio {result['one_scene_ratio']:.2f}; the case's own scene "
+                  f"costs {result['simulate_s'] / result['one_scene_s']:.3f}x")
         if "general_s" in result:
             print(f"{name} general path (fused=False): {result['general_s'] * 1e3:.2f} ms (fastest "
                   f"{result['general_min_s'] * 1e3:.2f} ms), ratio "
@@ -219,8 +234,8 @@ def main(argv=None) -> int:
             for stage, seconds in result.get(f"stages_{path}_s", {}).items():
                 print(f"  {path:7s} {stage:45s} {seconds * 1e3:7.2f} ms")
     keys = ("engine", "rays", "raw_cast_s", "simulate_s", "ratio", "rays_per_s", "raw_cast_min_s", "simulate_min_s",
-            "min_ratio", "general_s", "general_min_s", "general_ratio", "identical", "stages_fused_s",
-            "stages_general_s")
+            "min_ratio", "one_scene_s", "one_scene_ratio", "general_s", "general_min_s", "general_ratio", "identical",
+            "stages_fused_s", "stages_general_s")
     print(json.dumps([{key: result[key] for key in keys if key in result} for result in results]))
     return 0
 

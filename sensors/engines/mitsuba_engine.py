@@ -202,6 +202,7 @@ class _SceneGroup:
     object_id: Any
     face_offset: Any
     normals: Any
+    box: Any = None
 
 
 #: Scenes of keyed static instances (:attr:`railcert.harness.scene.MeshInstance.geometry_key`) this process
@@ -324,11 +325,15 @@ class MitsubaEngine(RayEngineBase):
         scene = self._mi.load_dict(scene_dict, optimize=False)
         normals = [face_normals(inst.vertices, inst.faces) for inst in instances]
         ids = np.array([inst.object_id for inst in instances], dtype=np.int32)
+        lo, hi = self._padded_box(np.concatenate([inst.vertices for inst in instances]))
         return _SceneGroup(
             scene=scene,
             object_id=m.Int32(self._shape_table(scene, ids)),
             face_offset=m.UInt32(np.cumsum([0] + [len(n) for n in normals])[:-1].astype(np.uint32)),
             normals=m.Float(np.concatenate(normals).ravel()),
+            # float32 corners rounded outwards: the box holds every vertex
+            box=m.BoundingBox3f(np.nextafter(lo.astype(np.float32), np.float32(-np.inf)).tolist(),
+                                np.nextafter(hi.astype(np.float32), np.float32(np.inf)).tolist()),
         )
 
     def _shared_group(self, instances: list[MeshInstance]) -> _SceneGroup:
@@ -393,17 +398,22 @@ class MitsubaEngine(RayEngineBase):
         direction = m.Vector3f(*(dr.gather(m.Float, flat_d, i3 + k) for k in range(3)))
         return m.Ray3f(origin, direction)
 
-    def _hit(self, scene, ray, coherent, normals, object_id=None, face_offset=None, moving_id=0):
+    def _hit(self, scene, ray, coherent, normals, object_id=None, face_offset=None, moving_id=0, active=None):
         """Trace ``ray`` through one scene and map ids, gather and orient normals, mask misses (lazy Dr.Jit).
 
         ``normals`` is the flat (3F,) face-normal table of the structure;
         ``object_id`` and ``face_offset`` map a hit shape to its object id and
         first face (a static group), else every hit is ``moving_id``, face = prim.
-        Returns the lazy arrays ``(t, valid, object_id, prim, uv, normal)``.
+        ``active``: the lanes to trace (None: all).  Returns the lazy arrays ``(t, valid, object_id, prim,
+        uv, normal)``.
         """
         dr, m = self._dr, self._m
-        pi = scene.ray_intersect_preliminary(ray, coherent=coherent)
-        valid = pi.is_valid()
+        if active is None:
+            pi = scene.ray_intersect_preliminary(ray, coherent=coherent)
+            valid = pi.is_valid()
+        else:
+            pi = scene.ray_intersect_preliminary(ray, coherent=coherent, active=active)
+            valid = active & pi.is_valid()
         prim = pi.prim_index
         if object_id is None:
             oid = dr.select(valid, m.Int32(moving_id), m.Int32(-1))
@@ -420,11 +430,14 @@ class MitsubaEngine(RayEngineBase):
         uv = dr.select(valid, pi.prim_uv, m.Point2f(0.0))
         return pi.t, valid, oid, prim_out, uv, n
 
-    def _beyond(self, ray, t_now):
-        """``ray`` searching only up to ``t_now`` (the nearest hit so far): a later scene's trace."""
+    def _beyond(self, ray, t_now, group):
+        """``ray`` searching only up to ``t_now`` (the nearest hit so far) for a later scene's trace, and the
+        lanes to trace: those whose ray meets ``group``'s bounding box before ``t_now`` (the others never
+        reach Embree; the box is padded and rounded outwards, so no hit is culled)."""
         traced = self._m.Ray3f(ray.o, ray.d)
         traced.maxt = t_now
-        return traced
+        meets, box_near, box_far = group.box.ray_intersect(traced)
+        return traced, meets & (box_far >= 0) & (box_near <= t_now)
 
     def _static_hits(self, ray, coherent):
         """The nearest static hit of ``ray`` over the engine's scene groups: lazy ``(t, id, prim, uv, normal)``.
@@ -436,9 +449,9 @@ class MitsubaEngine(RayEngineBase):
         dr = self._dr
         state = None
         for group in self._groups:
-            traced = ray if state is None else self._beyond(ray, state[0])
+            traced, active = (ray, None) if state is None else self._beyond(ray, state[0], group)
             t, valid, oid, prim, uv, n = self._hit(group.scene, traced, coherent, group.normals, group.object_id,
-                                                   group.face_offset)
+                                                   group.face_offset, active=active)
             if state is None:
                 state = (t, oid, prim, uv, n)
             else:
@@ -578,9 +591,13 @@ class MitsubaEngine(RayEngineBase):
             # t and the object id only: the sensor kernel needs no normal, primitive or uv (not even traced)
             dr, state = self._dr, None
             for group in self._groups:
-                traced = ray if state is None else self._beyond(ray, state[0])
-                pi = group.scene.ray_intersect_preliminary(traced, coherent=True)
-                valid = pi.is_valid()
+                if state is None:
+                    pi = group.scene.ray_intersect_preliminary(ray, coherent=True)
+                    valid = pi.is_valid()
+                else:
+                    traced, active = self._beyond(ray, state[0], group)
+                    pi = group.scene.ray_intersect_preliminary(traced, coherent=True, active=active)
+                    valid = active & pi.is_valid()
                 _, oid = self._static_object_ids(pi, valid, group.object_id)
                 if state is None:
                     state = (pi.t, oid)
@@ -596,8 +613,12 @@ class MitsubaEngine(RayEngineBase):
     def _cast_static_t(self, o, d, coherent) -> np.ndarray:
         ray, t = self._ray(o, d), None
         for group in self._groups:
-            hit = group.scene.ray_intersect_preliminary(ray if t is None else self._beyond(ray, t), coherent=coherent)
-            t = hit.t if t is None else self._dr.minimum(hit.t, t)
+            if t is None:
+                t = group.scene.ray_intersect_preliminary(ray, coherent=coherent).t
+            else:
+                traced, active = self._beyond(ray, t, group)
+                hit = group.scene.ray_intersect_preliminary(traced, coherent=coherent, active=active)
+                t = self._dr.select(active & hit.is_valid() & (hit.t < t), hit.t, t)
         return t.numpy()
 
 
