@@ -398,22 +398,17 @@ class MitsubaEngine(RayEngineBase):
         direction = m.Vector3f(*(dr.gather(m.Float, flat_d, i3 + k) for k in range(3)))
         return m.Ray3f(origin, direction)
 
-    def _hit(self, scene, ray, coherent, normals, object_id=None, face_offset=None, moving_id=0, active=None):
+    def _hit(self, scene, ray, coherent, normals, object_id=None, face_offset=None, moving_id=0):
         """Trace ``ray`` through one scene and map ids, gather and orient normals, mask misses (lazy Dr.Jit).
 
         ``normals`` is the flat (3F,) face-normal table of the structure;
         ``object_id`` and ``face_offset`` map a hit shape to its object id and
         first face (a static group), else every hit is ``moving_id``, face = prim.
-        ``active``: the lanes to trace (None: all).  Returns the lazy arrays ``(t, valid, object_id, prim,
-        uv, normal)``.
+        Returns the lazy arrays ``(t, valid, object_id, prim, uv, normal)``.
         """
         dr, m = self._dr, self._m
-        if active is None:
-            pi = scene.ray_intersect_preliminary(ray, coherent=coherent)
-            valid = pi.is_valid()
-        else:
-            pi = scene.ray_intersect_preliminary(ray, coherent=coherent, active=active)
-            valid = active & pi.is_valid()
+        pi = scene.ray_intersect_preliminary(ray, coherent=coherent)
+        valid = pi.is_valid()
         prim = pi.prim_index
         if object_id is None:
             oid = dr.select(valid, m.Int32(moving_id), m.Int32(-1))
@@ -446,17 +441,21 @@ class MitsubaEngine(RayEngineBase):
         traced up to the first's hit and wins only where strictly nearer, so an exact tie of distances
         between the two scenes goes to the static world (in one scene Embree's traversal order decides).
         """
-        dr = self._dr
-        state = None
-        for group in self._groups:
-            traced, active = (ray, None) if state is None else self._beyond(ray, state[0], group)
-            t, valid, oid, prim, uv, n = self._hit(group.scene, traced, coherent, group.normals, group.object_id,
-                                                   group.face_offset, active=active)
-            if state is None:
-                state = (t, oid, prim, uv, n)
-            else:
-                nearer = valid & (t < state[0])
-                state = tuple(dr.select(nearer, new, old) for new, old in zip((t, oid, prim, uv, n), state))
+        dr, first = self._dr, self._groups[0]
+        t, _valid, oid, prim, uv, n = self._hit(first.scene, ray, coherent, first.normals, first.object_id,
+                                                first.face_offset)
+        state = (t, oid, prim, uv, n)
+        for group in self._groups[1:]:
+            traced, active = self._beyond(ray, state[0], group)
+
+            def nearer_hit(traced, *now, group=group):
+                t, valid, oid, prim, uv, n = self._hit(group.scene, traced, coherent, group.normals,
+                                                       group.object_id, group.face_offset)
+                nearer = valid & (t < now[0])
+                return tuple(dr.select(nearer, new, old) for new, old in zip((t, oid, prim, uv, n), now))
+
+            # symbolic: a packet of rays none of which meets the box jumps over the trace (see _fused_trace)
+            state = dr.if_stmt((traced, *state), active, nearer_hit, lambda traced, *now: now, mode="symbolic")
         return state
 
     def _flat(self, t, oid, prim, uv, n) -> _StaticResult:
@@ -589,21 +588,22 @@ class MitsubaEngine(RayEngineBase):
     def _fused_trace(self, ray, times_s: np.ndarray | None = None):
         if not self._moving:
             # t and the object id only: the sensor kernel needs no normal, primitive or uv (not even traced)
-            dr, state = self._dr, None
-            for group in self._groups:
-                if state is None:
-                    pi = group.scene.ray_intersect_preliminary(ray, coherent=True)
-                    valid = pi.is_valid()
-                else:
-                    traced, active = self._beyond(ray, state[0], group)
-                    pi = group.scene.ray_intersect_preliminary(traced, coherent=True, active=active)
-                    valid = active & pi.is_valid()
-                _, oid = self._static_object_ids(pi, valid, group.object_id)
-                if state is None:
-                    state = (pi.t, oid)
-                else:  # the case's own instances (see _static_hits)
-                    nearer = valid & (pi.t < state[0])
-                    state = (dr.select(nearer, pi.t, state[0]), dr.select(nearer, oid, state[1]))
+            dr, first = self._dr, self._groups[0]
+            pi = first.scene.ray_intersect_preliminary(ray, coherent=True)
+            _, oid = self._static_object_ids(pi, pi.is_valid(), first.object_id)
+            state = (pi.t, oid)
+            for group in self._groups[1:]:  # the case's own instances (see _static_hits)
+                traced, active = self._beyond(ray, state[0], group)
+
+                def nearer_hit(traced, t_now, oid_now, group=group):
+                    hit = group.scene.ray_intersect_preliminary(traced, coherent=True)
+                    nearer = hit.is_valid() & (hit.t < t_now)
+                    _, oid_hit = self._static_object_ids(hit, nearer, group.object_id)
+                    return dr.select(nearer, hit.t, t_now), dr.select(nearer, oid_hit, oid_now)
+
+                # symbolic: a packet of rays none of which meets the box jumps over the trace (a masked
+                # trace still calls Embree per packet: ~0.3 ms per 133k rays)
+                state = dr.if_stmt((traced, *state), active, nearer_hit, lambda traced, *now: now, mode="symbolic")
             return state
         times = ray_times(times_s, len(times_s))
         unique, inverse = _distinct_times(times, len(times))
