@@ -5,8 +5,10 @@ ground, sleepers, rails, masts, signals and platforms of one case are byte for
 byte those of the next (the issue-15 measurement: 71 % of the triangles of the
 person-on-track campaign).  :func:`static_parts` builds them once per worker
 process and hands the same read-only arrays to every later case whose inputs
-hash the same.  The parts that draw from the case's ``world`` stream -- the
-ballast's roughness, the trees, the scenario objects -- and the terrain's draws
+hash the same.  The ballast joins them when its roughness comes from the
+campaign's stream (``build_world(..., ballast_rng=...)``, as campaigns build
+worlds): its key holds the stream's state.  The parts that draw from the case's
+``world`` stream -- the trees, the scenario objects -- and the terrain's draws
 stay per case: the key hashes the drawn terrain itself, so a heightfield case
 only hits the cache when its terrain is the same.  What a part is made of (its
 material under the case's weather) is applied by the caller, per case.
