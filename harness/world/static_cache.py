@@ -15,7 +15,7 @@ material under the case's weather) is applied by the caller, per case.
 
 Nothing here changes a result: a hit returns arrays equal to what building
 them would return (the key holds every input the builders read), and the cache
-is a bounded memo of a pure function (at most :data:`MAX_ENTRIES` worlds per
+is a bounded memo of a pure function (at most :data:`MAX_ENTRIES` entries per
 process, least recently used first out), not state a case can see.
 """
 
@@ -31,8 +31,9 @@ from railcert.harness.world.primitives import Part
 
 __all__ = ["static_parts", "static_key", "clear_static_parts", "MAX_ENTRIES"]
 
-#: Distinct static worlds a process keeps (a campaign has one or a few: one per track, terrain and section).
-MAX_ENTRIES = 4
+#: Entries a process keeps: a static world is one (its fixed parts), or two with a shared ballast (a campaign
+#: has one world or a few: one per track, terrain and section), so 8 keep four such worlds.
+MAX_ENTRIES = 8
 
 _PARTS: OrderedDict[str, tuple[Part, ...]] = OrderedDict()
 
