@@ -195,14 +195,15 @@ class _SceneGroup:
 
     ``object_id``: per Dr.Jit registry index of a shape, ``[instance index, object id]`` flattened
     (:meth:`MitsubaEngine._shape_table`); ``face_offset``: each instance's first face in ``normals``,
-    the flat (3F,) face normals.
+    the flat (3F,) face normals; ``box``: a ``BoundingBox3f`` holding every vertex (padded), which a
+    later scene's trace culls rays with (:meth:`MitsubaEngine._beyond`).
     """
 
     scene: Any
     object_id: Any
     face_offset: Any
     normals: Any
-    box: Any = None
+    box: Any
 
 
 #: Scenes of keyed static instances (:attr:`railcert.harness.scene.MeshInstance.geometry_key`) this process
