@@ -56,7 +56,7 @@ from .base import (EngineBackend, EngineError, MeshInstance, RayEngineBase, _dis
                    face_normals, ray_times)
 
 __all__ = ["MitsubaEngine", "FusedTrace", "find_libllvm", "configure_libllvm", "mitsuba_status", "MITSUBA_VARIANTS",
-           "MITSUBA", "MAX_SHARED_SCENES", "clear_shared_scenes"]
+           "MITSUBA", "MAX_SHARED_SCENES", "MAX_OWN_FRACTION", "clear_shared_scenes"]
 
 #: Variants this engine runs on, in order of preference (GPU first).
 MITSUBA_VARIANTS: tuple[str, ...] = ("cuda_ad_rgb", "llvm_ad_rgb")
@@ -209,6 +209,13 @@ class _SceneGroup:
 #: Scenes of keyed static instances (:attr:`railcert.harness.scene.MeshInstance.geometry_key`) this process
 #: keeps: a campaign's worker builds its static world's acceleration structure once (issue 15).
 MAX_SHARED_SCENES = 2
+
+#: The most triangles a case's own static instances may have, as a fraction of the keyed ones, for the keyed
+#: scene to be kept: every ray through the own scene's box is traced twice.  Measured (issue 15,
+#: benchmarks/README.md): a person beside the kept branch-line world (1.3 %) costs 1.03-1.09x per LiDAR
+#: rotation and saves the world's ~170 ms build per case; trees along it (5-11 %) cost 1.08-1.09x per frame
+#: of the Velodyne and the ToF camera, as much as the build saves over a case's ~100 frames.
+MAX_OWN_FRACTION = 0.05
 _SHARED_GROUPS: OrderedDict[tuple, _SceneGroup] = OrderedDict()
 
 
@@ -247,8 +254,10 @@ class MitsubaEngine(RayEngineBase):
         (a campaign's static world): they go into a scene built by the first
         engine of the process with the same keys and ids and kept for the
         next ones (:data:`MAX_SHARED_SCENES`), and a ray's nearest hit is
-        taken over both scenes (:meth:`_static_hits`).  Each moving instance
-        gets its own one-mesh scene in its own frame.
+        taken over both scenes (:meth:`_static_hits`), unless the unkeyed
+        static instances have more than :data:`MAX_OWN_FRACTION` of the keyed
+        ones' triangles (then one scene of all).  Each moving instance gets
+        its own one-mesh scene in its own frame.
     variant : str or None
         "llvm_ad_rgb" or "cuda_ad_rgb"; None picks :func:`mitsuba_status`'s.
     coherent : bool or "auto"
@@ -306,6 +315,9 @@ class MitsubaEngine(RayEngineBase):
             # engines of this process; the others (the case's objects) into a scene of this engine.
             keyed = [inst for inst in self._static if inst.geometry_key is not None]
             own = [inst for inst in self._static if inst.geometry_key is None]
+            if keyed and own and (sum(len(inst.faces) for inst in own)
+                                  > MAX_OWN_FRACTION * sum(len(inst.faces) for inst in keyed)):
+                keyed, own = [], self._static  # one scene, as without keys: a second trace would cost more
             self._groups = ([self._shared_group(keyed)] if keyed else []) + ([self._group(own)] if own else [])
             self._moving_scenes = [
                 mi.load_dict({"type": "scene", "m": self._mesh("m", inst)}, optimize=False) for inst in self._moving

@@ -22,7 +22,8 @@ def no_kept_scenes():
 def _world(key: str = "k") -> list[MeshInstance]:
     """A ground box and spheres with keys (the static world), two spheres and a box without (a case's objects)."""
     keyed = [MeshInstance(0, *box_mesh([-20.0, -20.0, -1.0], [20.0, 20.0, 0.0]), geometry_key=f"{key}/ground")]
-    keyed += [MeshInstance(i, *icosphere(2, 0.6, [3.0 * i - 6.0, 2.0, 0.6]), geometry_key=f"{key}/{i}")
+    # 4 x 5,120 keyed triangles against 412 of the case's own: below MAX_OWN_FRACTION, so two scenes
+    keyed += [MeshInstance(i, *icosphere(4, 0.6, [3.0 * i - 6.0, 2.0, 0.6]), geometry_key=f"{key}/{i}")
               for i in range(1, 5)]
     own = [MeshInstance(7, *icosphere(2, 0.5, [0.0, -2.0, 0.5])), MeshInstance(8, *icosphere(1, 0.3, [-3.0, 2.0, 1.4])),
            MeshInstance(9, *box_mesh([2.0, -3.0, 0.0], [2.8, -2.2, 0.9]))]
@@ -91,12 +92,29 @@ def test_the_scene_of_the_keyed_instances_is_built_once_per_process_and_bounded(
 
 def test_an_exact_tie_between_the_two_scenes_goes_to_the_static_world():
     vertices, faces = box_mesh([-1.0, -1.0, -1.0], [1.0, 1.0, 0.0])
+    bulk = MeshInstance(9, *icosphere(3, 0.5, [5.0, 5.0, 5.0]), geometry_key="bulk")  # keeps the own part small
     ray = ([[0.2, 0.1, 2.0]], [[0.0, 0.0, -1.0]])
     alone = make_engine("mitsuba", [MeshInstance(3, vertices, faces)]).cast(*ray).t_hit
     for keyed_id, own_id in ((3, 4), (4, 3)):
-        meshes = [MeshInstance(keyed_id, vertices, faces, geometry_key="floor"), MeshInstance(own_id, vertices, faces)]
-        hits = make_engine("mitsuba", meshes).cast(*ray)
+        meshes = [MeshInstance(keyed_id, vertices, faces, geometry_key="floor"), bulk,
+                  MeshInstance(own_id, vertices, faces)]
+        engine = make_engine("mitsuba", meshes)
+        hits = engine.cast(*ray)
+        assert len(engine._groups) == 2
         assert hits.object_id.tolist() == [keyed_id] and hits.t_hit.tobytes() == alone.tobytes()
+
+
+def test_a_large_own_part_keeps_one_scene_of_everything():
+    meshes = _world()
+    own_triangles = sum(len(m.faces) for m in meshes if m.geometry_key is None)
+    keyed_triangles = sum(len(m.faces) for m in meshes if m.geometry_key is not None)
+    assert own_triangles <= mitsuba_engine.MAX_OWN_FRACTION * keyed_triangles
+    big = MeshInstance(10, *icosphere(4, 0.4, [6.0, -2.0, 0.4]))  # 5,120 more of the case's own
+    engine = make_engine("mitsuba", [*meshes, big])
+    assert len(engine._groups) == 1 and not mitsuba_engine._SHARED_GROUPS
+    origins, directions = _rays()
+    plain = make_engine("mitsuba", _plain([*meshes, big]))
+    assert _fields(engine.cast(origins, directions)) == _fields(plain.cast(origins, directions))
 
 
 def test_a_key_is_a_string_on_a_static_instance():
