@@ -230,12 +230,12 @@ class MeshInstance:
         static instance.
     geometry_key : str or None
         A name of this static instance's geometry that two instances share
-        only when their object ids, vertices and faces are equal (the world
-        builder's SHA-256 keys of its inputs:
+        only when their vertices and faces are equal (the world builder's
+        SHA-256 keys of its inputs:
         :attr:`railcert.harness.world.world.SceneObject.geometry_key`).  An
-        engine may keep the acceleration structure of the keyed instances
-        for later engines of the same process (the Mitsuba engine does);
-        None: built with every engine.
+        engine may keep the acceleration structure of the keyed instances,
+        by their keys and object ids, for later engines of the same process
+        (the Mitsuba engine does); None: built with every engine.
     """
 
     object_id: int
