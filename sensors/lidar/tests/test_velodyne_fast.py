@@ -111,6 +111,36 @@ def test_fused_slices_are_the_general_slices_and_merge_to_the_rotation(engines, 
     assert_same_frame(merge_frames(fused_parts), full)
 
 
+def _kept_world() -> list[MeshInstance]:
+    """MESHES with the ground finer and keyed (a kept static world, with the far boxes), the car the case's own."""
+    ground = MeshInstance(0, *grid_mesh(32, 32, 400.0, 400.0), geometry_key="test/ground")
+    far = [MeshInstance(m.object_id, m.vertices, m.faces, geometry_key=f"test/{m.object_id}") for m in MESHES[2:]]
+    return [ground, MESHES[1], *far]
+
+
+@pytest.mark.parametrize("moving", [False, True], ids=["static", "with actors"])
+@pytest.mark.parametrize("options", [dict(noise=True), dict(noise=True, sector_deg=(-60.0, 60.0))],
+                         ids=["full rotation", "forward sector"])
+def test_the_fused_frame_on_a_kept_static_scene_is_the_one_scene_frame(options, moving, monkeypatch):
+    from railcert.sensors.engines import mitsuba_engine
+
+    mitsuba_engine.clear_shared_scenes()
+    kept = _kept_world() + (MOVING if moving else [])
+    one = [MeshInstance(m.object_id, m.vertices, m.faces, m.motion) for m in kept]
+    reflectivity = np.concatenate([REFLECTIVITY, [0.4, 0.2]]).astype(np.float32)
+    scene = SceneOptics(reflectivity_by_object=reflectivity, object_table=[])
+    spec = velodyne_spec(**options)
+    keyed_engine, one_engine = make_engine("mitsuba", kept), make_engine("mitsuba", one)
+    assert len(keyed_engine._groups) == 2 and len(one_engine._groups) == 1
+    general = _frames([make_engine("mitsuba", kept, fused=False)], spec, scene=scene)[0]
+    _no_general_path(monkeypatch)
+    fused_kept, fused_one = _frames([keyed_engine, one_engine], spec, scene=scene)
+    assert_same_frame(fused_kept, fused_one)
+    assert_same_frame(fused_kept, general)
+    assert set(np.unique(fused_kept.points["object_id"])) >= {0, 1}  # the kept ground and the car of its own
+    mitsuba_engine.clear_shared_scenes()
+
+
 MOVING = [
     # a car driving toward and across the sensor's path, a person walking along it
     MeshInstance(5, *box_mesh([20.0, -2.0, 0.0], [24.0, 2.0, 1.6]),
