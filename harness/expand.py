@@ -260,8 +260,9 @@ def stream_rng(seed: int, stream: str) -> np.random.Generator:
 
 #: The one campaign-level stream a world draws from (of the campaign's ``seed``, not a case's): the ballast's
 #: stone-scale roughness.  Every case of a campaign on the same track section has the same ballast, as a real
-#: test site does, so the whole static world and its acceleration structure are built once per worker process
-#: (issue 15; :func:`railcert.harness.world.world.build_world`'s ``ballast_rng``).  The case's own ``world``
+#: test site does, so the whole static world is built once per worker process, and its acceleration structure
+#: too where the case's own objects are small beside it (issue 15; :func:`railcert.harness.world.world.build_world`'s
+#: ``ballast_rng``, ``railcert.sensors.engines.mitsuba_engine.MAX_OWN_FRACTION``).  The case's own ``world``
 #: stream still draws the terrain's waves, the trees and the objects.
 BALLAST_STREAM = "world/ballast"
 

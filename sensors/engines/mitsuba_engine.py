@@ -26,7 +26,8 @@ How it is used, and why:
   scene per worker process, kept between cases; each case builds a scene of
   its own objects only (a few thousand triangles: ~5 ms instead of ~170 ms
   for the whole world) and its rays are traced through both, the second up
-  to the first's hit (issue 15: benchmarks/README.md).
+  to the first's hit, while the case's own part is small
+  (:data:`MAX_OWN_FRACTION`; issue 15: benchmarks/README.md).
 * :meth:`MitsubaEngine.fused_trace` lends the static trace to sensor kernels
   that generate their rays and post-process the hits in the same Dr.Jit
   kernels (:mod:`railcert.sensors.lidar.velodyne_fast`, issue 15);
