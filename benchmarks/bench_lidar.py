@@ -117,7 +117,8 @@ def measure(engine_name: str, repeat: int, workdir: pathlib.Path, stages: bool =
     if engine_name == "mitsuba":
         raw_engines.append(make_engine(engine_name, one_scene, coherent=True))
         general = make_engine(engine_name, meshes, fused=False)
-    split = engine_name == "mitsuba" and any(m.geometry_key is None for m in meshes if m.motion is None)
+    # whether the engine traces a second scene (it keeps one scene when the case's own part is large)
+    split = engine_name == "mitsuba" and len(engine._groups) > 1
     raw_times, simulate_times, general_times, one_scene_times = [], [], [], []
     for _ in range(repeat + 1):
         best = np.inf
