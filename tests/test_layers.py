@@ -36,7 +36,7 @@ LAYER_NAMES = {CORE: "core", MODELS: "models", APPLICATION: "application", TOP: 
 LAYERS = {
     "railcert.harness": CORE,  # the package itself; its __init__ re-exports core only
     "railcert.harness.errors": CORE, "railcert.harness.frames": CORE, "railcert.harness.fileio": CORE,
-    "railcert.harness.images": CORE,
+    "railcert.harness.images": CORE, "railcert.harness.memo": CORE,
     "railcert.harness.catalog": CORE, "railcert.harness.registry": CORE, "railcert.harness.outcomes": CORE,
     "railcert.harness.identity": CORE,
     "railcert.harness.results_schema": CORE, "railcert.harness.scene": CORE,

@@ -22,11 +22,11 @@ process, least recently used first out), not state a case can see.
 from __future__ import annotations
 
 import hashlib
-from collections import OrderedDict
 from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from railcert.harness.memo import BoundedMemo
 from railcert.harness.world.primitives import Part
 
 __all__ = ["static_parts", "static_key", "clear_static_parts", "MAX_ENTRIES"]
@@ -35,7 +35,7 @@ __all__ = ["static_parts", "static_key", "clear_static_parts", "MAX_ENTRIES"]
 #: has one world or a few: one per track, terrain and section), so 8 keep four such worlds.
 MAX_ENTRIES = 8
 
-_PARTS: OrderedDict[str, tuple[Part, ...]] = OrderedDict()
+_PARTS = BoundedMemo(MAX_ENTRIES)  # key -> tuple of Part
 
 
 def static_key(*inputs: object) -> str:
@@ -80,15 +80,7 @@ def static_parts(key: str, build: Callable[[], Sequence[Part]]) -> tuple[Part, .
     tuple of Part
         With read-only vertex and face arrays, the same objects on every hit.
     """
-    parts = _PARTS.get(key)
-    if parts is None:
-        parts = tuple(_frozen(part) for part in build())
-        _PARTS[key] = parts
-        while len(_PARTS) > MAX_ENTRIES:
-            _PARTS.popitem(last=False)
-    else:
-        _PARTS.move_to_end(key)
-    return parts
+    return _PARTS.get_or_build(key, lambda: tuple(_frozen(part) for part in build()))
 
 
 def clear_static_parts() -> None:

@@ -43,7 +43,6 @@ import ctypes.util
 import functools
 import glob
 import os
-from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -52,6 +51,7 @@ from typing import Any
 import numpy as np
 
 from railcert.harness.frames import invert_pose
+from railcert.harness.memo import BoundedMemo
 
 from .base import (EngineBackend, EngineError, MeshInstance, RayEngineBase, _distinct_times, _StaticResult,
                    face_normals, ray_times)
@@ -217,7 +217,7 @@ MAX_SHARED_SCENES = 2
 #: rotation and saves the world's ~170 ms build per case; trees along it (5-11 %) cost 1.08-1.09x per frame
 #: of the Velodyne and the ToF camera, as much as the build saves over a case's ~100 frames.
 MAX_OWN_FRACTION = 0.05
-_SHARED_GROUPS: OrderedDict[tuple, _SceneGroup] = OrderedDict()
+_SHARED_GROUPS = BoundedMemo(MAX_SHARED_SCENES)  # (variant, keys and ids) -> _SceneGroup
 
 
 def clear_shared_scenes() -> None:
@@ -354,15 +354,7 @@ class MitsubaEngine(RayEngineBase):
         """The scene of the keyed ``instances``: built on this process's first engine with these keys and
         ids, then reused (:data:`MAX_SHARED_SCENES` kept, least recently used out)."""
         key = (self.variant, tuple((inst.geometry_key, inst.object_id) for inst in instances))
-        group = _SHARED_GROUPS.get(key)
-        if group is None:
-            group = self._group(instances)
-            _SHARED_GROUPS[key] = group
-            while len(_SHARED_GROUPS) > MAX_SHARED_SCENES:
-                _SHARED_GROUPS.popitem(last=False)
-        else:
-            _SHARED_GROUPS.move_to_end(key)
-        return group
+        return _SHARED_GROUPS.get_or_build(key, lambda: self._group(instances))
 
     def _mesh(self, name: str, inst: MeshInstance):
         mesh = self._m.Mesh(

@@ -5,11 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from railcert.sensors.engines import MeshInstance, make_engine
+from railcert.sensors.engines import MeshInstance, make_engine, mitsuba_engine
 from railcert.sensors.engines.testing import box_mesh, icosphere
-
-mitsuba_engine = pytest.importorskip("railcert.sensors.engines.mitsuba_engine")
-pytestmark = pytest.mark.skipif(mitsuba_engine.mitsuba_status()[0] is None, reason="mitsuba is not usable here")
 
 
 @pytest.fixture(autouse=True)
