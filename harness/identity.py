@@ -9,6 +9,7 @@ enters a simulation (the date and host never reach a result).
 from __future__ import annotations
 
 import hashlib
+import inspect
 import json
 import os
 import platform
@@ -157,11 +158,38 @@ def distribution_of_module(module_name: str) -> dict | None:
     """The installed distribution that provides ``module_name`` (``{"name", "version"}``), or ``None`` for a
     module outside any distribution (a test's conftest, a script)."""
     top = module_name.split(".")[0]
-    for dist_name in metadata.packages_distributions().get(top, ()):
+    for dist_name in _providers_of(top):
         version = installed_version(dist_name)
         if version is not None:
             return {"name": dist_name, "version": version}
     return None
+
+
+def _providers_of(top: str) -> Sequence[str]:
+    """The distributions providing the top-level module ``top``: the one named after it when its own files
+    provide it, else what ``importlib.metadata.packages_distributions`` finds.
+
+    Why the first: ``packages_distributions()`` reads every installed distribution's file list (0.6 s with the
+    ~120 of this environment, twice per ``railcert run``), where a plug-in is almost always its own
+    namesake's (``railcert``, ``acme_detector``)."""
+    namesake = next(iter(metadata.distributions(name=top, path=_environment_paths())), None)
+    if namesake is not None and top in _top_level_names(namesake):
+        return [namesake.metadata["Name"]]
+    return metadata.packages_distributions().get(top, ())
+
+
+def _top_level_names(dist: metadata.Distribution) -> set[str]:
+    """The importable top-level names ``dist`` installs: its ``top_level.txt``, else the first part of each
+    file it records (as ``packages_distributions`` infers them)."""
+    declared = (dist.read_text("top_level.txt") or "").split()
+    if declared:
+        return set(declared)
+    names = set()
+    for file in dist.files or ():
+        name = file.parts[0] if len(file.parts) > 1 else (inspect.getmodulename(file.name) or file.name)
+        if "." not in name:
+            names.add(name)
+    return names
 
 
 def file_entry(path: str | os.PathLike, *, root: Path | None = None) -> dict:

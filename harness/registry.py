@@ -33,6 +33,24 @@ class RegistryError(RailcertError):
     """A plug-in name is unknown or taken, or its entry point does not load."""
 
 
+#: Every installed distribution's entry points by group, and the ``sys.path`` they were read for: one scan
+#: serves every registry (reading them opens each distribution's metadata, ~120 here: validating a campaign
+#: asks three groups, 11 ms each when read apart).
+_ALL_ENTRY_POINTS: tuple[tuple[str, ...], dict[str, list[metadata.EntryPoint]]] | None = None
+
+
+def _entry_points_of(group: str) -> list[metadata.EntryPoint]:
+    """The entry points of ``group`` in distribution order, as ``metadata.entry_points(group=group)`` lists them."""
+    global _ALL_ENTRY_POINTS
+    key = tuple(sys.path)
+    if _ALL_ENTRY_POINTS is None or _ALL_ENTRY_POINTS[0] != key:
+        by_group: dict[str, list[metadata.EntryPoint]] = {}
+        for entry in metadata.entry_points():
+            by_group.setdefault(entry.group, []).append(entry)
+        _ALL_ENTRY_POINTS = (key, by_group)
+    return _ALL_ENTRY_POINTS[1].get(group, [])
+
+
 def _suggestion(word: str, choices) -> str:
     close = difflib.get_close_matches(word, list(choices), n=1, cutoff=0.6)
     return f"; did you mean {close[0]!r}?" if close else ""
@@ -79,13 +97,13 @@ class Registry(Generic[T]):
     def entry_points(self) -> dict[str, metadata.EntryPoint]:
         """The group's entry points by name (a name declared twice: the first distribution's).
 
-        Read once per ``sys.path``: reading them scans every installed distribution's metadata, and
-        validation asks for every case of a campaign.
+        Read once per ``sys.path`` for every registry at once (:func:`_entry_points_of`): reading them scans
+        every installed distribution's metadata, and validation asks for every case of a campaign.
         """
         key = tuple(sys.path)
         if self._entry_points is None or self._entry_points[0] != key:
             found: dict[str, metadata.EntryPoint] = {}
-            for entry in metadata.entry_points(group=self.group):
+            for entry in _entry_points_of(self.group):
                 found.setdefault(entry.name, entry)
             self._entry_points = (key, found)
         return self._entry_points[1]

@@ -15,8 +15,9 @@ from railcert.detectors.track import (BUILTIN_TRACK_DETECTORS, TRACK_ENTRY_POINT
 @pytest.fixture
 def clean_registry(monkeypatch):
     monkeypatch.setattr(track.TRACK_DETECTORS, "_registered", dict(track.TRACK_DETECTORS._registered))
-    # the registry caches the entry points per sys.path: forget them, so a test's own entry points are read
+    # the registries cache the entry points per sys.path: forget them, so a test's own entry points are read
     monkeypatch.setattr(track.TRACK_DETECTORS, "_entry_points", None)
+    monkeypatch.setattr(registry, "_ALL_ENTRY_POINTS", None)
 
 
 def test_builtins(spec, mount):
@@ -66,13 +67,13 @@ def test_entry_points(clean_registry, monkeypatch):
     bad = metadata.EntryPoint("broken", "railcert.detectors.track.no_such_module:X", TRACK_ENTRY_POINT_GROUP)
     seen = {}
 
-    def entry_points(*, group):
-        seen["group"] = group
+    def entry_points(**selection):
+        seen["selection"] = selection
         return [good, bad]
 
     monkeypatch.setattr(registry.metadata, "entry_points", entry_points)
     assert {"plugged", "broken"} <= set(track_detector_names())
-    assert seen["group"] == "railcert.track_detectors"
+    assert seen["selection"] == {}  # one scan of every group, the registries select their own
     assert load_track_detector("plugged") is TrackDetector
     with pytest.raises(TrackDetectorError, match="failed to load"):
         load_track_detector("broken")
