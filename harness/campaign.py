@@ -54,7 +54,7 @@ from railcert.harness.caserun import (CASE_TIMEOUT_BASE_S, CASE_TIMEOUT_PER_CAME
                                       replay_command, run_one, store_case, write_case_record)
 from railcert.harness.caserun import init_worker as _init_worker  # the name harness/tests/test_determinism uses
 from railcert.harness.errors import RailcertError
-from railcert.harness.executor import ExecutorSettingError, Resources, Task, describe_exit
+from railcert.harness.executor import ExecutorSettingError, Resources, Task, cores_per_worker, describe_exit
 from railcert.harness.executors import DEFAULT_EXECUTOR, EXECUTORS, open_executor
 from railcert.harness.expand import Case, expand, find_case, json_safe
 from railcert.harness.fileio import sha256_file
@@ -258,6 +258,9 @@ class ExecutorChoice:
     address: str | None = None
     cpus_per_case: int | None = None  #: CPUs (Dr.Jit threads) one case asks for; None: cores over cases at once
     memory_gb_per_case: float | None = None  #: GiB one case asks for; None: CASE_MEMORY_BYTES
+    #: a process pool of :func:`compute_case` already started (``railcert run`` starts one before it imports
+    #: this module): used when its workers' thread count fits the cases, stopped otherwise; None: none
+    started: Any = None
 
 
 def check_case_request(executor: str, cpus_per_case: int | None, memory_gb_per_case: float | None) -> None:
@@ -371,7 +374,7 @@ def _run_cases(spec, out: Path, cases, *, max_cases: int, engine: str, detector:
     # Dr.Jit threads per case: this machine's cores over the cases that run at once (a cluster's nodes are
     # taken to be alike)
     at_once = max(1, min(executor.workers or os.cpu_count() or 1, len(todo)))
-    threads = executor.cpus_per_case or max(1, (os.cpu_count() or 1) // at_once)
+    threads = executor.cpus_per_case or cores_per_worker(at_once)
     by_id = {case.case_id: case for case in todo}
     tasks = _case_tasks(spec, todo, max_cases=max_cases, engine=engine, detector=detector, record=record,
                         case_timeout_s=case_timeout_s,
@@ -381,8 +384,13 @@ def _run_cases(spec, out: Path, cases, *, max_cases: int, engine: str, detector:
         died = describe_exit(exitcode) if exitcode is not None else "lost"
         bar.note(f"case {case_id}: its worker died ({died}); running it again in a fresh worker")
 
-    with open_executor(executor.name, compute_case, workers=executor.workers, initializer=_init_worker,
-                       initargs=(threads,), on_retry=retrying, address=executor.address) as pool:
+    pool = _started_pool(executor, threads)
+    if pool is not None:
+        pool.on_retry = retrying
+    else:
+        pool = open_executor(executor.name, compute_case, workers=executor.workers, initializer=_init_worker,
+                             initargs=(threads,), on_retry=retrying, address=executor.address)
+    with pool:
         for outcome in pool.map(tasks):
             case = by_id[outcome.key]
             if outcome.status == "done":
@@ -405,6 +413,18 @@ def _run_cases(spec, out: Path, cases, *, max_cases: int, engine: str, detector:
     return done, todo, len(taken)
 
 
+def _started_pool(executor: ExecutorChoice, threads: int) -> Any:
+    """The process pool the caller started ahead (``executor.started``) when its workers are what these cases
+    need (Dr.Jit ``threads`` each); otherwise it is stopped and None returned."""
+    started = executor.started
+    if started is None:
+        return None
+    if executor.name == "process" and started.initargs == (threads,):
+        return started
+    started.close()  # its workers were started for a larger run (fewer cases than workers need more threads)
+    return None
+
+
 def _write_table(path: Path, table) -> None:
     """Write a table built by :func:`railcert.harness.results_schema.table_from_rows` (typed columns, field
     metadata) atomically."""
@@ -425,7 +445,7 @@ def run_campaign(path: str, *, out_dir: str | os.PathLike | None = None, workers
                  scenario_root: str | os.PathLike | None = None, max_texture_mpixel: float | None = None,
                  executor: str = DEFAULT_EXECUTOR, address: str | None = None, history: Any = None,
                  rerun_all: bool = False, ray_cpus_per_case: int | None = None,
-                 ray_memory_gb_per_case: float | None = None) -> CampaignSummary:
+                 ray_memory_gb_per_case: float | None = None, started_pool: Any = None) -> CampaignSummary:
     """Run (or resume) a campaign and write its directory.
 
     ``executor``: where the cases run, a name of :data:`railcert.harness.executors.EXECUTORS`
@@ -444,6 +464,14 @@ def run_campaign(path: str, *, out_dir: str | os.PathLike | None = None, workers
     ``History``); a case whose input key it holds is taken from it instead of simulated
     (:mod:`railcert.harness.history.reuse`; its row's ``reused_from`` names the run that simulated it), unless
     ``rerun_all``.  Every case record carries its input key either way.
+
+    ``started_pool``: a :class:`railcert.harness.executor.Executor` of
+    :func:`railcert.harness.caserun.compute_case` and :func:`~railcert.harness.caserun.init_worker` (or
+    ``"module:qualname"`` references to them) whose workers the caller started
+    (:meth:`~railcert.harness.executor.Executor.start`) so that they come up while this validates and
+    prepares; with ``executor="process"`` the cases run on it when its workers' Dr.Jit thread count
+    (``initargs``) is what the cases need, else it is stopped and a pool started here.  The caller closes it
+    on every path (closing twice is harmless).
 
     ``record``: record every closed-loop case that runs to
     ``artefacts/<case_id>/loop.mcap`` and ``loop.asc``
@@ -482,7 +510,8 @@ def run_campaign(path: str, *, out_dir: str | os.PathLike | None = None, workers
         prepare_run(spec, out, engine=engine, detector=detector, all_cases=cases)
         done, todo, reused = _run_cases(spec, out, cases, max_cases=max_cases, engine=engine, detector=detector,
                                         executor=ExecutorChoice(executor, workers, address, ray_cpus_per_case,
-                                                                ray_memory_gb_per_case), record=recording,
+                                                                ray_memory_gb_per_case, started_pool),
+                                        record=recording,
                                         case_timeout_s=case_timeout_s, bar=bar, reuse=reuse)
         finished = finish_run(spec, out, cases, engine=engine, detector=detector, command=command,
                               write_report=write_report, junit_path=junit_path, pdf=pdf,

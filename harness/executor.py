@@ -26,6 +26,7 @@ add an executor").
 
 from __future__ import annotations
 
+import importlib
 import multiprocessing
 import os
 import pickle
@@ -41,7 +42,7 @@ from typing import Any, Callable, Iterable, Iterator
 from railcert.harness.errors import RailcertError
 
 __all__ = ["Task", "Resources", "Outcome", "Executor", "WorkerStartError", "ExecutorSettingError", "describe_exit",
-           "call_contained"]
+           "call_contained", "cores_per_worker"]
 
 #: Workers that die before they are ready, in a row, before the pool gives up (a broken initializer).
 MAX_START_FAILURES = 3
@@ -154,9 +155,26 @@ def call_contained(fn: Callable[..., Any], args: tuple) -> tuple[str, Any, str |
         return "raised", _picklable(exc), traceback.format_exc()
 
 
-def _worker_main(conn, fn: Callable, initializer: Callable | None, initargs: tuple) -> None:
+def cores_per_worker(workers: int) -> int:
+    """This machine's cores shared out among ``workers`` workers busy at once, at least one each."""
+    return max(1, (os.cpu_count() or 1) // max(1, workers))
+
+
+def _resolve(target: Callable | str | None) -> Callable | None:
+    """``target`` itself, or the object a ``"module:qualname"`` reference names (imported here)."""
+    if not isinstance(target, str):
+        return target
+    module_name, _, qualname = target.partition(":")
+    obj: Any = importlib.import_module(module_name)
+    for part in qualname.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def _worker_main(conn, fn: Callable | str, initializer: Callable | str | None, initargs: tuple) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _exit_with_parent()
+    initializer, fn = _resolve(initializer), _resolve(fn)
     if initializer is not None:
         initializer(*initargs)
     conn.send(("ready", None, None, None))
@@ -218,7 +236,9 @@ class Executor:
     """``Executor(fn, workers=N, initializer=f, initargs=(...))``; ``for outcome in pool.map(tasks): ...``.
 
     ``fn``, ``initializer`` and every argument must pickle (module-level
-    functions).  ``retries`` (default 1): how many more times a task whose
+    functions); ``fn`` and ``initializer`` may also be ``"module:qualname"``
+    references, imported by each worker, so that a pool can be started
+    (:meth:`start`) before the caller has imported them itself.  ``retries`` (default 1): how many more times a task whose
     worker died runs, each time in a fresh worker.  ``start_timeout_s``: a
     worker not ready (interpreter, imports, initializer) after this long is
     killed and counts as one that failed to start.  Leaving the ``map`` loop
@@ -248,13 +268,24 @@ class Executor:
         self._pool.append(_Worker(self._context, self.fn, self.initializer, self.initargs, self._serial,
                                   self.start_timeout_s))
 
+    def start(self) -> "Executor":
+        """Start every worker now, without waiting for them; :meth:`map` then starts none of its own.
+
+        For a caller with work of its own before the tasks (``railcert run`` validates, expands and prepares
+        the run directory for a second or more): the workers' interpreters and imports proceed meanwhile.
+        Call :meth:`close` on every path that does not reach :meth:`map`.
+        """
+        while len(self._pool) < self.workers:
+            self._start()
+        return self
+
     def map(self, tasks: Iterable[Task]) -> Iterator[Outcome]:
         """Run ``tasks``; yields one :class:`Outcome` per task, in the order they finish."""
         queue = deque(_Pending(number, task) for number, task in enumerate(tasks))
         retry: deque[_Pending] = deque()
         start_failures = 0
         try:
-            for _ in range(min(self.workers, len(queue))):
+            for _ in range(min(self.workers, len(queue)) - len(self._pool)):
                 self._start()
             while queue or retry or any(w.task is not None for w in self._pool):
                 self._assign(queue, retry)
@@ -355,10 +386,10 @@ class Executor:
         return start_failures
 
     def close(self) -> None:
-        """Stop every worker (killing a busy one: its task is abandoned)."""
+        """Stop every worker (killing a busy one, whose task is abandoned, and one still starting)."""
         pool, self._pool = self._pool, []
         for worker in pool:
-            worker.stop(kill=worker.task is not None)
+            worker.stop(kill=worker.task is not None or not worker.ready)
 
     def __enter__(self) -> "Executor":
         return self

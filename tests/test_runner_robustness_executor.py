@@ -38,6 +38,11 @@ TASKS = textwrap.dedent('''
 
     def stuck_start():
         time.sleep(3600)
+
+
+    def ready_marker(log):
+        with open(log, "a") as handle:
+            handle.write(f"ready {os.getpid()}\\n")
 ''')
 
 DRIVER = textwrap.dedent('''
@@ -141,6 +146,35 @@ def test_workers_end_when_their_driver_is_killed(tasks, tmp_path):
     while _alive(worker) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not _alive(worker)
+
+
+def test_a_pool_started_ahead_by_reference_runs_the_tasks_in_the_workers_it_started(tasks, tmp_path):
+    log = tmp_path / "log"
+    pool = Executor("rc_executor_tasks:work", workers=2, initializer="rc_executor_tasks:ready_marker",
+                    initargs=(str(log),)).start()
+    with pool:
+        started = sorted(worker.process.pid for worker in pool._pool)
+        assert len(started) == 2  # spawned by start(), before any task
+        outcomes = list(pool.map([Task(name, ("ok", str(log))) for name in "abcd"]))
+    assert sorted(o.key for o in outcomes) == list("abcd") and all(o.status == "done" for o in outcomes)
+    ready = {pid for kind, pid in _events(log) if kind == "ready"}
+    # map() started no worker of its own; each task ran after its worker's initializer (one still starting
+    # when the tasks were done was killed by close)
+    assert {o.value for o in outcomes} <= ready <= set(started)
+
+
+def test_closing_a_pool_whose_workers_are_still_starting_kills_them(tasks, tmp_path):
+    pool = Executor("rc_executor_tasks:work", workers=2, initializer="rc_executor_tasks:stuck_start").start()
+    processes = [worker.process for worker in pool._pool]
+    pool.close()  # without the kill it would wait out the stop grace for each (they never read the stop)
+    assert [process.exitcode for process in processes] == [-signal.SIGKILL] * 2
+    pool.close()  # twice: nothing left to stop
+
+
+def test_a_reference_that_does_not_import_is_a_worker_that_cannot_start(tasks, tmp_path):
+    with Executor("rc_executor_tasks:no_such_function", workers=1) as pool:
+        with pytest.raises(WorkerStartError, match=r"\(3 in a row, last: exit code 1\)"):
+            list(pool.map([Task("a", ("ok", str(tmp_path / "log")))]))
 
 
 def test_exit_descriptions():

@@ -138,16 +138,45 @@ def _blender_cache_in_run_dir(args: argparse.Namespace) -> Callable[[], None]:
     return lambda: os.environ.pop(WORKDIR_ENV, None)
 
 
-def _run(args: argparse.Namespace) -> int:
-    from railcert.harness.campaign import run_campaign  # lazy: only this command loads it
+#: The local process pool's case function and worker initializer, by reference (``"module:qualname"``): the
+#: workers start before this process imports them (railcert.harness.campaign.run_campaign, ``started_pool``).
+CASE_FUNCTION = "railcert.harness.caserun:compute_case"
+CASE_WORKER_INIT = "railcert.harness.caserun:init_worker"
 
+
+def _start_case_workers(args: argparse.Namespace):
+    """With ``--executor process``: the pool's workers, started now, or None for another executor.
+
+    Why: a worker's interpreter and imports take about a second, and so does this process's own import and
+    validation of the run; started first, the workers come up meanwhile instead of afterwards.  Nothing else
+    is done before the run is validated (a worker runs a case only once the run directory is prepared), and
+    every path out of :func:`_run` stops them.  As many workers as cases can run at once, as far as the
+    options tell (``--cases``, ``--limit``); a run with fewer cases to simulate than that stops them and
+    starts its own pool (its cases get more Dr.Jit threads each).
+    """
+    if args.executor != "process":
+        return None
+    from railcert.harness.executor import Executor, cores_per_worker  # light: the standard library
+
+    workers = args.workers or os.cpu_count() or 1
+    at_most = len(args.cases) if args.cases else None if args.all else args.limit
+    if at_most is not None:
+        workers = max(1, min(workers, at_most))
+    return Executor(CASE_FUNCTION, workers=workers, initializer=CASE_WORKER_INIT,
+                    initargs=(cores_per_worker(workers),)).start()
+
+
+def _run(args: argparse.Namespace) -> int:
     for name in ("workers", "repeats", "limit"):
         value = getattr(args, name)
         if value is not None and value < 1:
             raise UsageError(f"--{name}={value}: must be at least 1")
     command = shlex.join(["railcert", *args.argv])
     restore = _blender_cache_in_run_dir(args)
+    pool = _start_case_workers(args)
     try:
+        from railcert.harness.campaign import run_campaign  # lazy: only this command loads it (~1 s)
+
         summary = run_campaign(args.file, out_dir=args.out, workers=args.workers, engine=args.engine,
                                detector=args.detector, case_ids=args.cases,
                                repeats=None if args.all else args.repeats, limit=None if args.all else args.limit,
@@ -156,14 +185,18 @@ def _run(args: argparse.Namespace) -> int:
                                max_texture_mpixel=args.max_texture_mpixel, executor=args.executor,
                                address=args.address, history=args.history, rerun_all=args.rerun_all,
                                ray_cpus_per_case=args.ray_cpus_per_case,
-                               ray_memory_gb_per_case=args.ray_memory_gb_per_case)
+                               ray_memory_gb_per_case=args.ray_memory_gb_per_case, started_pool=pool)
     except ExpansionError:
         # the expansion refuses a searched file before anything is written: only then is the file loaded again
+        if pool is not None:
+            pool.close()  # a search starts its own workers
         spec = scenario(args.file, args)
         if spec.expand.kind != "search":
             raise
         return _run_search(args, spec)
     finally:
+        if pool is not None:
+            pool.close()
         restore()
     resumed = f", {summary.resumed} from an earlier run" if summary.resumed else ""
     resumed += f", {summary.reused} from the history" if summary.reused else ""
