@@ -4,8 +4,8 @@ Runs ``scenarios/person_on_track.yaml`` (all 675 cases by default; ``--repeats 1
 job; ``--every K``: every K-th case of those, a subset whose speeds, heights, positions and postures are in
 the campaign's proportions when K is prime to 5 and 3) through ``railcert run`` on all cores and reads
 ``timings.parquet``: world build (geometry and acceleration structures), sensor simulation, detection,
-evaluation, and the rest (I/O, process start, result files).  Target on the 2-core development machine: the
-full campaign in at most 10 minutes.
+evaluation, and the rest (I/O, process start, result files).  Targets on the 2-core development machine
+(issue 15): the full campaign in at most 5 minutes, the README's 135-case job in at most 1 minute.
 
 ``--tree DIR`` (repeatable) runs the same cases with the railcert sources at ``DIR`` instead (a ``git archive
 COMMIT | tar -x -C DIR`` of a baseline, say), one tree after another in the order given, each in its own

@@ -156,7 +156,7 @@ def _start_case_workers(args: argparse.Namespace):
     """
     if args.executor != "process":
         return None
-    from railcert.harness.executor import Executor, cores_per_worker  # light: the standard library
+    from railcert.harness.executor import Executor, cores_per_worker  # lazy: multiprocessing, for this command only
 
     workers = args.workers or os.cpu_count() or 1
     at_most = len(args.cases) if args.cases else None if args.all else args.limit
