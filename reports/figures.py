@@ -13,6 +13,7 @@ from typing import Any
 import matplotlib
 import matplotlib.style
 import numpy as np
+import PIL.Image
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
@@ -57,7 +58,13 @@ def _figure(figsize: tuple[float, float]) -> Figure:
 def _encode(fig: Figure, fmt: str) -> bytes:
     buffer = io.BytesIO()
     if fmt == "png":
-        fig.savefig(buffer, format="png", dpi=DPI, metadata={"Software": None})
+        # what savefig(format="png", metadata={"Software": None}) writes, from one draw: savefig runs the
+        # constrained layout in a pass of its own before drawing (20 % of a report figure's time); the same
+        # bytes (reports/tests/test_plots.py), the PNG written as FigureCanvasAgg.print_png writes it
+        fig.canvas.draw()
+        rgba = np.asarray(fig.canvas.buffer_rgba())
+        PIL.Image.frombuffer("RGBA", (rgba.shape[1], rgba.shape[0]), rgba, "raw", "RGBA", 0, 1).save(
+            buffer, format="png", dpi=(fig.dpi, fig.dpi))
     else:
         fig.savefig(buffer, format="svg", dpi=DPI, metadata={"Date": None, "Creator": None})
     return buffer.getvalue()

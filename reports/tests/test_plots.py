@@ -199,3 +199,19 @@ def test_first_visible_figure_depends_on_detections_misses_and_the_required_dist
 
 def test_first_visible_figure_without_visible_cases_says_so():
     assert plot_first_visible([None, None], [None, 10.0]).startswith(PNG_SIGNATURE)
+
+
+def test_report_figures_are_the_bytes_savefig_writes(mini_run, monkeypatch):
+    # figures._encode draws once (savefig lays the figure out in a pass of its own first): the same PNG
+    from railcert.reports import evidence, figures, plots
+
+    run = evidence.load_run(mini_run[0])
+    drawn_once = plots.campaign_plots(run)
+
+    def by_savefig(fig, fmt):
+        buffer = io.BytesIO()
+        fig.savefig(buffer, format="png", dpi=figures.DPI, metadata={"Software": None})
+        return buffer.getvalue()
+
+    monkeypatch.setattr(figures, "_encode", by_savefig)
+    assert len(drawn_once) >= 6 and plots.campaign_plots(run) == drawn_once
