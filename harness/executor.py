@@ -238,7 +238,8 @@ class Executor:
     ``fn``, ``initializer`` and every argument must pickle (module-level
     functions); ``fn`` and ``initializer`` may also be ``"module:qualname"``
     references, imported by each worker, so that a pool can be started
-    (:meth:`start`) before the caller has imported them itself.  ``retries`` (default 1): how many more times a task whose
+    (:meth:`start`) before the caller has imported them itself.
+    ``retries`` (default 1): how many more times a task whose
     worker died runs, each time in a fresh worker.  ``start_timeout_s``: a
     worker not ready (interpreter, imports, initializer) after this long is
     killed and counts as one that failed to start.  Leaving the ``map`` loop
@@ -269,7 +270,7 @@ class Executor:
                                   self.start_timeout_s))
 
     def start(self) -> "Executor":
-        """Start every worker now, without waiting for them; :meth:`map` then starts none of its own.
+        """Start every worker now, without waiting for them; :meth:`map` then only replaces those that die.
 
         For a caller with work of its own before the tasks (``railcert run`` validates, expands and prepares
         the run directory for a second or more): the workers' interpreters and imports proceed meanwhile.

@@ -14,7 +14,8 @@ from railcert.harness.cli.search import search_and_print
 from railcert.harness.defaults import DEFAULT_EXECUTOR, DEFAULT_MAX_CASES, ENGINE_NAMES
 from railcert.harness.errors import ExpansionError
 
-if TYPE_CHECKING:  # annotations only (the spec is loaded when the command runs)
+if TYPE_CHECKING:  # annotations only (the spec is loaded, the pool started when the command runs)
+    from railcert.harness.executor import Executor
     from railcert.harness.scenario import ScenarioSpec
 
 
@@ -144,7 +145,7 @@ CASE_FUNCTION = "railcert.harness.caserun:compute_case"
 CASE_WORKER_INIT = "railcert.harness.caserun:init_worker"
 
 
-def _start_case_workers(args: argparse.Namespace):
+def _start_case_workers(args: argparse.Namespace) -> Executor | None:
     """With ``--executor process``: the pool's workers, started now, or None for another executor.
 
     Why: a worker's interpreter and imports take about a second, and so does this process's own import and
