@@ -17,13 +17,37 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SHIPPED_SCENARIOS", "RIG", "copy_rig", "write_scenario", "toy_distribution", "bit_key",
+__all__ = ["SHIPPED_SCENARIOS", "RIG", "FOUR_CASES_SCENARIO", "copy_rig", "write_scenario", "toy_distribution", "bit_key",
            "detection_bits"]
 
 #: The repository's shipped scenario folder.
 SHIPPED_SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 #: How a scenario written by :func:`write_scenario` names the shipped rig.
 RIG = "common/branch_line.yaml"
+
+#: Four cheap cases on the shipped rig: a person 12 m ahead of a train at 72 or 36 km/h (7 or 13 frames of
+#: the forward sector), two repeats each, the cheap speed listed first.
+FOUR_CASES_SCENARIO = textwrap.dedent(f"""
+    railcert: 1
+    campaign: four-cases
+    description: A person 12 m ahead of a train at 72 or 36 km/h (7 or 13 frames), listed the cheap case first.
+    extends: {RIG}
+    requirements:
+      REQ-OD-002: Nothing outside the clearance raises an alarm.
+    parameters: {{speed_kmh: 72}}
+    vary:
+      speed_kmh: [72, 36]
+    repeats: 2
+    seed: 15
+    world:
+      train: {{speed_kmh: "${{speed_kmh}}"}}
+      sensors:
+        roof_lidar: {{sector_deg: [-20, 20]}}
+      objects:
+        - {{name: person, kind: person, height_m: 1.7, posture: standing, at: {{s_m: 12, lateral_m: 0.0}}}}
+    expect:
+      - {{requirement: REQ-OD-002, rule: no_false_alarm}}
+""")
 
 
 def copy_rig(folder: str | Path) -> Path:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import pathlib
-import textwrap
 
 import pytest
 
@@ -16,7 +15,7 @@ import railcert
 from railcert.harness import campaign
 from railcert.harness.caserun import default_timeout_of, expected_case_cost, expected_case_duration_s
 from railcert.harness.executor import Resources
-from railcert.harness.testing import RIG, write_scenario
+from railcert.harness.testing import FOUR_CASES_SCENARIO, write_scenario
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -57,32 +56,9 @@ def test_expected_durations_follow_the_runner_without_building_the_world():
     assert expected_case_duration_s(looped) == pytest.approx(2.0 * 60.0 / world.train.speed_mps + 10.0)
 
 
-ORDERED = textwrap.dedent(f"""
-    railcert: 1
-    campaign: ordered
-    description: A person 12 m ahead of a train at 72 or 36 km/h (7 or 13 frames), listed the cheap case first.
-    extends: {RIG}
-    requirements:
-      REQ-OD-002: Nothing outside the clearance raises an alarm.
-    parameters: {{speed_kmh: 72}}
-    vary:
-      speed_kmh: [72, 36]
-    repeats: 2
-    seed: 15
-    world:
-      train: {{speed_kmh: "${{speed_kmh}}"}}
-      sensors:
-        roof_lidar: {{sector_deg: [-20, 20]}}
-      objects:
-        - {{name: person, kind: person, height_m: 1.7, posture: standing, at: {{s_m: 12, lateral_m: 0.0}}}}
-    expect:
-      - {{requirement: REQ-OD-002, rule: no_false_alarm}}
-""")
-
-
 def test_results_are_the_same_bytes_in_the_old_order_and_longest_first(tmp_path, monkeypatch):
     path = tmp_path / "ordered.yaml"
-    write_scenario(path, ORDERED)
+    write_scenario(path, FOUR_CASES_SCENARIO)
     submitted = {}
     case_tasks = campaign._case_tasks
 

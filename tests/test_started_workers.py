@@ -5,35 +5,12 @@ count fits the run, on a pool of the run's own otherwise, and the result bytes a
 from __future__ import annotations
 
 import os
-import textwrap
 
 from railcert.harness import campaign
 from railcert.harness.cli import build_parser
 from railcert.harness.cli.run import CASE_FUNCTION, CASE_WORKER_INIT, _start_case_workers
 from railcert.harness.executor import Executor, cores_per_worker
-from railcert.harness.testing import RIG, write_scenario
-
-FOUR_CASES = textwrap.dedent(f"""
-    railcert: 1
-    campaign: started-workers
-    description: A person 12 m ahead of a train at 72 or 36 km/h, two repeats each.
-    extends: {RIG}
-    requirements:
-      REQ-OD-002: Nothing outside the clearance raises an alarm.
-    parameters: {{speed_kmh: 72}}
-    vary:
-      speed_kmh: [72, 36]
-    repeats: 2
-    seed: 15
-    world:
-      train: {{speed_kmh: "${{speed_kmh}}"}}
-      sensors:
-        roof_lidar: {{sector_deg: [-20, 20]}}
-      objects:
-        - {{name: person, kind: person, height_m: 1.7, posture: standing, at: {{s_m: 12, lateral_m: 0.0}}}}
-    expect:
-      - {{requirement: REQ-OD-002, rule: no_false_alarm}}
-""")
+from railcert.harness.testing import FOUR_CASES_SCENARIO, write_scenario
 
 
 def _started(*options: str):
@@ -54,7 +31,7 @@ def test_as_many_workers_start_as_cases_can_run_at_once():
 
 
 def test_cases_run_on_the_started_workers_or_their_own_with_the_same_bytes(tmp_path):
-    path = write_scenario(tmp_path / "four.yaml", FOUR_CASES)
+    path = write_scenario(tmp_path / "four.yaml", FOUR_CASES_SCENARIO)
 
     def run(name: str, started):
         campaign.run_campaign(str(path), out_dir=tmp_path / name, workers=1, engine="open3d", progress=None,
