@@ -26,7 +26,6 @@ add an executor").
 
 from __future__ import annotations
 
-import importlib
 import multiprocessing
 import os
 import pickle
@@ -40,6 +39,7 @@ from multiprocessing.connection import wait
 from typing import Any, Callable, Iterable, Iterator
 
 from railcert.harness.errors import RailcertError
+from railcert.harness.registry import DeferredFunction
 
 __all__ = ["Task", "Resources", "Outcome", "Executor", "WorkerStartError", "ExecutorSettingError", "describe_exit",
            "call_contained", "cores_per_worker"]
@@ -161,14 +161,8 @@ def cores_per_worker(workers: int) -> int:
 
 
 def _resolve(target: Callable | str | None) -> Callable | None:
-    """``target`` itself, or the object a ``"module:qualname"`` reference names (imported here)."""
-    if not isinstance(target, str):
-        return target
-    module_name, _, qualname = target.partition(":")
-    obj: Any = importlib.import_module(module_name)
-    for part in qualname.split("."):
-        obj = getattr(obj, part)
-    return obj
+    """``target`` itself, or the function a ``"module:qualname"`` reference names (imported here)."""
+    return DeferredFunction(target, where="executor task").resolve() if isinstance(target, str) else target
 
 
 def _worker_main(conn, fn: Callable | str, initializer: Callable | str | None, initargs: tuple) -> None:

@@ -18,19 +18,76 @@ its value and the exception.
 from __future__ import annotations
 
 import difflib
+import importlib
 import sys
+from dataclasses import dataclass
 from importlib import metadata
-from typing import Callable, Generic, Iterator, TypeVar
+from typing import Any, Callable, Generic, Iterator, TypeVar
 
 from railcert.harness.errors import RailcertError
 
-__all__ = ["Registry", "RegistryError"]
+__all__ = ["Registry", "RegistryError", "DeferredFunction"]
 
 T = TypeVar("T")
 
 
 class RegistryError(RailcertError):
     """A plug-in name is unknown or taken, or its entry point does not load."""
+
+
+@dataclass(frozen=True)
+class DeferredFunction:
+    """A function named by ``"module:qualified.name"``, imported on its first call.
+
+    Parameters
+    ----------
+    reference : str
+        ``"railcert.sensors.lidar.velodyne:simulate"``; the part after ``:`` may be dotted
+        (``"pkg.model:Spec.from_options"``).
+    where : str
+        What names the reference, for messages (``"sensor model 'velodyne-vlp16': simulate"``).
+
+    Raises
+    ------
+    ValueError
+        ``reference`` is not ``module:name`` (on construction).
+    """
+
+    reference: str
+    where: str = "function"
+
+    def __post_init__(self) -> None:
+        module, separator, name = self.reference.partition(":")
+        if not (separator and module and name) or ":" in name:
+            raise ValueError(f"{self.where}={self.reference!r}: a deferred function is 'module:name' "
+                             "(e.g. 'my_package.radar:simulate')")
+
+    def resolve(self) -> Callable[..., Any]:
+        """The function itself (imports its module the first time).
+
+        Raises
+        ------
+        railcert.harness.registry.RegistryError
+            The module does not import or has no such name (named with the reference and the exception).
+        """
+        resolved = self.__dict__.get("_function")
+        if resolved is None:
+            module_name, _, name = self.reference.partition(":")
+            try:
+                resolved = importlib.import_module(module_name)
+                for part in name.split("."):
+                    resolved = getattr(resolved, part)
+            except (ImportError, AttributeError) as error:
+                raise RegistryError(f"{self.where}={self.reference!r} does not load: "
+                                    f"{type(error).__name__}: {error}") from error
+            object.__setattr__(self, "_function", resolved)  # frozen: the cache is not part of its value
+        return resolved
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        return self.resolve()(*args, **kwargs)
+
+    def __repr__(self) -> str:
+        return f"DeferredFunction({self.reference!r})"
 
 
 #: Every installed distribution's entry points by group, and the ``sys.path`` they were read for: one scan

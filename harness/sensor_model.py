@@ -26,12 +26,11 @@ count), and ``railcert validate`` does not pay for the simulation stack.
 
 from __future__ import annotations
 
-import importlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Mapping
 
-from railcert.harness.registry import Registry, RegistryError
+from railcert.harness.registry import DeferredFunction, Registry, RegistryError
 
 if TYPE_CHECKING:  # annotations only: the scenario package imports this module while it loads
     from railcert.harness.scenario.model import SensorSpec
@@ -51,61 +50,6 @@ VARIANT_SEPARATOR = ":"
 RIG_OPTIONS = ("mount_from_calibration", "detector_mount")
 #: The descriptor fields that may name their function as a ``"module:function"`` reference.
 _FUNCTION_FIELDS = ("build_spec", "simulate", "simulate_batch", "slice_bounds", "merge", "calibration_file")
-
-
-@dataclass(frozen=True)
-class DeferredFunction:
-    """A function named by ``"module:qualified.name"``, imported on its first call.
-
-    Parameters
-    ----------
-    reference : str
-        ``"railcert.sensors.lidar.velodyne:simulate"``; the part after ``:`` may be dotted
-        (``"pkg.model:Spec.from_options"``).
-    where : str
-        What names the reference, for messages (``"sensor model 'velodyne-vlp16': simulate"``).
-
-    Raises
-    ------
-    ValueError
-        ``reference`` is not ``module:name`` (on construction).
-    """
-
-    reference: str
-    where: str = "function"
-
-    def __post_init__(self) -> None:
-        module, separator, name = self.reference.partition(":")
-        if not (separator and module and name) or ":" in name:
-            raise ValueError(f"{self.where}={self.reference!r}: a deferred function is 'module:name' "
-                             "(e.g. 'my_package.radar:simulate')")
-
-    def resolve(self) -> Callable[..., Any]:
-        """The function itself (imports its module the first time).
-
-        Raises
-        ------
-        railcert.harness.registry.RegistryError
-            The module does not import or has no such name (named with the reference and the exception).
-        """
-        resolved = self.__dict__.get("_function")
-        if resolved is None:
-            module_name, _, name = self.reference.partition(":")
-            try:
-                resolved = importlib.import_module(module_name)
-                for part in name.split("."):
-                    resolved = getattr(resolved, part)
-            except (ImportError, AttributeError) as error:
-                raise RegistryError(f"{self.where}={self.reference!r} does not load: "
-                                    f"{type(error).__name__}: {error}") from error
-            object.__setattr__(self, "_function", resolved)  # frozen: the cache is not part of its value
-        return resolved
-
-    def __call__(self, *args: Any, **kwargs: Any) -> Any:
-        return self.resolve()(*args, **kwargs)
-
-    def __repr__(self) -> str:
-        return f"DeferredFunction({self.reference!r})"
 
 
 @dataclass(frozen=True)

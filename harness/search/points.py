@@ -25,7 +25,7 @@ from typing import Any, Callable, Mapping
 from railcert.harness.campaign import CASE_MEMORY_BYTES, default_case_timeout_s
 from railcert.harness.caserun import (CRASH_INFRASTRUCTURE, compute_case, infrastructure_record, init_worker,
                                       read_case_record, store_case, write_case_record)
-from railcert.harness.executor import Resources, Task, describe_exit
+from railcert.harness.executor import Resources, Task, cores_per_worker, describe_exit
 from railcert.harness.executors import open_executor
 from railcert.harness.expand import Case, expand
 from railcert.harness.rundir import CaseRecordError, RunWriteError, write_file
@@ -135,7 +135,7 @@ class PointRunner:
                 records[case.case_id] = result.record
                 self.ran += 1
             return records
-        threads = max(1, (os.cpu_count() or 1) // len(todo))
+        threads = cores_per_worker(len(todo))
         tasks = [Task(case.case_id, (spec.path, spec.max_cases, case.case_id, self.engine, self.detector, False,
                                      self.scenario_root),
                       float(self.case_timeout_s) if self.case_timeout_s is not None else default_case_timeout_s(spec, case),
