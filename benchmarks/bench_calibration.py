@@ -11,6 +11,8 @@ errors. Run: ``.venv/bin/python benchmarks/bench_calibration.py [--poses N]`` (a
 
 from __future__ import annotations
 
+import portable  # noqa: F401  (before numpy: the portable target, as a campaign runs; benchmarks/portable.py)
+
 import argparse
 import json
 import math

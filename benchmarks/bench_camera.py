@@ -55,6 +55,8 @@ sees the same load on a shared machine.  ``--repeat`` is not used there.
 
 from __future__ import annotations
 
+import portable  # noqa: F401  (before numpy: the portable target, as a campaign runs; benchmarks/portable.py)
+
 import argparse
 import json
 import os

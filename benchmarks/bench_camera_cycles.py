@@ -12,6 +12,8 @@ Run: ``python benchmarks/bench_camera_cycles.py [--resolution 160x120] [--spp 16
 
 from __future__ import annotations
 
+import portable  # noqa: F401  (before numpy: the portable target, as a campaign runs; benchmarks/portable.py)
+
 import argparse
 import json
 import time

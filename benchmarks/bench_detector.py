@@ -48,6 +48,8 @@ HEAD~3 [--case e205344be1c8] [--rounds 6]``.
 
 from __future__ import annotations
 
+import portable  # noqa: F401  (before numpy: the portable target, as a campaign runs; benchmarks/portable.py)
+
 import argparse
 import json
 import multiprocessing

@@ -20,6 +20,8 @@ warm-up.  Run: ``python benchmarks/bench_engines.py [--repeat 5]``.
 
 from __future__ import annotations
 
+import portable  # noqa: F401  (before numpy: the portable target, as a campaign runs; benchmarks/portable.py)
+
 import argparse
 import json
 import os

@@ -12,6 +12,8 @@ Run: ``python benchmarks/bench_engines_blender.py [--repeat 3] [--azimuth 1000]`
 
 from __future__ import annotations
 
+import portable  # noqa: F401  (before numpy: the portable target, as a campaign runs; benchmarks/portable.py)
+
 import argparse
 import json
 import os

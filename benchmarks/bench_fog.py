@@ -21,6 +21,8 @@ Run: ``python benchmarks/bench_fog.py``.
 
 from __future__ import annotations
 
+import portable  # noqa: F401  (before numpy: the portable target, as a campaign runs; benchmarks/portable.py)
+
 import argparse
 import dataclasses
 import json

@@ -15,6 +15,8 @@ Run: ``python benchmarks/bench_fog_dual.py``.
 
 from __future__ import annotations
 
+import portable  # noqa: F401  (before numpy: the portable target, as a campaign runs; benchmarks/portable.py)
+
 import argparse
 import json
 import pathlib

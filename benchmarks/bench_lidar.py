@@ -52,6 +52,8 @@ For scale, BlenSor needed 6.158 s per rotation (thesis Table 3).
 
 from __future__ import annotations
 
+import portable  # noqa: F401  (before numpy: the portable target, as a campaign runs; benchmarks/portable.py)
+
 import argparse
 import json
 import os

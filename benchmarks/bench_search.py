@@ -30,6 +30,8 @@ Markdown table and, last, one JSON line.
 
 from __future__ import annotations
 
+import portable  # noqa: F401  (before numpy: the portable target, as a campaign runs; benchmarks/portable.py)
+
 import argparse
 import json
 import pathlib

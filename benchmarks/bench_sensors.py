@@ -18,6 +18,8 @@ Run: ``python benchmarks/bench_sensors.py [--engine mitsuba|open3d]``.
 
 from __future__ import annotations
 
+import portable  # noqa: F401  (before numpy: the portable target, as a campaign runs; benchmarks/portable.py)
+
 import argparse
 import json
 import os

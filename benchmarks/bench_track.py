@@ -23,6 +23,7 @@ import os
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
+import portable  # noqa: E402,F401  (before numpy: the portable target, as a campaign runs; benchmarks/portable.py)
 import argparse  # noqa: E402
 import json  # noqa: E402
 import pathlib  # noqa: E402

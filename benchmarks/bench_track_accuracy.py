@@ -14,8 +14,12 @@ the runner gives them to the detector.
 Rendering (Mitsuba, 4 samples per pixel) costs ~1 s per frame and a world
 build per case, so the frames are rendered once into ``--cache`` (one pickle
 per case: images, frame times, true centrelines, camera spec, the mount the
-detector believes and the bed's options) and every detector variant then
-runs on the same frames.  ``--variants`` names option sets of
+detector believes, the bed's options and the determinism key of the process
+that rendered them) and every detector variant then runs on the same frames.
+A cached case of another determinism key (another host kind, other
+versions, or a process that did not pin the portable target) is rendered
+again, so the table is always of the frames this host's campaigns render.
+``--variants`` names option sets of
 :class:`railcert.detectors.track.TrackDetector` (``VARIANTS`` below: the
 thesis default and each improvement alone and together), so every change is
 measured on all three families.
@@ -36,6 +40,7 @@ import os
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
+import portable  # noqa: E402,F401  (before numpy: the portable target, as a campaign runs; benchmarks/portable.py)
 import argparse  # noqa: E402
 import json  # noqa: E402
 import pathlib  # noqa: E402
@@ -109,18 +114,20 @@ VARIANTS = {
 
 def render_family(family: str, cache: pathlib.Path, *, case_step: int) -> list[pathlib.Path]:
     """Render (once) every ``case_step``-th case of a family into ``cache``; the pickles' paths."""
+    from railcert.harness.determinism import determinism_key  # heavy: imports the engines
     from railcert.harness.expand import expand  # heavy: the renderer only when frames are missing
     from railcert.harness.scan import build_case_world  # heavy: only when frames are missing
     from railcert.harness.scenario import load_scenario  # heavy: only when frames are missing
     from railcert.harness.track_eval import TrackDetectionRun, true_centreline_train  # heavy: only when rendering
 
+    key = determinism_key()
     spec = load_scenario(ROOT / "scenarios" / f"{family}.yaml")
     cases = expand(spec)[::case_step]
     paths = []
     for case in cases:
         path = cache / f"{family}-{case.case_id}.pkl"
         paths.append(path)
-        if path.exists():
+        if path.exists() and pickle.loads(path.read_bytes()).get("determinism_key") == key:
             continue
         start = time.perf_counter()
         world = build_case_world(spec, case)
@@ -135,7 +142,7 @@ def render_family(family: str, cache: pathlib.Path, *, case_step: int) -> list[p
         record = {"family": family, "case_id": case.case_id, "params": dict(case.params), "spec": run.spec,
                   "mount": detector.T_train_camera, "options": {
                       "gauge_m": detector.config.gauge_m, "head_width_m": detector.config.head_width_m,
-                      "invert": detector.config.invert}, "frames": frames}
+                      "invert": detector.config.invert}, "frames": frames, "determinism_key": key}
         path.write_bytes(pickle.dumps(record))
         print(f"rendered {family} {case.case_id} {dict(case.params)}: {len(frames)} frames, "
               f"{time.perf_counter() - start:.1f} s", flush=True)

@@ -22,6 +22,8 @@ line is one JSON object ``{"engine", "rays", "results": [{"weather",
 
 from __future__ import annotations
 
+import portable  # noqa: F401  (before numpy: the portable target, as a campaign runs; benchmarks/portable.py)
+
 import argparse
 import dataclasses
 import json

@@ -16,6 +16,8 @@ last line.  Run: ``python benchmarks/bench_weather_published.py``.
 
 from __future__ import annotations
 
+import portable  # noqa: F401  (before numpy: the portable target, as a campaign runs; benchmarks/portable.py)
+
 import json
 import math
 import pathlib
