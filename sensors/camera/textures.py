@@ -9,6 +9,7 @@ from numpy.typing import ArrayLike
 
 from railcert.harness import catalog
 from railcert.harness.scene import Scene
+from railcert.sensors.range.streams import float64_of_uint53_dr, int64_of_integral_float64_dr
 
 from .frame import RenderError
 from .mitsuba_scene import CameraScene, camera_scene
@@ -44,17 +45,26 @@ class AlbedoTextures:
         h = (h ^ (h >> 30)) * m.UInt64(0xBF58476D1CE4E5B9)
         h = (h ^ (h >> 27)) * m.UInt64(0x94D049BB133111EB)
         h = h ^ (h >> 31)
-        return m.Float64(h >> 11) * (1.0 / float(1 << 53))
+        return float64_of_uint53_dr(m, h >> 11) * (1.0 / float(1 << 53))
 
     def _procedural(self, kind: int, p, oid):
-        """Modulation n in [-1, 1] of texture ``kind`` at Float64 points ``p`` (3-tuple) for objects ``oid``."""
+        """Modulation n in [-1, 1] of texture ``kind`` at Float64 points ``p`` (3-tuple) for objects ``oid``.
+
+        The cells' float64 -> int64 conversions and the hash's uint64 -> float64 go through int32
+        conversions (``streams.int64_of_integral_float64_dr``, ``float64_of_uint53_dr``: the same values; the
+        portable AVX2 target has no instruction for either): a cell is a floor of a world coordinate over the
+        texture's scale, far below 2**63.
+        """
         dr, m = self.dr, self.m
+
+        def cell_index(c):
+            return int64_of_integral_float64_dr(dr, m, c)
         scale = dr.gather(m.Float64, self.tex_scale, oid)
         q = [c / scale for c in p]
         salts = [dr.gather(m.UInt64, self.tex_salt, m.UInt32(oid) * 4 + s) for s in range(4)]
         base = [dr.floor(c) for c in q]
         if kind == 1:
-            cells = [m.Int64(b) for b in base]
+            cells = [cell_index(b) for b in base]
             return m.Float(2.0 * self._hash01(*cells, salts[0]) - 1.0)
         if kind == 2:
             total = dr.zeros(m.Float64, dr.width(q[0]))
@@ -71,7 +81,7 @@ class AlbedoTextures:
                     weight = 1.0
                     for axis in range(3):
                         weight = weight * (w[axis] if bits[axis] else 1.0 - w[axis])
-                    cells = [m.Int64(bo[axis] + bits[axis]) for axis in range(3)]
+                    cells = [cell_index(bo[axis] + bits[axis]) for axis in range(3)]
                     value = value + weight * self._hash01(*cells, salts[octave])
                 total = total + (0.5 ** octave) * value
                 norm += 0.5 ** octave
@@ -81,7 +91,7 @@ class AlbedoTextures:
             for dy in (-1.0, 0.0, 1.0):
                 for dz in (-1.0, 0.0, 1.0):
                     cell = [base[0] + dx, base[1] + dy, base[2] + dz]
-                    ci = [m.Int64(c) for c in cell]
+                    ci = [cell_index(c) for c in cell]
                     fx = cell[0] + self._hash01(*ci, salts[1])
                     fy = cell[1] + self._hash01(*ci, salts[2])
                     fz = cell[2] + self._hash01(*ci, salts[3])

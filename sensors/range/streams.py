@@ -43,8 +43,9 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["MAX_DRAWS_PER_RAY", "POISSON_PTRS_MIN_MEAN", "draw_key", "inverse_normal_cdf", "normals", "normals_dr",
-           "poisson_dr", "uniforms", "uniforms_dr"]
+__all__ = ["MAX_DRAWS_PER_RAY", "POISSON_PTRS_MIN_MEAN", "draw_key", "float64_of_uint53_dr",
+           "int64_of_integral_float64_dr", "inverse_normal_cdf", "normals", "normals_dr", "poisson_dr", "uniforms",
+           "uniforms_dr"]
 
 #: Draw counters per ray (``j`` in ``[0, 2**20)``).
 MAX_DRAWS_PER_RAY = 1 << 20
@@ -235,11 +236,36 @@ def uniforms_dr(m: object, key: object, ids: object, counter: object) -> object:
     z = z ^ (z >> 27)
     z = z * u64(int(_M2))
     z = z ^ (z >> 31)
-    # uint64 -> float64 has no AVX2 instruction (LLVM scalarises it): the 53 bits as two int32 halves, each
-    # converted exactly, and summed exactly (the sum is below 2**53)
-    bits53 = z >> 11
-    whole = m.Float64(m.Int32(bits53 >> 26)) * 67108864.0 + m.Float64(m.Int32(bits53 & u64(0x3FFFFFF)))
-    return (whole + 0.5) * (1.0 / 9007199254740992.0)
+    return (float64_of_uint53_dr(m, z >> 11) + 0.5) * (1.0 / 9007199254740992.0)
+
+
+# -- exact conversions the portable target has no instruction for ------------------------------------------------
+# The pinned Dr.Jit target is AVX2 (railcert.harness.determinism): uint64 -> float64 and float64 -> int64 are
+# AVX-512DQ instructions, which LLVM replaces lane by lane with scalar code on AVX2.  Measured on an AVX-512 host
+# (2026-12-25, 1M lanes, 24 conversions each): three float64 -> int64 per lane 16.7 ms pinned against 1.8 ms
+# native.  These build both from int32 conversions, which AVX2 has, with the same results.
+
+def float64_of_uint53_dr(m: object, bits53: object) -> object:
+    """``m.Float64(bits53)`` for ``m.UInt64`` lanes below ``2**53``, exactly, from int32 conversions.
+
+    The two halves (26 and 27 bits) are each converted exactly and summed exactly (the sum is below
+    ``2**53``), so the result is the conversion's, bit for bit.
+    """
+    return m.Float64(m.Int32(bits53 >> 26)) * 67108864.0 + m.Float64(m.Int32(bits53 & m.UInt64(0x3FFFFFF)))
+
+
+def int64_of_integral_float64_dr(dr: object, m: object, x: object) -> object:
+    """``m.Int64(x)`` for ``m.Float64`` lanes holding integers of magnitude below ``2**63``, exactly.
+
+    ``x = 2**32 h + l`` with ``h = floor(x / 2**32)`` and ``0 <= l < 2**32``: the scale by a power of two,
+    the floor and ``x - 2**32 h`` (an integer below ``2**32``, so representable) are exact, ``h`` and
+    ``l - 2**31`` fit an int32, and ``(h << 32) + l`` in two's complement is the int64 of ``x``, negative
+    ``x`` included.  Lanes outside the range (or not integers) give another value than ``m.Int64(x)``;
+    callers pass floors of bounded coordinates (the camera's texture cells).
+    """
+    high = dr.floor(x * (1.0 / 4294967296.0))
+    low = x - high * 4294967296.0
+    return (m.Int64(m.Int32(high)) << 32) + m.Int64(m.Int32(low - 2147483648.0)) + 2147483648
 
 
 def normals_dr(dr: object, m: object, key: object, ray_ids: object, counter: int = 0) -> object:

@@ -137,3 +137,30 @@ def test_a_pixels_count_depends_on_its_own_stream_and_mean_only():
     moved = np.flatnonzero(_poisson(changed) != full)
     assert set(moved.tolist()) <= {123}
     assert not np.array_equal(_poisson(mean[:100], key=KEY + np.uint64(1)), full[:100])
+
+
+# -- exact conversions built from int32 ones (the portable AVX2 target has no instruction for them) --------------
+
+
+def test_float64_of_uint53_is_the_conversion_bit_for_bit():
+    import drjit.llvm as jit  # heavy, as above
+
+    rng = np.random.default_rng(53)
+    edges = [0, 1, (1 << 26) - 1, 1 << 26, (1 << 27) + 5, (1 << 52) - 1, 1 << 52, (1 << 53) - 1]
+    bits = np.concatenate([np.array(edges, dtype=np.uint64), rng.integers(0, 1 << 53, 100_000, dtype=np.uint64)])
+    ours = streams.float64_of_uint53_dr(jit, jit.UInt64(bits)).numpy()
+    assert ours.tobytes() == bits.astype(np.float64).tobytes()
+
+
+def test_int64_of_integral_float64_is_the_conversion_for_every_magnitude_below_2_63():
+    import drjit as dr  # heavy, as above
+    import drjit.llvm as jit  # heavy, as above
+
+    rng = np.random.default_rng(63)
+    edges = [0.0, -0.0, 1.0, -1.0, 2.0**31 - 1, 2.0**31, -2.0**31, -2.0**31 - 1, 2.0**32 - 1, 2.0**32, -2.0**32,
+             -2.0**32 - 1, 2.0**52 + 1, -(2.0**52) - 1, 2.0**53, 2.0**62, -(2.0**62), 2.0**63 - 1024, -(2.0**63)]
+    values = np.concatenate([np.array(edges), np.floor(rng.uniform(-1e7, 1e7, 50_000)),
+                             np.floor(rng.uniform(-2.0**62, 2.0**62, 50_000)),
+                             np.floor(np.ldexp(rng.uniform(-1.0, 1.0, 50_000), rng.integers(0, 63, 50_000)))])
+    ours = streams.int64_of_integral_float64_dr(dr, jit, jit.Float64(values)).numpy()
+    np.testing.assert_array_equal(ours, values.astype(np.int64))
