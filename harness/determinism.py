@@ -25,7 +25,8 @@ different float bits on an AVX-512 host than on an AVX2 one:
 Determinism contract
 --------------------
 Every railcert process (the ``railcert`` CLI, each campaign worker, the pytest plugin and the test
-suite) calls :func:`pin_portable_target` before it compiles a kernel.  Dr.Jit then compiles every
+suite; the benchmarks through ``benchmarks/portable.py``) calls :func:`pin_portable_target` before it
+compiles a kernel.  Dr.Jit then compiles every
 CPU kernel for one target, ``haswell`` with AVX2 and FMA at 8 lanes, with fast math off, and numpy
 runs its AVX2/FMA3 kernels, whatever the host has beyond AVX2 (an AVX-512 host gives up its
 AVX-512 code paths).  Two runs of the same case agree byte for byte when their *determinism keys*
