@@ -59,6 +59,7 @@ class AlbedoTextures:
 
         def cell_index(c):
             return int64_of_integral_float64_dr(dr, m, c)
+
         scale = dr.gather(m.Float64, self.tex_scale, oid)
         q = [c / scale for c in p]
         salts = [dr.gather(m.UInt64, self.tex_salt, m.UInt32(oid) * 4 + s) for s in range(4)]
