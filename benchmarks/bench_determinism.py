@@ -3,8 +3,11 @@
 Two workloads of the standard branch-line world (the first case of
 ``scenarios/person_on_track.yaml``, ~196k triangles, train moving, noise on):
 
-* one full HDL-64E S2 rotation (133,312 rays) on the Mitsuba engine, as
-  ``benchmarks/bench_lidar.py`` simulates it (``scan_case``, forward sector off);
+* one full HDL-64E S2 rotation (133,312 rays) on the Mitsuba engine
+  (``scan_case``, forward sector off), twice: ``lidar_*`` on the general numpy
+  path (the engine wrapped by a ray recorder, which has no fused hook) and
+  ``lidar_fused_*`` on the engine itself, the fused Dr.Jit frame a campaign
+  and ``benchmarks/bench_lidar.py`` simulate;
 * one camera frame of a cab camera (the shipped Basler scout, 1296 x 966 grey,
   4 samples per pixel as ``scenarios/common/cab_camera.yaml``; fixed exposure,
   no ground truth), as ``benchmarks/bench_camera.py`` renders it (2.5 m
@@ -19,6 +22,13 @@ machine; ``first_s`` is the first call (kernel compilation included),
 ``warm_s`` the median of ``--repeat`` calls after it.  Ratios are pinned over
 native of the medians over rounds.
 
+On a host with every AVX-512 group of x86-64-v4 (F, BW, CD, DQ, VL) a third
+mode, ``avx512``, pins and then moves Dr.Jit's target to LLVM's ``x86-64-v4``
+at 16 lanes, fast math still off (``AVX512_TARGET``; through the pin module's
+private setter: an experiment for a possible second portable target, not
+what railcert runs), and the run adds its times over the pinned ones and
+whether its bytes are the pinned ones.
+
 The pinned process also measures how far Embree's float32 hit distance (the
 one computation the pin cannot reach) lies from the exact distance to the hit
 triangle's plane, computed in float64 from the same float32 vertices and rays
@@ -28,7 +38,8 @@ and of the camera radiance, so a run shows whether the pin changes the bytes
 on this host.
 
 The last line is one JSON object ``{"modes": {...}, "ratios": {...},
-"embree_t": {...}}``.  Run: ``python benchmarks/bench_determinism.py``.
+"embree_t": {...}}`` (and ``avx512_over_pinned``, ``bytes_avx512_equal_pinned``
+with the third mode).  Run: ``python benchmarks/bench_determinism.py``.
 """
 
 from __future__ import annotations
@@ -56,6 +67,22 @@ world:
 """
 
 MODES = ("native", "pinned")
+#: A third mode where the host has every AVX-512 group of x86-64-v4 (F, BW, CD, DQ, VL): the pin, then Dr.Jit's
+#: target moved to LLVM's ``x86-64-v4`` at 16 lanes, fast math still off.  A measurement for a possible second
+#: portable target (benchmarks/README.md, "The benchmarks on the portable target"), not what railcert runs.
+AVX512_MODE = "avx512"
+AVX512_TARGET = ("x86-64-v4", "", 16)
+_V4_FLAGS = ("avx512f", "avx512bw", "avx512cd", "avx512dq", "avx512vl")
+
+
+def host_has_v4() -> bool:
+    """Whether /proc/cpuinfo lists every AVX-512 group of x86-64-v4 (Linux; elsewhere False)."""
+    try:
+        text = pathlib.Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    flags = next((line.split(":", 1)[1].split() for line in text.splitlines() if line.startswith("flags")), [])
+    return all(flag in flags for flag in _V4_FLAGS)
 
 
 class _Recorder:
@@ -128,10 +155,17 @@ def embree_t_error(engine, meshes, origins, directions) -> dict:
 def child(mode: str, repeat: int) -> dict:
     """The measurements of one mode, in this (fresh) process."""
     info = None
-    if mode == "pinned":
+    if mode in ("pinned", AVX512_MODE):
         from railcert.harness.determinism import pin_portable_target
 
         info = pin_portable_target()
+    if mode == AVX512_MODE:
+        from railcert.harness import determinism  # the target setter is private: this mode is an experiment
+
+        library = determinism._drjit_core()
+        determinism._set_jit_target(library, *AVX512_TARGET)
+        if determinism._jit_target(library) != AVX512_TARGET:
+            raise SystemExit(f"Dr.Jit did not take the target {AVX512_TARGET}")
     import numpy as np
 
     from railcert import expand, load_scenario
@@ -155,6 +189,9 @@ def child(mode: str, repeat: int) -> dict:
     lidar_first, lidar_warm, frame = _timed(lambda: scan_case(spec, case, "roof_lidar", world=world,
                                                               engine=recorder), repeat)
     points = frame.points
+    # the same rotation on the engine itself: the fused Dr.Jit frame a campaign simulates
+    fused_first, fused_warm, fused = _timed(lambda: scan_case(spec, case, "roof_lidar", world=world, engine=engine),
+                                            repeat)
 
     cam = camera_spec("basler-sca1300", samples_per_pixel=4)
     scene = camera_scene(world)
@@ -174,6 +211,8 @@ def child(mode: str, repeat: int) -> dict:
         "mode": mode, "pinned": info.pinned if info is not None else False,
         "lidar_first_s": lidar_first, "lidar_warm_s": lidar_warm, "lidar_points": int(len(points)),
         "lidar_sha256": _digest(np.ascontiguousarray(points[name]) for name in points.dtype.names),
+        "lidar_fused_first_s": fused_first, "lidar_fused_warm_s": fused_warm,
+        "lidar_fused_sha256": _digest([np.ascontiguousarray(fused.points).view(np.uint8)]),
         "camera_first_s": camera_first, "camera_warm_s": camera_warm,
         "camera_width": cam.width_px, "camera_height": cam.height_px,
         "camera_sha256": _digest([np.ascontiguousarray(image.radiance)]),
@@ -187,15 +226,16 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=5, help="warm calls per workload and process (median)")
     parser.add_argument("--rounds", type=int, default=2, help="processes per mode (alternating)")
-    parser.add_argument("--child", choices=MODES, help=argparse.SUPPRESS)
+    parser.add_argument("--child", choices=MODES + (AVX512_MODE,), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:
         print(json.dumps(child(args.child, args.repeat)))
         return 0
 
-    runs = {mode: [] for mode in MODES}
+    modes = MODES + ((AVX512_MODE,) if host_has_v4() else ())
+    runs = {mode: [] for mode in modes}
     for round_index in range(args.rounds):
-        for mode in (MODES if round_index % 2 == 0 else MODES[::-1]):
+        for mode in (modes if round_index % 2 == 0 else modes[::-1]):
             env = dict(os.environ, HOME=tempfile.mkdtemp(prefix="railcert-bench-home-"))
             env.setdefault("DRJIT_LIBLLVM_PATH", "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1")
             done = subprocess.run([sys.executable, __file__, "--child", mode, "--repeat", str(args.repeat)],
@@ -204,13 +244,19 @@ def main(argv=None) -> int:
 
     import numpy as np
 
-    keys = ("lidar_first_s", "lidar_warm_s", "camera_first_s", "camera_warm_s")
-    medians = {mode: {key: float(np.median([run[key] for run in runs[mode]])) for key in keys} for mode in MODES}
+    keys = ("lidar_first_s", "lidar_warm_s", "lidar_fused_first_s", "lidar_fused_warm_s", "camera_first_s",
+            "camera_warm_s")
+    workloads = ("lidar", "lidar_fused", "camera")
+    medians = {mode: {key: float(np.median([run[key] for run in runs[mode]])) for key in keys} for mode in modes}
     ratios = {key: medians["pinned"][key] / medians["native"][key] for key in keys}
-    same = {name: len({run[f"{name}_sha256"] for mode in MODES for run in runs[mode]}) == 1
-            for name in ("lidar", "camera")}
-    repeatable = {name: all(len({run[f"{name}_sha256"] for run in runs[mode]}) == 1 for mode in MODES)
-                  for name in ("lidar", "camera")}
+
+    def same_bytes(*compared: str) -> dict:
+        return {name: len({run[f"{name}_sha256"] for mode in compared for run in runs[mode]}) == 1
+                for name in workloads}
+
+    same = same_bytes(*MODES)
+    repeatable = {name: all(len({run[f"{name}_sha256"] for run in runs[mode]}) == 1 for mode in modes)
+                  for name in workloads}
     sample = runs["pinned"][0]
     print(f"HDL-64E rotation ({sample['lidar_points']} points) and camera frame "
           f"({sample['camera_width']}x{sample['camera_height']}, 4 spp), {args.rounds} processes per mode, "
@@ -218,15 +264,25 @@ def main(argv=None) -> int:
     for key in keys:
         print(f"  {key}: native {medians['native'][key] * 1e3:.1f} ms, pinned {medians['pinned'][key] * 1e3:.1f} ms, "
               f"ratio {ratios[key]:.3f}")
-    print(f"  bytes native == pinned: lidar {same['lidar']}, camera {same['camera']}; "
-          f"same bytes in every process of a mode: lidar {repeatable['lidar']}, camera {repeatable['camera']}")
+    print("  bytes native == pinned: " + ", ".join(f"{name} {same[name]}" for name in workloads)
+          + "; same bytes in every process of a mode: " + ", ".join(f"{name} {repeatable[name]}" for name in workloads))
+    extra = {}
+    if AVX512_MODE in runs:
+        v4_ratios = {key: medians[AVX512_MODE][key] / medians["pinned"][key] for key in keys}
+        v4_same = same_bytes("pinned", AVX512_MODE)
+        for key in keys:
+            print(f"  {key}: {AVX512_TARGET[0]}/{AVX512_TARGET[2]} {medians[AVX512_MODE][key] * 1e3:.1f} ms, "
+                  f"pinned / it {1 / v4_ratios[key]:.3f}")
+        print(f"  bytes {AVX512_TARGET[0]}/{AVX512_TARGET[2]} == pinned: "
+              + ", ".join(f"{name} {v4_same[name]}" for name in workloads))
+        extra = {"avx512_over_pinned": v4_ratios, "bytes_avx512_equal_pinned": v4_same}
     embree = sample["embree_t"]
     print(f"  Embree t vs exact plane distance ({embree['hits']} hits): relative median {embree['rel_median']:.2e}, "
           f"p99 {embree['rel_p99']:.2e}, p99.9 {embree['rel_p999']:.2e}, max {embree['rel_max']:.2e}; "
           f"ulps median {embree['ulp_median']:.2f}, p99 {embree['ulp_p99']:.2f}, max {embree['ulp_max']:.1f}; "
           f"{embree['within_2ulp'] * 100:.3f} % within 2 ulps")
     print(json.dumps({"modes": medians, "ratios": ratios, "bytes_native_equal_pinned": same,
-                      "bytes_repeatable": repeatable, "embree_t": embree}))
+                      "bytes_repeatable": repeatable, "embree_t": embree, **extra}))
     return 0
 
 
