@@ -22,12 +22,11 @@ machine; ``first_s`` is the first call (kernel compilation included),
 ``warm_s`` the median of ``--repeat`` calls after it.  Ratios are pinned over
 native of the medians over rounds.
 
-On a host with every AVX-512 group of x86-64-v4 (F, BW, CD, DQ, VL) a third
-mode, ``avx512``, pins and then moves Dr.Jit's target to LLVM's ``x86-64-v4``
-at 16 lanes, fast math still off (``AVX512_TARGET``; through the pin module's
-private setter: an experiment for a possible second portable target, not
-what railcert runs), and the run adds its times over the pinned ones and
-whether its bytes are the pinned ones.
+On a host whose portable target is the AVX-512 one (every AVX-512 group of
+x86-64-v4: F, BW, CD, DQ, VL; LLVM's ``x86-64-v4`` at 16 lanes) a third mode,
+``pinned_avx2``, pins with ``RAILCERT_PORTABLE_TARGET=x86-64-v3``, the AVX2
+target of every other host, and the run adds its times over the pinned ones
+and whether its bytes are the pinned ones (the contract says they are).
 
 The pinned process also measures how far Embree's float32 hit distance (the
 one computation the pin cannot reach) lies from the exact distance to the hit
@@ -38,7 +37,7 @@ and of the camera radiance, so a run shows whether the pin changes the bytes
 on this host.
 
 The last line is one JSON object ``{"modes": {...}, "ratios": {...},
-"embree_t": {...}}`` (and ``avx512_over_pinned``, ``bytes_avx512_equal_pinned``
+"embree_t": {...}}`` (and ``avx2_over_pinned``, ``bytes_avx2_equal_pinned``
 with the third mode).  Run: ``python benchmarks/bench_determinism.py``.
 """
 
@@ -67,22 +66,17 @@ world:
 """
 
 MODES = ("native", "pinned")
-#: A third mode where the host has every AVX-512 group of x86-64-v4 (F, BW, CD, DQ, VL): the pin, then Dr.Jit's
-#: target moved to LLVM's ``x86-64-v4`` at 16 lanes, fast math still off.  A measurement for a possible second
-#: portable target (benchmarks/README.md, "The benchmarks on the portable target"), not what railcert runs.
-AVX512_MODE = "avx512"
-AVX512_TARGET = ("x86-64-v4", "", 16)
-_V4_FLAGS = ("avx512f", "avx512bw", "avx512cd", "avx512dq", "avx512vl")
+#: A third mode on a host whose portable target is the AVX-512 one (x86-64-v4 at 16 lanes): the pin with
+#: ``RAILCERT_PORTABLE_TARGET=x86-64-v3``, the AVX2 target every other host runs, to measure what the second
+#: target saves and to show that both give the same bytes (``railcert.harness.determinism``).
+AVX2_MODE = "pinned_avx2"
 
 
 def host_has_v4() -> bool:
-    """Whether /proc/cpuinfo lists every AVX-512 group of x86-64-v4 (Linux; elsewhere False)."""
-    try:
-        text = pathlib.Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return False
-    flags = next((line.split(":", 1)[1].split() for line in text.splitlines() if line.startswith("flags")), [])
-    return all(flag in flags for flag in _V4_FLAGS)
+    """Whether this host's portable target is the AVX-512 one (Embree's avx512 family: AVX-512 F/BW/CD/DQ/VL)."""
+    from railcert.harness.determinism import host_isa
+
+    return host_isa()["embree_isa"] == "avx512"
 
 
 class _Recorder:
@@ -155,17 +149,10 @@ def embree_t_error(engine, meshes, origins, directions) -> dict:
 def child(mode: str, repeat: int) -> dict:
     """The measurements of one mode, in this (fresh) process."""
     info = None
-    if mode in ("pinned", AVX512_MODE):
+    if mode in ("pinned", AVX2_MODE):  # AVX2_MODE: the environment chose the AVX2 target (main)
         from railcert.harness.determinism import pin_portable_target
 
         info = pin_portable_target()
-    if mode == AVX512_MODE:
-        from railcert.harness import determinism  # the target setter is private: this mode is an experiment
-
-        library = determinism._drjit_core()
-        determinism._set_jit_target(library, *AVX512_TARGET)
-        if determinism._jit_target(library) != AVX512_TARGET:
-            raise SystemExit(f"Dr.Jit did not take the target {AVX512_TARGET}")
     import numpy as np
 
     from railcert import expand, load_scenario
@@ -209,6 +196,7 @@ def child(mode: str, repeat: int) -> dict:
     camera_first, camera_warm, image = _timed(frame_once, repeat)
     result = {
         "mode": mode, "pinned": info.pinned if info is not None else False,
+        "jit_cpu": info.jit_cpu if info is not None else None,
         "lidar_first_s": lidar_first, "lidar_warm_s": lidar_warm, "lidar_points": int(len(points)),
         "lidar_sha256": _digest(np.ascontiguousarray(points[name]) for name in points.dtype.names),
         "lidar_fused_first_s": fused_first, "lidar_fused_warm_s": fused_warm,
@@ -226,17 +214,22 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=5, help="warm calls per workload and process (median)")
     parser.add_argument("--rounds", type=int, default=2, help="processes per mode (alternating)")
-    parser.add_argument("--child", choices=MODES + (AVX512_MODE,), help=argparse.SUPPRESS)
+    parser.add_argument("--child", choices=MODES + (AVX2_MODE,), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:
         print(json.dumps(child(args.child, args.repeat)))
         return 0
 
-    modes = MODES + ((AVX512_MODE,) if host_has_v4() else ())
+    from railcert.harness.determinism import PORTABLE_TARGET_VARIABLE  # the driver runs no kernel: no pin here
+
+    modes = MODES + ((AVX2_MODE,) if host_has_v4() else ())
     runs = {mode: [] for mode in modes}
     for round_index in range(args.rounds):
         for mode in (modes if round_index % 2 == 0 else modes[::-1]):
             env = dict(os.environ, HOME=tempfile.mkdtemp(prefix="railcert-bench-home-"))
+            env.pop(PORTABLE_TARGET_VARIABLE, None)
+            if mode == AVX2_MODE:
+                env[PORTABLE_TARGET_VARIABLE] = "x86-64-v3"
             env.setdefault("DRJIT_LIBLLVM_PATH", "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1")
             done = subprocess.run([sys.executable, __file__, "--child", mode, "--repeat", str(args.repeat)],
                                   env=env, cwd=ROOT, capture_output=True, text=True, check=True)
@@ -267,15 +260,14 @@ def main(argv=None) -> int:
     print("  bytes native == pinned: " + ", ".join(f"{name} {same[name]}" for name in workloads)
           + "; same bytes in every process of a mode: " + ", ".join(f"{name} {repeatable[name]}" for name in workloads))
     extra = {}
-    if AVX512_MODE in runs:
-        v4_ratios = {key: medians[AVX512_MODE][key] / medians["pinned"][key] for key in keys}
-        v4_same = same_bytes("pinned", AVX512_MODE)
+    if AVX2_MODE in runs:
+        avx2_ratios = {key: medians[AVX2_MODE][key] / medians["pinned"][key] for key in keys}
+        avx2_same = same_bytes("pinned", AVX2_MODE)
         for key in keys:
-            print(f"  {key}: {AVX512_TARGET[0]}/{AVX512_TARGET[2]} {medians[AVX512_MODE][key] * 1e3:.1f} ms, "
-                  f"pinned / it {1 / v4_ratios[key]:.3f}")
-        print(f"  bytes {AVX512_TARGET[0]}/{AVX512_TARGET[2]} == pinned: "
-              + ", ".join(f"{name} {v4_same[name]}" for name in workloads))
-        extra = {"avx512_over_pinned": v4_ratios, "bytes_avx512_equal_pinned": v4_same}
+            print(f"  {key}: the AVX2 target {medians[AVX2_MODE][key] * 1e3:.1f} ms, over the pinned "
+                  f"({runs['pinned'][0]['jit_cpu']}) {avx2_ratios[key]:.3f}")
+        print("  bytes AVX2 target == pinned: " + ", ".join(f"{name} {avx2_same[name]}" for name in workloads))
+        extra = {"avx2_over_pinned": avx2_ratios, "bytes_avx2_equal_pinned": avx2_same}
     embree = sample["embree_t"]
     print(f"  Embree t vs exact plane distance ({embree['hits']} hits): relative median {embree['rel_median']:.2e}, "
           f"p99 {embree['rel_p99']:.2e}, p99.9 {embree['rel_p999']:.2e}, max {embree['rel_max']:.2e}; "

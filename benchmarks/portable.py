@@ -2,8 +2,8 @@
 
 ``import portable`` before numpy, at the top of each benchmark that runs railcert's kernels in its own
 process: ``import railcert`` sets ``NPY_DISABLE_CPU_FEATURES`` before numpy reads it, and
-:func:`railcert.harness.determinism.pin_portable_target` pins Dr.Jit's LLVM target (``haswell``, 8 lanes,
-fast math off) before the first kernel compiles.  The ``railcert`` CLI, each campaign worker and the test
+:func:`railcert.harness.determinism.pin_portable_target` pins Dr.Jit's LLVM target (``haswell`` at 8 lanes,
+or ``x86-64-v4`` at 16 on an AVX-512 host; fast math off) before the first kernel compiles.  The ``railcert`` CLI, each campaign worker and the test
 suite do the same, so what a benchmark times (or tabulates: the track detector's accuracy table) is what a
 campaign runs.
 

@@ -1,4 +1,4 @@
-"""One portable instruction set for every run: the same case gives the same bytes on any AVX2 machine.
+"""One portable arithmetic for every run: the same case gives the same bytes on any AVX2 or AVX-512 machine.
 
 Three parts of railcert compile or pick machine code for the host CPU at run time, and each gives
 different float bits on an AVX-512 host than on an AVX2 one:
@@ -7,7 +7,8 @@ different float bits on an AVX-512 host than on an AVX2 one:
   (``LLVMGetHostCPUName``, akin to ``-march=native``): 16 lanes and ``vrsqrt14ps`` on AVX-512, 8 lanes
   and ``vrsqrtps`` on AVX2 (drjit-core ``src/llvm_core.cpp``, ``jitc_llvm_init``; ``src/llvm_eval.cpp``,
   ``VarKind::RSqrtApprox``).  :func:`pin_portable_target` sets ``jit_llvm_set_target("haswell",
-  PORTABLE_FEATURES, 8)`` through ctypes on the loaded ``libdrjit-core.so``.  It also switches off
+  PORTABLE_FEATURES, 8)`` (on an AVX-512 host ``("x86-64-v4", PORTABLE_AVX512_FEATURES, 16)``, see
+  "Determinism contract") through ctypes on the loaded ``libdrjit-core.so``.  It also switches off
   Dr.Jit's ``FastMath`` flag: with it, a float32 ``rsqrt`` is the hardware *estimate* plus one Newton
   step, and the estimate is implementation-defined (Intel and AMD tables differ, Intel SDM Vol. 2,
   RSQRTPS: "relative error ... <= 1.5 * 2^-12"); without it, ``rsqrt`` is an IEEE division and square
@@ -26,15 +27,25 @@ Determinism contract
 --------------------
 Every railcert process (the ``railcert`` CLI, each campaign worker, the pytest plugin and the test
 suite; the benchmarks through ``benchmarks/portable.py``) calls :func:`pin_portable_target` before it
-compiles a kernel.  Dr.Jit then compiles every
-CPU kernel for one target, ``haswell`` with AVX2 and FMA at 8 lanes, with fast math off, and numpy
-runs its AVX2/FMA3 kernels, whatever the host has beyond AVX2 (an AVX-512 host gives up its
-AVX-512 code paths).  Two runs of the same case agree byte for byte when their *determinism keys*
-(:func:`determinism_key`, recorded in the manifest and the audit bundle) are equal.  The key holds
-the pinned target, the Dr.Jit, Mitsuba, LLVM and numpy versions, the Embree kernel family the host
-gets (``avx2`` or ``avx512``) and the CPU vendor.  The last two are in it because Embree cannot be
-pinned: it computes a hit's distance as ``T * rcp(den)``, with ``rcp`` a hardware estimate refined
-by one Newton step (``kernels/geometry/triangle_intersector_moeller.h``;
+compiles a kernel.  Dr.Jit then compiles every CPU kernel for one of two targets with fast math
+off: ``haswell`` with AVX2 and FMA at 8 lanes (x86-64-v3), or, on a host with every AVX-512 group
+of x86-64-v4 (F, BW, CD, DQ, VL: the hosts Embree gives its ``avx512`` kernels), LLVM's ``x86-64-v4``
+at 16 lanes (:func:`portable_target`; :data:`PORTABLE_TARGET_VARIABLE` chooses either by hand).  The
+two give the same bytes: with fast math off the kernels use only operations IEEE 754 rounds
+correctly (``+ - * /``, ``sqrt``, explicit ``fma``, comparisons, integer and bit operations,
+gathers and scatters), none of which depends on the vector width, and railcert's kernels reduce
+no float across lanes.  ``test_determinism.py::test_both_portable_targets_give_the_same_bytes``
+checks it on every AVX-512 host the tests run on; on 2026-12-25 the six golden campaigns and the
+seven golden camera frames were byte for byte the same under both (``benchmarks/README.md``, "The
+benchmarks on the portable target").  The AVX-512 target saves a third of a camera frame and a
+tenth of a LiDAR frame there.  numpy runs its AVX2/FMA3 kernels on every host (its AVX-512 ufunc
+loops do give other bits).  Two runs of the same case agree byte for byte when their *determinism
+keys* (:func:`determinism_key`, recorded in the manifest and the audit bundle) are equal.  The key
+holds the pinned target (one name, ``haswell/8``, for both targets, since they give the same bytes;
+:func:`determinism_info` says which one ran), the Dr.Jit, Mitsuba, LLVM and numpy versions, the
+Embree kernel family the host gets (``avx2`` or ``avx512``) and the CPU vendor.  The last two are
+in it because Embree cannot be pinned: it computes a hit's distance as ``T * rcp(den)``, with
+``rcp`` a hardware estimate refined by one Newton step (``kernels/geometry/triangle_intersector_moeller.h``;
 ``common/simd/vfloat8_avx.h``).  The estimate is ``vrcpps`` on AVX2 and ``vrcp14ps`` on AVX-512,
 and Intel and AMD give different ``vrcpps`` bits.  The distance still lands within a few float32
 ulps of the exact one (:data:`EMBREE_T_RTOL`, measured by ``benchmarks/bench_determinism.py``),
@@ -87,9 +98,10 @@ from railcert.harness.identity import installed_version
 from railcert.sensors.engines.mitsuba_engine import configure_libllvm, mitsuba_status
 
 __all__ = [
-    "PORTABLE_CPU", "PORTABLE_FEATURES", "PORTABLE_VECTOR_WIDTH", "NUMPY_AVX512_TARGETS",
+    "PORTABLE_CPU", "PORTABLE_FEATURES", "PORTABLE_VECTOR_WIDTH", "PORTABLE_AVX512_CPU", "PORTABLE_AVX512_FEATURES",
+    "PORTABLE_AVX512_VECTOR_WIDTH", "PORTABLE_TARGET_VARIABLE", "NUMPY_AVX512_TARGETS",
     "EMBREE_T_RTOL", "RESULT_TOLERANCES", "DeterminismError", "DeterminismInfo",
-    "pin_portable_target", "determinism_info", "determinism_key", "host_isa", "numpy_dispatch",
+    "pin_portable_target", "portable_target", "determinism_info", "determinism_key", "host_isa", "numpy_dispatch",
     "tolerance_for",
 ]
 
@@ -99,8 +111,22 @@ PORTABLE_CPU = "haswell"
 #: "micro-architecture levels"), with AVX-512 off outright so that no host feature leaks in.
 PORTABLE_FEATURES = ("+avx,+avx2,+bmi,+bmi2,+f16c,+fma,+lzcnt,+movbe,+popcnt,+sse4.1,+sse4.2,+ssse3,"
                      "-avx512f")
-#: Lanes per Dr.Jit LLVM packet: one AVX2 register of float32 (AVX-512 hosts would use 16).
+#: Lanes per Dr.Jit LLVM packet: one AVX2 register of float32.
 PORTABLE_VECTOR_WIDTH = 8
+
+#: LLVM CPU of the second portable target, for hosts with every AVX-512 group of x86-64-v4 (F, BW, CD,
+#: DQ, VL: the hosts Embree gives its ``avx512`` kernels): the psABI level itself, no vendor's core.
+PORTABLE_AVX512_CPU = "x86-64-v4"
+#: Its features: the AVX2 target's with the x86-64-v4 AVX-512 groups on (and no later AVX-512 group).
+PORTABLE_AVX512_FEATURES = ("+avx,+avx2,+bmi,+bmi2,+f16c,+fma,+lzcnt,+movbe,+popcnt,+sse4.1,+sse4.2,+ssse3,"
+                            "+avx512f,+avx512bw,+avx512cd,+avx512dq,+avx512vl")
+#: Lanes per packet there: one AVX-512 register of float32.
+PORTABLE_AVX512_VECTOR_WIDTH = 16
+#: The environment variable that chooses the target: ``x86-64-v3`` (the AVX2 target on any host) or
+#: ``x86-64-v4`` (the AVX-512 target; such a host only); unset, the host's best of the two.
+PORTABLE_TARGET_VARIABLE = "RAILCERT_PORTABLE_TARGET"
+_TARGETS = {"x86-64-v3": (PORTABLE_CPU, PORTABLE_FEATURES, PORTABLE_VECTOR_WIDTH),
+            "x86-64-v4": (PORTABLE_AVX512_CPU, PORTABLE_AVX512_FEATURES, PORTABLE_AVX512_VECTOR_WIDTH)}
 
 #: numpy's dispatch targets beyond AVX2 as ``NPY_DISABLE_CPU_FEATURES`` names them (numpy >= 2.4
 #: groups AVX-512 F/CD/BW/DQ/VL as X86_V4; constraints.txt pins numpy 2.5.5).  The pin computes the
@@ -286,6 +312,32 @@ def _set_jit_target(lib, cpu: str, features: str | None, width: int) -> None:
     setter(cpu.encode(), features.encode() if features is not None else None, width)
 
 
+def portable_target(host: dict | None = None) -> tuple[str, str, int]:
+    """The Dr.Jit target the pin puts in force on this host: ``(cpu, features, vector_width)``.
+
+    :data:`PORTABLE_TARGET_VARIABLE` chooses it by level; unset, a host with Embree's ``avx512``
+    family (every AVX-512 group of x86-64-v4) gets the AVX-512 target, any other the AVX2 one.
+    Both give the same bytes ("Determinism contract"): :func:`determinism_key` names both by the AVX2
+    one, and :func:`determinism_info` records which ran.
+
+    Raises
+    ------
+    DeterminismError
+        The variable names no level, or ``x86-64-v4`` on a host without those AVX-512 groups.
+    """
+    host = host_isa() if host is None else host
+    chosen = os.environ.get(PORTABLE_TARGET_VARIABLE, "").strip()
+    if not chosen:
+        return _TARGETS["x86-64-v4" if host["embree_isa"] == "avx512" else "x86-64-v3"]
+    if chosen not in _TARGETS:
+        raise DeterminismError(f"{PORTABLE_TARGET_VARIABLE}={chosen!r}: not a portable target; valid: "
+                               f"{', '.join(_TARGETS)}, or unset for the host's best")
+    if chosen == "x86-64-v4" and host["embree_isa"] != "avx512":
+        raise DeterminismError(f"{PORTABLE_TARGET_VARIABLE}=x86-64-v4: this host lacks AVX-512 F/BW/CD/DQ/VL "
+                               "(its kernels would not run); use x86-64-v3 or unset it")
+    return _TARGETS[chosen]
+
+
 def _llvm_variant() -> bool:
     """Whether Mitsuba will run its LLVM (CPU) variant here."""
 
@@ -297,7 +349,8 @@ def pin_portable_target() -> DeterminismInfo:
 
     Exports ``NPY_DISABLE_CPU_FEATURES`` for the processes this one starts (numpy read it already
     here; see "Determinism contract"), points Dr.Jit at libLLVM, pins its LLVM target to
-    (:data:`PORTABLE_CPU`, :data:`PORTABLE_FEATURES`, :data:`PORTABLE_VECTOR_WIDTH`) and turns
+    :func:`portable_target`'s (:data:`PORTABLE_CPU`, :data:`PORTABLE_FEATURES`, :data:`PORTABLE_VECTOR_WIDTH`,
+    or the ``PORTABLE_AVX512_*`` ones on an AVX-512 host) and turns
     ``FastMath`` off in the calling thread.  Without Mitsuba's LLVM variant (no Mitsuba, or a
     CUDA GPU) only numpy is pinned.
 
@@ -308,8 +361,8 @@ def pin_portable_target() -> DeterminismInfo:
     Raises
     ------
     DeterminismError
-        The host lacks AVX2 or FMA (the portable target would not run), or Dr.Jit did not take the
-        target.
+        The host lacks AVX2 or FMA (the portable target would not run), :data:`PORTABLE_TARGET_VARIABLE`
+        names no level or one this host cannot run, or Dr.Jit did not take the target.
     """
     host = host_isa()
     x86 = host["machine"] in ("x86_64", "AMD64")
@@ -335,15 +388,15 @@ def pin_portable_target() -> DeterminismInfo:
     elif _llvm_variant():
         import drjit as dr  # optional heavy dependency
 
+        target = portable_target(host)
         lib = _drjit_core()
         if "native" not in _STATE:
             _STATE["native"] = _jit_target(lib)
-        _set_jit_target(lib, PORTABLE_CPU, PORTABLE_FEATURES, PORTABLE_VECTOR_WIDTH)
+        _set_jit_target(lib, *target)
         jit = _jit_target(lib)
-        if jit != (PORTABLE_CPU, PORTABLE_FEATURES, PORTABLE_VECTOR_WIDTH):
-            raise DeterminismError(f"jit_target={jit}: Dr.Jit did not take the portable target "
-                                   f"({PORTABLE_CPU}, {PORTABLE_FEATURES}, {PORTABLE_VECTOR_WIDTH}); its LLVM "
-                                   "back end is not up. Check DRJIT_LIBLLVM_PATH (libLLVM 19).")
+        if jit != target:
+            raise DeterminismError(f"jit_target={jit}: Dr.Jit did not take the portable target {target}; its "
+                                   "LLVM back end is not up. Check DRJIT_LIBLLVM_PATH (libLLVM 19).")
         dr.set_flag(dr.JitFlag.FastMath, False)
         fast_math = bool(dr.flag(dr.JitFlag.FastMath))
     else:
@@ -399,8 +452,7 @@ def determinism_info() -> dict:
             jit["variant"] = mitsuba_status()[0]
     npy = numpy_dispatch()
     target_ok = (jit["variant"] != "llvm_ad_rgb"
-                 or ((jit["cpu"], jit["features"], jit["vector_width"]) == (PORTABLE_CPU, PORTABLE_FEATURES,
-                                                                            PORTABLE_VECTOR_WIDTH)
+                 or ((jit["cpu"], jit["features"], jit["vector_width"]) in _TARGETS.values()
                      and jit["fast_math"] is False))
     info = _STATE.get("info")
     return {
@@ -421,9 +473,15 @@ def _key(jit: dict, npy: dict, host: dict) -> str:
     versions = _versions()
     numpy_top = "avx512" if not npy["pinned"] else ("x86-64-v3" if any(f in npy["active"] for f in
                                                                       ("X86_V3", "AVX2")) else "baseline")
-    target = (f"{jit['cpu']}/{jit['vector_width']}/fastmath={int(bool(jit['fast_math']))}"
+    cpu, width = jit["cpu"], jit["vector_width"]
+    if (cpu, jit["features"], width) == _TARGETS["x86-64-v4"]:
+        # the AVX-512 target computes the AVX2 target's bytes ("Determinism contract"): one key names both, by
+        # the AVX2 target; determinism_info()["jit"] says which of the two ran
+        cpu, width = PORTABLE_CPU, PORTABLE_VECTOR_WIDTH
+    target = (f"{cpu}/{width}/fastmath={int(bool(jit['fast_math']))}"
               if jit["variant"] == "llvm_ad_rgb" else str(jit["variant"]))
-    if jit["variant"] == "llvm_ad_rgb" and jit["cpu"] == PORTABLE_CPU and jit["features"] != PORTABLE_FEATURES:
+    portable = {name: features for name, features, _ in _TARGETS.values()}
+    if jit["variant"] == "llvm_ad_rgb" and jit["cpu"] in portable and jit["features"] != portable[jit["cpu"]]:
         target += "/features=" + str(jit["features"])
     return (f"jit={target}|llvm={jit['llvm']}|drjit={versions['drjit']}|mitsuba={versions['mitsuba']}|"
             f"numpy={versions['numpy']}:{numpy_top}|embree={host['embree_isa']}|vendor={host['vendor']}")

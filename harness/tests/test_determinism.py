@@ -18,8 +18,10 @@ import numpy as np
 import pytest
 
 from railcert.harness import campaign, determinism
-from railcert.harness.determinism import (PORTABLE_CPU, PORTABLE_FEATURES, PORTABLE_VECTOR_WIDTH, RESULT_TOLERANCES,
-                                          determinism_info, tolerance_for)
+from railcert.harness.determinism import (PORTABLE_AVX512_CPU, PORTABLE_AVX512_FEATURES, PORTABLE_AVX512_VECTOR_WIDTH,
+                                          PORTABLE_CPU, PORTABLE_FEATURES, PORTABLE_TARGET_VARIABLE,
+                                          PORTABLE_VECTOR_WIDTH, RESULT_TOLERANCES, DeterminismError,
+                                          determinism_info, host_isa, portable_target, tolerance_for)
 from railcert.sensors.engines import MeshInstance, make_engine
 from railcert.sensors.engines.mitsuba_engine import mitsuba_status
 from railcert.sensors.engines.testing import box_mesh, grid_mesh
@@ -42,7 +44,8 @@ import json, sys
 from railcert.harness.determinism import pin_portable_target, determinism_info
 pin_portable_target()
 from railcert.harness.tests.test_determinism import scan_and_frame
-print(json.dumps({"key": determinism_info()["key"], "digests": scan_and_frame()}))
+print(json.dumps({"key": determinism_info()["key"], "cpu": determinism_info()["jit"]["cpu"],
+                  "digests": scan_and_frame()}))
 """
 
 
@@ -86,10 +89,42 @@ def test_the_pin_is_in_force_in_the_test_process():
     info = determinism_info()
     assert info["pinned"], info["notes"]
     jit = info["jit"]
-    assert (jit["cpu"], jit["features"], jit["vector_width"]) == (PORTABLE_CPU, PORTABLE_FEATURES, 8)
+    # the host's best portable target: the AVX-512 one where Embree runs its avx512 kernels, else the AVX2 one
+    expected = ((PORTABLE_AVX512_CPU, PORTABLE_AVX512_FEATURES, 16) if info["host"]["embree_isa"] == "avx512"
+                else (PORTABLE_CPU, PORTABLE_FEATURES, 8))
+    assert (jit["cpu"], jit["features"], jit["vector_width"]) == expected == portable_target()
     assert jit["fast_math"] is False
     assert info["numpy"]["pinned"] and not any(f.startswith("AVX512") or f == "X86_V4" for f in info["numpy"]["active"])
+    # one key for both targets, named by the AVX2 one: they give the same bytes (the contract)
     assert info["key"].startswith(f"jit={PORTABLE_CPU}/{PORTABLE_VECTOR_WIDTH}/fastmath=0|")
+
+
+def test_the_target_variable_chooses_a_level_and_refuses_what_cannot_run(monkeypatch):
+    avx2_host, avx512_host = {"embree_isa": "avx2"}, {"embree_isa": "avx512"}
+    monkeypatch.delenv(PORTABLE_TARGET_VARIABLE, raising=False)
+    assert portable_target(avx2_host) == (PORTABLE_CPU, PORTABLE_FEATURES, PORTABLE_VECTOR_WIDTH)
+    assert portable_target(avx512_host) == (PORTABLE_AVX512_CPU, PORTABLE_AVX512_FEATURES,
+                                            PORTABLE_AVX512_VECTOR_WIDTH)
+    monkeypatch.setenv(PORTABLE_TARGET_VARIABLE, "x86-64-v3")
+    assert portable_target(avx512_host) == (PORTABLE_CPU, PORTABLE_FEATURES, PORTABLE_VECTOR_WIDTH)
+    monkeypatch.setenv(PORTABLE_TARGET_VARIABLE, "x86-64-v4")
+    with pytest.raises(DeterminismError, match="RAILCERT_PORTABLE_TARGET=x86-64-v4: this host lacks AVX-512"):
+        portable_target(avx2_host)
+    monkeypatch.setenv(PORTABLE_TARGET_VARIABLE, "avx512")
+    with pytest.raises(DeterminismError, match="RAILCERT_PORTABLE_TARGET='avx512': not a portable target; valid: "
+                                               "x86-64-v3, x86-64-v4, or unset"):
+        portable_target(avx512_host)
+
+
+@pytest.mark.skipif(host_isa()["embree_isa"] != "avx512",
+                    reason="the AVX-512 target runs only on a host with AVX-512 F/BW/CD/DQ/VL")
+def test_both_portable_targets_give_the_same_bytes():
+    """The contract's claim for AVX-512 hosts: their 16-lane target computes what the 8-lane AVX2 one does."""
+    runs = {level: json.loads(_run_fresh(FRESH_PROCESS, {PORTABLE_TARGET_VARIABLE: level}))
+            for level in ("x86-64-v3", "x86-64-v4")}
+    assert (runs["x86-64-v3"]["cpu"], runs["x86-64-v4"]["cpu"]) == (PORTABLE_CPU, PORTABLE_AVX512_CPU)
+    assert runs["x86-64-v4"]["digests"] == runs["x86-64-v3"]["digests"]
+    assert runs["x86-64-v4"]["key"] == runs["x86-64-v3"]["key"] == determinism_info()["key"]
 
 
 def test_the_pin_is_in_force_in_a_spawned_campaign_worker():

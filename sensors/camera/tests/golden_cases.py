@@ -18,7 +18,8 @@ Regenerate (only when a change of the clear-weather renderer is intended) with::
 The file also records the determinism key it was made under (``platform``,
 :func:`railcert.harness.determinism.determinism_key`), and the frames are rendered with the portable
 target in force (:func:`railcert.harness.determinism.pin_portable_target`: Dr.Jit compiles for
-``haswell`` at 8 lanes with fast math off, numpy runs no AVX-512 kernel).  Then the bytes are the same
+``haswell`` at 8 lanes, or ``x86-64-v4`` at 16 on an AVX-512 host, which gives the same bytes, with fast
+math off; numpy runs no AVX-512 kernel).  Then the bytes are the same
 on every AVX2 machine whose key matches; ``test_weather.py`` says what it accepts when only the parts
 of the key that cannot be pinned (Embree's kernels, the CPU vendor, library versions) differ.
 """
