@@ -89,10 +89,11 @@ def test_the_pin_is_in_force_in_the_test_process():
     info = determinism_info()
     assert info["pinned"], info["notes"]
     jit = info["jit"]
-    # the host's best portable target: the AVX-512 one where Embree runs its avx512 kernels, else the AVX2 one
-    expected = ((PORTABLE_AVX512_CPU, PORTABLE_AVX512_FEATURES, 16) if info["host"]["embree_isa"] == "avx512"
-                else (PORTABLE_CPU, PORTABLE_FEATURES, 8))
-    assert (jit["cpu"], jit["features"], jit["vector_width"]) == expected == portable_target()
+    assert (jit["cpu"], jit["features"], jit["vector_width"]) == portable_target()
+    if not os.environ.get(PORTABLE_TARGET_VARIABLE):  # the host's best: AVX-512 where Embree runs avx512 kernels
+        avx512 = info["host"]["embree_isa"] == "avx512"
+        assert portable_target() == ((PORTABLE_AVX512_CPU, PORTABLE_AVX512_FEATURES, 16) if avx512
+                                     else (PORTABLE_CPU, PORTABLE_FEATURES, 8))
     assert jit["fast_math"] is False
     assert info["numpy"]["pinned"] and not any(f.startswith("AVX512") or f == "X86_V4" for f in info["numpy"]["active"])
     # one key for both targets, named by the AVX2 one: they give the same bytes (the contract)
