@@ -491,7 +491,8 @@ def determinism_key() -> str:
     """One line naming everything that decides a run's bytes; equal keys, equal bytes.
 
     Of the form ``jit=haswell/8/fastmath=0|llvm=19.1.7|drjit=1.5.0|mitsuba=3.9.1|numpy=2.5.5:x86-64-v3|
-    embree=avx2|vendor=AuthenticAMD`` (the versions are this machine's).
+    embree=avx2|vendor=AuthenticAMD`` (the versions are this machine's).  ``jit=haswell/8`` also on an
+    AVX-512 host pinned to ``x86-64-v4`` at 16 lanes: the two targets give the same bytes.
     """
     return determinism_info()["key"]
 
