@@ -2,17 +2,17 @@
 
 ``import portable`` before numpy, at the top of each benchmark that runs railcert's kernels in its own
 process: ``import railcert`` sets ``NPY_DISABLE_CPU_FEATURES`` before numpy reads it, and
-:func:`railcert.harness.determinism.pin_portable_target` pins Dr.Jit's LLVM target (``haswell`` at 8 lanes,
-or ``x86-64-v4`` at 16 on an AVX-512 host; fast math off) before the first kernel compiles.  The ``railcert`` CLI, each campaign worker and the test
-suite do the same, so what a benchmark times (or tabulates: the track detector's accuracy table) is what a
-campaign runs.
+:func:`railcert.harness.determinism.pin_portable_target` pins Dr.Jit's LLVM target (``haswell`` at 8 lanes, or
+``x86-64-v4`` at 16 on an AVX-512 host; fast math off) before the first kernel compiles. The ``railcert`` CLI,
+each campaign worker and the test suite do the same, so what a benchmark times (or tabulates: the track
+detector's accuracy table) is what a campaign runs.
 
-Why it is here: until 2026-12-25 the benchmarks ran Dr.Jit's native target.  On the AVX2 hosts of the
-earlier sessions that was ``znver3`` at 8 lanes with fast math on, within the run-to-run spread of the pinned
-one (benchmarks/README.md, "Determinism across CPUs"); on an AVX-512 host it is 16 lanes, and the camera's
-``rsqrt`` the hardware estimate, so kernels and bytes were not the campaign's.
-``benchmarks/bench_determinism.py`` alone compares the two targets, in processes of its own, and does not
-import this.
+Why it is here: until the fourteenth session (2026-12-24) the benchmarks ran Dr.Jit's native target. On the
+AVX2 hosts of the earlier sessions that was ``znver3`` at 8 lanes with fast math on, within the run-to-run
+spread of the pinned one (benchmarks/README.md, "Determinism across CPUs"); on an AVX-512 host it is 16 lanes,
+and the camera's ``rsqrt`` the hardware estimate, so kernels and bytes were not the campaign's.
+``benchmarks/bench_determinism.py`` alone compares Dr.Jit's native target with the pinned ones, in processes
+of its own, and does not import this.
 """
 
 from __future__ import annotations

@@ -35,7 +35,7 @@ two give the same bytes: with fast math off the kernels use only operations IEEE
 correctly (``+ - * /``, ``sqrt``, explicit ``fma``, comparisons, integer and bit operations,
 gathers and scatters), none of which depends on the vector width, and railcert's kernels reduce
 no float across lanes.  ``test_determinism.py::test_both_portable_targets_give_the_same_bytes``
-checks it on every AVX-512 host the tests run on; on 2026-12-25 the six golden campaigns and the
+checks it on every AVX-512 host the tests run on; on 2026-12-24 the six golden campaigns and the
 seven golden camera frames were byte for byte the same under both (``benchmarks/README.md``, "The
 benchmarks on the portable target").  The AVX-512 target saves a third of a camera frame and a
 tenth of a LiDAR frame there.  numpy runs its AVX2/FMA3 kernels on every host (its AVX-512 ufunc

@@ -242,7 +242,7 @@ def uniforms_dr(m: object, key: object, ids: object, counter: object) -> object:
 # -- exact conversions the portable target has no instruction for ------------------------------------------------
 # The pinned Dr.Jit target is AVX2 (railcert.harness.determinism): uint64 -> float64 and float64 -> int64 are
 # AVX-512DQ instructions, which LLVM replaces lane by lane with scalar code on AVX2.  Measured on an AVX-512 host
-# (2026-12-25, 1M lanes, 24 conversions each): three float64 -> int64 per lane 16.7 ms pinned against 1.8 ms
+# (2026-12-24, 1M lanes, 24 conversions each): three float64 -> int64 per lane 16.7 ms pinned against 1.8 ms
 # native.  These build both from int32 conversions, which AVX2 has, with the same results.
 
 def float64_of_uint53_dr(m: object, bits53: object) -> object:
