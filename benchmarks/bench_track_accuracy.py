@@ -112,8 +112,8 @@ VARIANTS = {
 }
 
 
-def render_family(family: str, cache: pathlib.Path, *, case_step: int) -> list[pathlib.Path]:
-    """Render (once) every ``case_step``-th case of a family into ``cache``; the pickles' paths."""
+def render_family(family: str, cache: pathlib.Path, *, case_step: int) -> list[dict]:
+    """Render (once) every ``case_step``-th case of a family into ``cache``; the cases' records, each read once."""
     from railcert.harness.determinism import determinism_key  # heavy: imports the engines
     from railcert.harness.expand import expand  # heavy: the renderer only when frames are missing
     from railcert.harness.scan import build_case_world  # heavy: only when frames are missing
@@ -123,11 +123,12 @@ def render_family(family: str, cache: pathlib.Path, *, case_step: int) -> list[p
     key = determinism_key()
     spec = load_scenario(ROOT / "scenarios" / f"{family}.yaml")
     cases = expand(spec)[::case_step]
-    paths = []
+    records = []
     for case in cases:
         path = cache / f"{family}-{case.case_id}.pkl"
-        paths.append(path)
-        if path.exists() and pickle.loads(path.read_bytes()).get("determinism_key") == key:
+        cached = pickle.loads(path.read_bytes()) if path.exists() else None
+        if cached is not None and cached.get("determinism_key") == key:
+            records.append(cached)
             continue
         start = time.perf_counter()
         world = build_case_world(spec, case)
@@ -144,9 +145,10 @@ def render_family(family: str, cache: pathlib.Path, *, case_step: int) -> list[p
                       "gauge_m": detector.config.gauge_m, "head_width_m": detector.config.head_width_m,
                       "invert": detector.config.invert}, "frames": frames, "determinism_key": key}
         path.write_bytes(pickle.dumps(record))
+        records.append(record)
         print(f"rendered {family} {case.case_id} {dict(case.params)}: {len(frames)} frames, "
               f"{time.perf_counter() - start:.1f} s", flush=True)
-    return paths
+    return records
 
 
 def evaluate(records: list[dict], options: dict) -> np.ndarray:
@@ -184,8 +186,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     cache = pathlib.Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
-    data = {f: [pickle.loads(p.read_bytes()) for p in render_family(f, cache, case_step=args.case_step)]
-            for f in args.families}
+    data = {f: render_family(f, cache, case_step=args.case_step) for f in args.families}
     if args.render_only:
         return {}
     result = {"distances_m": list(DISTANCES_M), "case_step": args.case_step, "variants": {}}
