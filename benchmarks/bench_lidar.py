@@ -36,6 +36,12 @@ rotation (the campaign's forward sector option switched off).  For each engine:
   whether the two frames' points are byte for byte equal.
 
 ``--sector``: the campaign's own frame instead, the rig's ±60° forward sector.
+``--kernels`` (Mitsuba): where a frame's time goes, from Dr.Jit's kernel history (``dr.kernel_history``,
+the kernels' own execution times), in separate runs after the timed ones, alternating the raw cast and the
+frame: ``kernels_s`` for a frame alone, ``kernels_batched_s`` per frame of a batch of ``FRAME_BATCH``, each
+``{"raw cast", "kernel 1 (rays, trace, eq. 6.1)", "prefix sum", "kernel 3 (eq. 6.2, records)", "small
+kernels", "host and waits"}`` (medians in seconds; "host and waits" is the frame's wall time less its
+kernels': the Python work, the launches and the kernels' start-up).
 ``--stages``: per-stage medians of both paths (Mitsuba), in separate runs
 after the timed ones: the fused path waits for its kernels after each stage
 (``simulate_fused(stage_s=...)``), the general path's stages are its
@@ -107,7 +113,8 @@ def _timed_scan(spec, case, world, engine) -> float:
     return time.perf_counter() - start
 
 
-def measure(engine_name: str, repeat: int, workdir: pathlib.Path, stages: bool = False, sector: bool = False) -> dict:
+def measure(engine_name: str, repeat: int, workdir: pathlib.Path, stages: bool = False, sector: bool = False,
+            kernels: bool = False) -> dict:
     # extends are confined to the scenario's folder: the benchmark's file sits in a copy of scenarios/
     shutil.copytree(ROOT / "scenarios", workdir / "scenarios", dirs_exist_ok=True)
     path = workdir / "scenarios" / "bench_lidar.yaml"
@@ -187,7 +194,77 @@ def measure(engine_name: str, repeat: int, workdir: pathlib.Path, stages: bool =
         if stages:
             result["stages_fused_s"] = _fused_stages(spec, case, world, engine, repeat)
             result["stages_general_s"] = _general_stages(spec, case, world, general, repeat)
+        if kernels:
+            coherent = raw_engines[-1]  # the raw cast's coherent variant (one Dr.Jit kernel per call)
+            result["kernels_s"] = _kernel_breakdown(
+                lambda: coherent.cast_raw(origins, directions),
+                lambda: scan_case(spec, case, "roof_lidar", world=world, engine=engine), len(origins), 1, repeat)
+            result["kernels_batched_s"] = _kernel_breakdown(
+                lambda: coherent.cast_raw(batch_origins, batch_directions),
+                lambda: scan_case_batch(spec, case, "roof_lidar", times_s=batch_times_s, world=world, engine=engine),
+                len(batch_origins), FRAME_BATCH, repeat)
     return result
+
+
+#: Names of the fused frame's kernels in launch order (railcert.sensors.lidar.velodyne_fast, "The kernels").
+_FUSED_KERNELS = ("kernel 1 (rays, trace, eq. 6.1)", "kernel 3 (eq. 6.2, records)")
+
+
+def _kernel_times(run, n_lanes: int) -> tuple[float, dict]:
+    """``run()``'s wall time and its kernels' execution times by part, in seconds (Dr.Jit's kernel history).
+
+    Kernels over ``n_lanes`` lanes or more are the frame's large ones (kernel 1 and kernel 3, in launch
+    order); the prefix sum's passes are Dr.Jit's ``BlockPrefixReduce`` kernels; the rest (memsets, the totals'
+    one-lane kernel) are "small kernels".  Only what ran inside ``run`` counts (it waits for its results).
+    """
+    import drjit as dr  # heavy, and only for Mitsuba (the engine's own Dr.Jit)
+
+    dr.kernel_history()  # clears what ran before
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        start = time.perf_counter()
+        run()
+        dr.sync_thread()
+        wall = time.perf_counter() - start
+        history = dr.kernel_history()
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    parts = {"prefix sum": 0.0, "small kernels": 0.0}
+    large = []
+    for kernel in history:
+        seconds = kernel["execution_time"] * 1e-3  # milliseconds in the history
+        if kernel["type"] == dr.KernelType.BlockPrefixReduce:
+            parts["prefix sum"] += seconds
+        elif kernel["type"] == dr.KernelType.JIT and kernel.get("size", 0) >= n_lanes:
+            large.append(seconds)
+        else:
+            parts["small kernels"] += seconds
+    names = (_FUSED_KERNELS if len(large) == len(_FUSED_KERNELS)
+             else [f"large kernel {k + 1}" for k in range(len(large))])
+    parts.update(zip(names, large))
+    return wall, parts
+
+
+def _launch_order(part: tuple[str, float]) -> int:
+    # kernel 1, the prefix sum, kernel 3, the rest: the order the fused frame launches them in
+    order = (_FUSED_KERNELS[0], "prefix sum", _FUSED_KERNELS[1])
+    return order.index(part[0]) if part[0] in order else len(order)
+
+
+def _kernel_breakdown(raw_cast, frame, n_lanes: int, n_frames: int, repeat: int) -> dict:
+    """Medians per frame of :func:`_kernel_times` for ``frame`` (``n_frames`` frames per call) and of the raw
+    cast's kernels (``raw_cast``, the same rays), alternated, after one warm-up of each."""
+    runs = []
+    for k in range(repeat + 1):
+        _, raw_parts = _kernel_times(raw_cast, n_lanes)
+        wall, parts = _kernel_times(frame, n_lanes)
+        if k == 0:
+            continue  # warm-up
+        per_frame = {"raw cast": sum(raw_parts.values()) / n_frames}
+        per_frame.update((name, seconds / n_frames) for name, seconds in sorted(parts.items(), key=_launch_order))
+        per_frame["host and waits"] = (wall - sum(parts.values())) / n_frames
+        runs.append(per_frame)
+    return _median_stages(runs)
 
 
 def _median_stages(runs: list[dict]) -> dict:
@@ -242,6 +319,8 @@ def main(argv=None) -> int:
     parser.add_argument("--engine", action="append", choices=("mitsuba", "open3d"),
                         help="engine to measure (repeatable; default all available)")
     parser.add_argument("--stages", action="store_true", help="per-stage medians of the fused and general paths")
+    parser.add_argument("--kernels", action="store_true",
+                        help="Dr.Jit's kernel times per frame, alone and batched, against the raw cast's (Mitsuba)")
     parser.add_argument("--sector", action="store_true",
                         help="the campaign's own frame (the rig's forward sector) instead of the full rotation")
     args = parser.parse_args(argv)
@@ -250,7 +329,7 @@ def main(argv=None) -> int:
     results = []
     workdir = pathlib.Path(tempfile.mkdtemp(prefix="railcert-bench-"))
     for name in args.engine or available_engines():
-        result = measure(name, args.repeat, workdir, stages=args.stages, sector=args.sector)
+        result = measure(name, args.repeat, workdir, stages=args.stages, sector=args.sector, kernels=args.kernels)
         results.append(result)
         print(f"{name}: {result['rays']} rays, {result['triangles']} triangles, {result['points']} points: "
               f"raw cast {result['raw_cast_s'] * 1e3:.2f} ms, simulate {result['simulate_s'] * 1e3:.2f} ms, "
@@ -274,10 +353,16 @@ def main(argv=None) -> int:
         for path in ("fused", "general"):
             for stage, seconds in result.get(f"stages_{path}_s", {}).items():
                 print(f"  {path:7s} {stage:45s} {seconds * 1e3:7.2f} ms")
+        for field, label in (("kernels_s", "a frame alone"), ("kernels_batched_s", f"per frame of {FRAME_BATCH}")):
+            parts = result.get(field)
+            if parts:
+                print(f"{name} kernel times, {label} (dr.kernel_history, medians):")
+                for part, seconds in parts.items():
+                    print(f"  {part:35s} {seconds * 1e3:7.3f} ms  ({seconds / parts['raw cast']:.2f}x the raw cast)")
     keys = ("engine", "rays", "raw_cast_s", "simulate_s", "ratio", "rays_per_s", "raw_cast_min_s", "simulate_min_s",
             "min_ratio", "batched_s", "raw_batched_s", "batched_ratio", "batched_identical", "one_scene_s",
             "one_scene_ratio", "general_s", "general_min_s", "general_ratio", "identical", "stages_fused_s",
-            "stages_general_s")
+            "stages_general_s", "kernels_s", "kernels_batched_s")
     print(json.dumps([{key: result[key] for key in keys if key in result} for result in results]))
     return 0
 
