@@ -219,7 +219,7 @@ def _kernel_times(run, n_lanes: int) -> tuple[float, dict]:
     """
     import drjit as dr  # heavy, and only for Mitsuba (the engine's own Dr.Jit)
 
-    dr.kernel_history()  # clears what ran before
+    dr.kernel_history_clear()  # only what runs below
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     try:
         start = time.perf_counter()
