@@ -240,10 +240,11 @@ def uniforms_dr(m: object, key: object, ids: object, counter: object) -> object:
 
 
 # -- exact conversions the portable target has no instruction for ------------------------------------------------
-# The pinned Dr.Jit target is AVX2 (railcert.harness.determinism): uint64 -> float64 and float64 -> int64 are
-# AVX-512DQ instructions, which LLVM replaces lane by lane with scalar code on AVX2.  Measured on an AVX-512 host
-# (2026-12-24, 1M lanes, 24 conversions each): three float64 -> int64 per lane 16.7 ms pinned against 1.8 ms
-# native.  These build both from int32 conversions, which AVX2 has, with the same results.
+# The AVX2 portable Dr.Jit target (x86-64-v3, railcert.harness.determinism; an AVX-512 host's x86-64-v4 target
+# gives the same bytes): uint64 -> float64 and float64 -> int64 are AVX-512DQ instructions, which LLVM replaces
+# lane by lane with scalar code on AVX2.  Measured on an AVX-512 host (2026-12-24, 1M lanes, 24 conversions
+# each): three float64 -> int64 per lane 16.7 ms pinned to AVX2 against 1.8 ms native.  These build both from
+# int32 conversions, which AVX2 has, with the same results.
 
 def float64_of_uint53_dr(m: object, bits53: object) -> object:
     """``m.Float64(bits53)`` for ``m.UInt64`` lanes below ``2**53``, exactly, from int32 conversions.
