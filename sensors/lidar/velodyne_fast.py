@@ -26,7 +26,8 @@ kernels, as in its ``cast``) are all fused; the campaign's default rig frame
 
 The kernels
 -----------
-1. Over the slice's rays in scan-line order (coherent for Embree): the ray of
+1. Over the slice's rays in scan-line order's packets (coherent for Embree; a
+   whole frame's packets in tiles, :func:`_lane_order`): the ray of
    laser ``l``, sequence ``s`` in the world, ``d_r = (R_r0 u_x + R_r1 u_y) +
    R_r2 u_z`` and ``o_r = ((R_r0 o_x + R_r1 o_y) + R_r2 o_z) + t_r`` with the
    block pose ``[R | t]`` in float32 (as ``velodyne._world_rays``), the trace
@@ -153,12 +154,16 @@ def fusable(spec: VelodyneSpec, engine: Any, scene: SceneOptics, scan: ScanStart
 
 @dataclass(frozen=True, eq=False)
 class _Tables:
-    """One spec's per-ray constants as Dr.Jit arrays of one variant (module docstring, "The kernels")."""
+    """One spec's per-ray constants as Dr.Jit arrays of one variant (module docstring, "The kernels").
 
-    u: tuple  # 3 x (N,) Float, scan-line order
-    o: tuple  # 3 x (N,) Float, scan-line order (empty without offsets)
-    scanline_position: Any  # (N,) UInt32: firing position of scan-line ray i
-    block: Any  # (N,) UInt32: block of scan-line ray i
+    Kernel 1's four tables are in its lane order: scan-line order for a slice (read by gather at the
+    slice's scan-line indices), :func:`_lane_order` for whole frames (read lane by lane).
+    """
+
+    u: tuple  # 3 x (N,) Float, kernel 1's lane order
+    o: tuple  # 3 x (N,) Float, kernel 1's lane order (empty without offsets)
+    scanline_position: Any  # (N,) UInt32: firing position of lane i's ray
+    block: Any  # (N,) UInt32: block of lane i's ray
     f_time_offset_s: Any  # (N,) Float64, firing order
     f_yaw: Any
     f_pitch: Any
@@ -197,28 +202,77 @@ def _jit(array_type: Any, values: np.ndarray) -> Any:
     return array_type(values.ravel())  # Dr.Jit keeps a reference to the memory's owner
 
 
-def _tables(geo: _Geometry, m: Any, n_frames: int = 1) -> _Tables:
-    """The spec's tables for one frame, or tiled for a batch of ``n_frames`` (:func:`_tiled_tables`)."""
-    return _one_frame_tables(geo, m) if n_frames == 1 else _tiled_tables(geo, m, n_frames)
+#: Sequences per tile of kernel 1's lane order for whole frames (:func:`_lane_order`): a tile's firing
+#: positions take 64 x 16 bytes per laser in kernel 1's two scatters (64 KB for the HDL-64E's 64 lasers),
+#: so its scatters stay in a core's L2 cache (measured: 64 and 128 best, 32 and 256 less; benchmarks/README.md).
+_TILE_SEQUENCES = 64
+#: Lanes of the widest packet a kernel traces (AVX-512: 16 float32; the AVX2 target's 8 are halves of them).
+#: A batch's frames are whole packets each, so no packet holds rays of two frames and every frame's rays are
+#: traced in the packets of its own launch; :func:`_lane_order` moves whole packets.
+_PACKET_LANES = 16
+
+
+@functools.lru_cache(maxsize=8)
+def _lane_order(n_lasers: int, n_sequences: int) -> np.ndarray:
+    """Kernel 1's lanes for a whole frame: the scan-line index of the ray that lane ``i`` traces (issue 15).
+
+    Scan-line order's packets (each :data:`_PACKET_LANES` consecutive scan-line rays, one laser's
+    consecutive firings: coherent for Embree) are kept whole and only reordered: tile by tile of
+    :data:`_TILE_SEQUENCES` sequences (by a packet's first ray), laser by laser within a tile.  In scan-line
+    order consecutive lanes scatter to firing positions ``n_lasers`` apart, so a frame's scatters to firing
+    order touch every cache line of the two buffers once per laser; tile by tile they fill a tile's lines
+    while they are cached (kernel 1 0.07-0.18x the raw cast less, benchmarks/README.md).  A packet holds the
+    same rays as in scan-line order, so Embree traces it to the same hits, and the rest of kernel 1 works
+    lane by lane: the frame's bytes do not change.  The last packet, partial when ``N`` is not a multiple of
+    :data:`_PACKET_LANES`, stays last.
+
+    Returns
+    -------
+    ndarray of shape (N,), intp
+        A permutation of ``0 .. N - 1``, ``N = n_lasers * n_sequences``.
+    """
+    n_rays = n_lasers * n_sequences
+    n_packets = n_rays // _PACKET_LANES
+    first = np.arange(n_packets) * _PACKET_LANES  # each whole packet's first scan-line index
+    order = np.lexsort((first // n_sequences, (first % n_sequences) // _TILE_SEQUENCES))
+    lanes = (order[:, None] * _PACKET_LANES + np.arange(_PACKET_LANES)).ravel()
+    return np.concatenate([lanes, np.arange(n_packets * _PACKET_LANES, n_rays)])
 
 
 @functools.lru_cache(maxsize=4)
-def _one_frame_tables(geo: _Geometry, m: Any) -> _Tables:
+def _lane_time_offset_s(geo: _Geometry) -> np.ndarray:
+    """Each ray's firing time after the scan start (float64) in kernel 1's lane order for a whole frame: the
+    times at which the engine's kernels place moving actors (a read-only array, made once per spec)."""
+    offset_s = geo.time_offset_s[_lane_order(geo.n_lasers, geo.n_sequences)]
+    offset_s.setflags(write=False)
+    return offset_s
+
+
+def _tables(geo: _Geometry, m: Any, n_frames: int = 1, *, sliced: bool = False) -> _Tables:
+    """The spec's tables for one frame (a slice's in scan-line order), or tiled for a batch of ``n_frames``
+    (:func:`_tiled_tables`)."""
+    return _one_frame_tables(geo, m, sliced) if n_frames == 1 else _tiled_tables(geo, m, n_frames)
+
+
+@functools.lru_cache(maxsize=4)
+def _one_frame_tables(geo: _Geometry, m: Any, sliced: bool) -> _Tables:
     # keyed by the cached geometry object itself (velodyne_firing._geometry, lru_cache per spec)
-    return _make_tables(geo, m, 1)
+    return _make_tables(geo, m, 1, sliced)
 
 
 @functools.lru_cache(maxsize=2)
 def _tiled_tables(geo: _Geometry, m: Any, n_frames: int) -> _Tables:
     # two tiled sets (~50 bytes per ray and frame): a case's batches of FRAME_BATCH frames and its last batch
-    return _make_tables(geo, m, n_frames)
+    return _make_tables(geo, m, n_frames, False)
 
 
-def _make_tables(geo: _Geometry, m: Any, n_frames: int) -> _Tables:
+def _make_tables(geo: _Geometry, m: Any, n_frames: int, sliced: bool) -> _Tables:
     """The spec's tables, each ``n_frames`` times over, frame after frame, with frame ``k``'s scan-line blocks
     and firing positions its own (``+ k B``, ``+ k N``), so a batch's kernels read them lane by lane as one
-    frame's (gathering one frame's tables by ``j mod N`` cost kernel 3 ~0.4 ms more per sector frame)."""
+    frame's (gathering one frame's tables by ``j mod N`` cost kernel 3 ~0.4 ms more per sector frame).
+    Kernel 1's tables in scan-line order for a slice, else in :func:`_lane_order`."""
     n_rays, n_blocks = len(geo.scanline_position), len(geo.block_pose_offset_s)
+    lanes = slice(None) if sliced else _lane_order(geo.n_lasers, geo.n_sequences)
 
     def tiled(values: np.ndarray, step: int = 0) -> np.ndarray:
         if n_frames == 1:
@@ -227,10 +281,10 @@ def _make_tables(geo: _Geometry, m: Any, n_frames: int) -> _Tables:
                 + (np.arange(n_frames, dtype=values.dtype) * step)[:, None]).ravel()
 
     return _Tables(
-        u=tuple(_jit(m.Float, tiled(c)) for c in geo.u_components),
-        o=tuple(_jit(m.Float, tiled(c)) for c in geo.o_components),
-        scanline_position=_jit(m.UInt32, tiled(geo.scanline_position.astype(np.uint32), n_rays)),
-        block=_jit(m.UInt32, tiled(geo.block_index.astype(np.uint32), n_blocks)),
+        u=tuple(_jit(m.Float, tiled(c.ravel()[lanes])) for c in geo.u_components),
+        o=tuple(_jit(m.Float, tiled(c.ravel()[lanes])) for c in geo.o_components),
+        scanline_position=_jit(m.UInt32, tiled(geo.scanline_position.astype(np.uint32)[lanes], n_rays)),
+        block=_jit(m.UInt32, tiled(geo.block_index.astype(np.uint32)[lanes], n_blocks)),
         f_time_offset_s=_jit(m.Float64, tiled(geo.f_time_offset_s)),
         f_yaw=_jit(m.Float, tiled(geo.f_yaw32)),
         f_pitch=_jit(m.Float, tiled(geo.f_pitch32)),
@@ -360,7 +414,7 @@ def simulate_fused(spec: VelodyneSpec, geo: _Geometry, scan: ScanStart, engine: 
                 return hook.trace(ray)
             # moving actors at each ray's firing time, as the general path's cast (numpy per frame: traced)
             offset_s = geo.time_offset_s.reshape(geo.n_lasers, geo.n_sequences)[:, scan.first:scan.last].reshape(
-                n_rays) if shape.sliced else geo.time_offset_s
+                n_rays) if shape.sliced else _lane_time_offset_s(geo)
             return hook.trace(ray, scan.start_s + offset_s)
 
         out, block, total = _frame_kernels(shape, inputs, trace, clock)
@@ -371,11 +425,6 @@ def simulate_fused(spec: VelodyneSpec, geo: _Geometry, scan: ScanStart, engine: 
     clock.lap("records (kernel 3)")
     return scan_frame(spec, scan, scene, points, block_index=block_index, n_rays=n_rays,
                       n_no_hit=n_rays - n_hit_any, n_below_threshold=n_hit_any - n_returns, mirror_object_id=None)
-
-
-#: Lanes of the widest packet a kernel traces (AVX-512: 16 float32).  A batch's frames are whole packets each,
-#: so no packet holds rays of two frames and every frame's rays are traced in the packets of its own launch.
-_PACKET_LANES = 16
 
 
 def simulate_fused_batch(spec: VelodyneSpec, geo: _Geometry, scans: Sequence[ScanStart], engine: Any, *,
@@ -496,7 +545,7 @@ def _inputs(dr: Any, m: Any, spec: VelodyneSpec, geo: _Geometry, scans: Sequence
     if spec.noise:
         constants["sigma_ray_m"] = c32(spec.sigma_ray_m, "sigma_ray_m")
     return _FrameInputs(
-        tab=_tables(geo, m, len(scans)), poses=poses,
+        tab=_tables(geo, m, len(scans), sliced=scan.last - scan.first != geo.n_sequences), poses=poses,
         reflectivity=_jit_by_content(m.Float, np.asarray(scene.reflectivity_by_object, dtype=np.float32)),
         object_words=_object_words(m, scene),
         bias=_jit_by_content(m.Float, scan.bias.astype(np.float32)) if spec.noise else None,

@@ -429,3 +429,19 @@ def test_a_batch_launches_at_most_max_batch_rays(engines, monkeypatch):
     assert launches == [2, 2, 3]
     for frame, general in zip(batch, expected):
         assert_same_frame(frame, general)
+
+
+@pytest.mark.parametrize("n_lasers, n_sequences", [(64, 2080), (64, 694), (32, 1808), (16, 1809), (3, 5)])
+def test_kernel_1_reorders_whole_scan_line_packets_tile_by_tile(n_lasers, n_sequences):
+    lanes = velodyne_fast._lane_order(n_lasers, n_sequences)
+    n_rays, width = n_lasers * n_sequences, velodyne_fast._PACKET_LANES
+    assert np.array_equal(np.sort(lanes), np.arange(n_rays))  # every ray once
+    whole = n_rays // width * width
+    packets = lanes[:whole].reshape(-1, width)
+    # every packet is a scan-line packet (16 consecutive scan-line rays from a multiple of 16), kept whole
+    assert np.all(packets[:, 0] % width == 0) and np.all(packets == packets[:, :1] + np.arange(width))
+    assert np.array_equal(lanes[whole:], np.arange(whole, n_rays))  # a partial last packet stays last
+    # tile by tile of the packets' first sequences, laser by laser within a tile
+    first = packets[:, 0]
+    key = (first % n_sequences) // velodyne_fast._TILE_SEQUENCES * n_lasers + first // n_sequences
+    assert np.all(np.diff(key) >= 0)
