@@ -221,7 +221,7 @@ def _lane_order(n_lasers: int, n_sequences: int) -> np.ndarray:
     :data:`_TILE_SEQUENCES` sequences (by a packet's first ray), laser by laser within a tile.  In scan-line
     order consecutive lanes scatter to firing positions ``n_lasers`` apart, so a frame's scatters to firing
     order touch every cache line of the two buffers once per laser; tile by tile they fill a tile's lines
-    while they are cached (kernel 1 0.07-0.18x the raw cast less, benchmarks/README.md).  A packet holds the
+    while they are cached (kernel 1 0.09-0.18x the raw cast less, benchmarks/README.md).  A packet holds the
     same rays as in scan-line order, so Embree traces it to the same hits, and the rest of kernel 1 works
     lane by lane: the frame's bytes do not change.  The last packet, partial when ``N`` is not a multiple of
     :data:`_PACKET_LANES`, stays last.
