@@ -42,6 +42,9 @@ frame: ``kernels_s`` for a frame alone, ``kernels_batched_s`` per frame of a bat
 ``{"raw cast", "kernel 1 (rays, trace, eq. 6.1)", "prefix sum", "kernel 3 (eq. 6.2, records)", "small
 kernels", "host and waits"}`` (medians in seconds; "host and waits" is the frame's wall time less its
 kernels': the Python work, the launches and the kernels' start-up).
+``--threads N``: Dr.Jit's thread count (default Dr.Jit's own, one per core; ``drjit_threads`` in the JSON,
+Mitsuba).  A campaign gives each worker its share of the cores (``railcert.harness.executor.cores_per_worker``):
+on a 2-core machine two workers of one Dr.Jit thread each, so ``--threads 1`` is a campaign worker's frame.
 ``--stages``: per-stage medians of both paths (Mitsuba), in separate runs
 after the timed ones: the fused path waits for its kernels after each stage
 (``simulate_fused(stage_s=...)``), the general path's stages are its
@@ -323,13 +326,26 @@ def main(argv=None) -> int:
                         help="Dr.Jit's kernel times per frame, alone and batched, against the raw cast's (Mitsuba)")
     parser.add_argument("--sector", action="store_true",
                         help="the campaign's own frame (the rig's forward sector) instead of the full rotation")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="Dr.Jit threads (default: Dr.Jit's own, one per core; 1: a campaign worker's on a "
+                             "2-core machine)")
     args = parser.parse_args(argv)
+    if args.threads is not None:
+        if args.threads < 1:
+            parser.error(f"--threads={args.threads}: must be 1 or more")
+        import drjit
+
+        drjit.set_thread_count(args.threads)  # before the first kernel; Open3D's casts keep their own threads
     import tempfile
 
     results = []
     workdir = pathlib.Path(tempfile.mkdtemp(prefix="railcert-bench-"))
     for name in args.engine or available_engines():
         result = measure(name, args.repeat, workdir, stages=args.stages, sector=args.sector, kernels=args.kernels)
+        if name == "mitsuba":
+            import drjit
+
+            result["drjit_threads"] = drjit.thread_count()
         results.append(result)
         print(f"{name}: {result['rays']} rays, {result['triangles']} triangles, {result['points']} points: "
               f"raw cast {result['raw_cast_s'] * 1e3:.2f} ms, simulate {result['simulate_s'] * 1e3:.2f} ms, "
@@ -362,7 +378,7 @@ def main(argv=None) -> int:
     keys = ("engine", "rays", "raw_cast_s", "simulate_s", "ratio", "rays_per_s", "raw_cast_min_s", "simulate_min_s",
             "min_ratio", "batched_s", "raw_batched_s", "batched_ratio", "batched_identical", "one_scene_s",
             "one_scene_ratio", "general_s", "general_min_s", "general_ratio", "identical", "stages_fused_s",
-            "stages_general_s", "kernels_s", "kernels_batched_s")
+            "stages_general_s", "kernels_s", "kernels_batched_s", "drjit_threads")
     print(json.dumps([{key: result[key] for key in keys if key in result} for result in results]))
     return 0
 
