@@ -216,8 +216,9 @@ _PACKET_LANES = 16
 def _lane_order(n_lasers: int, n_sequences: int) -> np.ndarray:
     """Kernel 1's lanes for a whole frame: the scan-line index of the ray that lane ``i`` traces (issue 15).
 
-    Scan-line order's packets (each :data:`_PACKET_LANES` consecutive scan-line rays, one laser's
-    consecutive firings: coherent for Embree) are kept whole and only reordered: tile by tile of
+    Scan-line order's packets (each :data:`_PACKET_LANES` consecutive scan-line rays: one laser's
+    consecutive firings, or the end of one laser's and the start of the next where the sequences are not a
+    multiple of 16; coherent for Embree) are kept whole and only reordered: tile by tile of
     :data:`_TILE_SEQUENCES` sequences (by a packet's first ray), laser by laser within a tile.  In scan-line
     order consecutive lanes scatter to firing positions ``n_lasers`` apart, so a frame's scatters to firing
     order touch every cache line of the two buffers once per laser; tile by tile they fill a tile's lines
