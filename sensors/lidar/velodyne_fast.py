@@ -230,14 +230,16 @@ def _lane_order(n_lasers: int, n_sequences: int) -> np.ndarray:
     Returns
     -------
     ndarray of shape (N,), intp
-        A permutation of ``0 .. N - 1``, ``N = n_lasers * n_sequences``.
+        A permutation of ``0 .. N - 1``, ``N = n_lasers * n_sequences`` (read-only).
     """
     n_rays = n_lasers * n_sequences
     n_packets = n_rays // _PACKET_LANES
     first = np.arange(n_packets) * _PACKET_LANES  # each whole packet's first scan-line index
     order = np.lexsort((first // n_sequences, (first % n_sequences) // _TILE_SEQUENCES))
     lanes = (order[:, None] * _PACKET_LANES + np.arange(_PACKET_LANES)).ravel()
-    return np.concatenate([lanes, np.arange(n_packets * _PACKET_LANES, n_rays)])
+    lanes = np.concatenate([lanes, np.arange(n_packets * _PACKET_LANES, n_rays)])
+    lanes.setflags(write=False)  # cached: shared by every caller
+    return lanes
 
 
 @functools.lru_cache(maxsize=4)

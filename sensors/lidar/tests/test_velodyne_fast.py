@@ -436,6 +436,7 @@ def test_kernel_1_reorders_whole_scan_line_packets_tile_by_tile(n_lasers, n_sequ
     lanes = velodyne_fast._lane_order(n_lasers, n_sequences)
     n_rays, width = n_lasers * n_sequences, velodyne_fast._PACKET_LANES
     assert np.array_equal(np.sort(lanes), np.arange(n_rays))  # every ray once
+    assert not lanes.flags.writeable  # cached and shared
     whole = n_rays // width * width
     packets = lanes[:whole].reshape(-1, width)
     # every packet is a scan-line packet (16 consecutive scan-line rays from a multiple of 16), kept whole
