@@ -408,7 +408,7 @@ def simulate_fused(spec: VelodyneSpec, geo: _Geometry, scan: ScanStart, engine: 
     noise_key = streams.draw_key(rng) if spec.noise else None
     shape = _Shape(dr=dr, m=m, n_rays=n_rays, sliced=n_seq_s != geo.n_sequences, has_offsets=geo.has_offsets,
                    noise=spec.noise, min_range=spec.min_range_m > 0, trace_groups=hook.trace_groups)
-    inputs = _inputs(dr, m, spec, geo, [scan], scene, hook, [noise_key])
+    inputs = _inputs(dr, m, spec, geo, [scan], scene, hook, [noise_key], sliced=shape.sliced)
     if hook.trace_groups is not None and stage_s is None:
         out, block, total = _replayed(dr)(shape, inputs)  # no Python tracing after a case's first frame
     else:
@@ -473,7 +473,7 @@ def simulate_fused_batch(spec: VelodyneSpec, geo: _Geometry, scans: Sequence[Sca
     keys = [streams.draw_key(rng) for rng in rngs] if spec.noise else None
     shape = _Shape(dr=dr, m=m, n_rays=n_rays, sliced=False, has_offsets=geo.has_offsets, noise=spec.noise,
                    min_range=spec.min_range_m > 0, trace_groups=hook.trace_groups, n_frames=k_frames)
-    inputs = _inputs(dr, m, spec, geo, scans, scene, hook, keys)
+    inputs = _inputs(dr, m, spec, geo, scans, scene, hook, keys, sliced=shape.sliced)
     out, block, ends = _replayed(dr)(shape, inputs)
     ends = ends.numpy()  # waits for the kernels: each frame's running totals at its last lane
     words, blocks = out.numpy(), block.numpy()
@@ -524,8 +524,10 @@ class _FrameInputs:
 
 
 def _inputs(dr: Any, m: Any, spec: VelodyneSpec, geo: _Geometry, scans: Sequence[ScanStart], scene: SceneOptics,
-            hook: Any, noise_keys: Sequence[np.uint64] | None) -> _FrameInputs:
+            hook: Any, noise_keys: Sequence[np.uint64] | None, *, sliced: bool) -> _FrameInputs:
     """The frames' :class:`_FrameInputs` (the per-spec and per-content arrays are made once and reused).
+
+    ``sliced`` is the kernels' :attr:`_Shape.sliced`: it decides the order of kernel 1's tables (:func:`_tables`).
 
     One scan: its start time and noise key as opaque scalars; a batch: as arrays of one entry per frame,
     and the block poses frame after frame.
@@ -548,7 +550,7 @@ def _inputs(dr: Any, m: Any, spec: VelodyneSpec, geo: _Geometry, scans: Sequence
     if spec.noise:
         constants["sigma_ray_m"] = c32(spec.sigma_ray_m, "sigma_ray_m")
     return _FrameInputs(
-        tab=_tables(geo, m, len(scans), sliced=scan.last - scan.first != geo.n_sequences), poses=poses,
+        tab=_tables(geo, m, len(scans), sliced=sliced), poses=poses,
         reflectivity=_jit_by_content(m.Float, np.asarray(scene.reflectivity_by_object, dtype=np.float32)),
         object_words=_object_words(m, scene),
         bias=_jit_by_content(m.Float, scan.bias.astype(np.float32)) if spec.noise else None,
