@@ -2,15 +2,16 @@
 
 A Velodyne (:func:`railcert.sensors.lidar.velodyne.simulate`) and an Ibeo
 (:func:`railcert.sensors.lidar.ibeo.simulate`) read their request the same
-way (:func:`begin_scan`: the slice of their scan units, the weather model,
-the instance's laser bias and the blocks' poses, thesis §6.4.1) and put their
+way (:func:`begin_scan`, or :func:`begin_scans` for several frames: the slice
+of their scan units, the weather model, the instance's laser bias and the
+blocks' poses, thesis §6.4.1) and put their
 returns into a :class:`~railcert.sensors.lidar.frame.LidarFrame` the same way
 (:func:`scan_frame`); in between they cast their own rays.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -22,7 +23,7 @@ from railcert.sensors.weather import WeatherModel
 
 from .frame import LidarFrame
 
-__all__ = ["ScanStart", "begin_scan", "scan_frame"]
+__all__ = ["ScanStart", "begin_scan", "begin_scans", "scan_frame"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -84,13 +85,52 @@ def begin_scan(spec: Any, request: FrameRequest, sensor_pose_fn: Callable[[np.nd
     -------
     ScanStart
     """
-    start = float(request.start_time_s)
-    first, last = check_slice(request.part, n_units, name=part, total=total, error=error)
-    weather = steps.weather_model_for(request.weather, request.rng, error=error)
-    bias = steps.instance_bias(spec, request, draw_bias, error=error)
-    pose_times = start + geo.block_pose_offset_s
-    poses = steps.sensor_poses(sensor_pose_fn, pose_times, error=error)
-    return ScanStart(start, first, last, n_units, weather, bias, start + geo.block_start_offset_s, pose_times, poses)
+    return begin_scans(spec, [request], sensor_pose_fn, geo, n_units=n_units, part=part, total=total,
+                       draw_bias=draw_bias, error=error)[0]
+
+
+def begin_scans(spec: Any, requests: Sequence[FrameRequest], sensor_pose_fn: Callable[[np.ndarray], np.ndarray],
+                geo: Any, *, n_units: int, part: str, total: str,
+                draw_bias: Callable[[Any, np.random.Generator], np.ndarray], error: type[Exception]) -> list[ScanStart]:
+    """:func:`begin_scan` of each of ``requests`` (frames of one sensor instance), the block poses of all in one
+    call of ``sensor_pose_fn``.
+
+    Every request is checked before any pose is evaluated.  ``sensor_pose_fn`` gets the frames' pose times one
+    frame after the other, ``(K B,)``: one call instead of K (issue 15: 0.7 ms less host work per batch of 16
+    HDL-64E rotations, ``benchmarks/README.md``).  The poses are each frame's own as long as a pose depends
+    on its own time only, as the world's trajectories and the failure plans' drift do: their numpy functions
+    work element by element and give each entry the same bits at any array length (checked bit for bit on a
+    straight running into a 150 m arc, ``sensors/lidar/tests/test_velodyne_fast.py``; the golden campaigns,
+    whose open-loop frames go in batches, unchanged: ``tests/golden/regenerate.py --check``).
+
+    Parameters
+    ----------
+    requests : sequence of FrameRequest
+        One per frame.
+    spec, sensor_pose_fn, geo, n_units, part, total, draw_bias, error : as :func:`begin_scan`
+
+    Returns
+    -------
+    list of ScanStart
+        In the order of ``requests``.
+    """
+    checked = []
+    for request in requests:
+        first, last = check_slice(request.part, n_units, name=part, total=total, error=error)
+        weather = steps.weather_model_for(request.weather, request.rng, error=error)
+        bias = steps.instance_bias(spec, request, draw_bias, error=error)
+        checked.append((float(request.start_time_s), first, last, weather, bias))
+    if not checked:
+        return []
+    pose_times = [start + geo.block_pose_offset_s for start, *_ in checked]
+    n_blocks = len(geo.block_pose_offset_s)
+    if len(checked) == 1:
+        frame_poses = [steps.sensor_poses(sensor_pose_fn, pose_times[0], error=error)]
+    else:
+        poses = steps.sensor_poses(sensor_pose_fn, np.concatenate(pose_times), error=error)
+        frame_poses = [poses[k * n_blocks:(k + 1) * n_blocks] for k in range(len(checked))]
+    return [ScanStart(start, first, last, n_units, weather, bias, start + geo.block_start_offset_s, times, poses_k)
+            for (start, first, last, weather, bias), times, poses_k in zip(checked, pose_times, frame_poses)]
 
 
 def scan_frame(spec: Any, scan: ScanStart, scene: SceneOptics, points: np.ndarray, *, block_index: np.ndarray,

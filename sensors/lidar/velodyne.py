@@ -167,7 +167,7 @@ from railcert.sensors.range import FrameRequest, check_slice, even_slices, steps
 
 from .frame import POINT_DTYPE, LidarFrame, ReturnKind
 from .merge import merge_frames
-from .scan import ScanStart, begin_scan, scan_frame
+from .scan import ScanStart, begin_scan, begin_scans, scan_frame
 from .velodyne_fast import simulate_fused, simulate_fused_batch
 from .velodyne_firing import FiringTable, _Geometry, _geometry, fire
 from .velodyne_model import (
@@ -316,7 +316,8 @@ def simulate_batch(spec: VelodyneSpec, engine: Engine, sensor_pose_fn: Callable[
     :func:`railcert.sensors.lidar.velodyne_fast.simulate_fused_batch` together, at most
     :data:`MAX_BATCH_RAYS` rays per launch (issue 15: a campaign's open-loop frames, the host work and
     kernel launches per frame shared); any other frames, or all of them when the batch does not apply, one
-    by one.
+    by one.  ``sensor_pose_fn`` is called once, with every frame's block pose times one frame after the other
+    (:func:`railcert.sensors.lidar.scan.begin_scans`): a pose must depend on its own time only.
 
     Parameters
     ----------
@@ -330,7 +331,7 @@ def simulate_batch(spec: VelodyneSpec, engine: Engine, sensor_pose_fn: Callable[
         In the order of ``requests``.
     """
     geo = _geometry(spec)
-    scans = [_begin(spec, geo, request, sensor_pose_fn) for request in requests]
+    scans = begin_scans(spec, requests, sensor_pose_fn, geo, **_scan_checks(geo))
     whole = [k for k, request in enumerate(requests) if request.part is None and request.weather is None]
     most = max(1, MAX_BATCH_RAYS // (geo.n_lasers * geo.n_sequences))
     n_launches = max(1, -(-len(whole) // most))  # (none when every frame has weather: no launch)
@@ -349,8 +350,13 @@ def simulate_batch(spec: VelodyneSpec, engine: Engine, sensor_pose_fn: Callable[
 def _begin(spec: VelodyneSpec, geo: _Geometry, request: FrameRequest,
            sensor_pose_fn: Callable[[np.ndarray], np.ndarray]) -> ScanStart:
     # the checked request and its block poses (draws nothing from request.rng without weather)
-    return begin_scan(spec, request, sensor_pose_fn, geo, n_units=geo.n_sequences, part="part (firing sequences)",
-                      total="n_sequences", draw_bias=draw_laser_bias, error=LidarSpecError)
+    return begin_scan(spec, request, sensor_pose_fn, geo, **_scan_checks(geo))
+
+
+def _scan_checks(geo: _Geometry) -> dict[str, Any]:
+    """What :func:`~railcert.sensors.lidar.scan.begin_scan` checks a Velodyne request against, by name."""
+    return {"n_units": geo.n_sequences, "part": "part (firing sequences)", "total": "n_sequences",
+            "draw_bias": draw_laser_bias, "error": LidarSpecError}
 
 
 def _simulate_scan(spec: VelodyneSpec, geo: _Geometry, scan: ScanStart, engine: Engine, *, scene: SceneOptics,

@@ -431,6 +431,40 @@ def test_a_batch_launches_at_most_max_batch_rays(engines, monkeypatch):
         assert_same_frame(frame, general)
 
 
+def test_a_batch_evaluates_its_block_poses_in_one_call_each_frame_its_own():
+    # begin_scans (issue 15): one call of the pose function for every frame's block times, frame after frame,
+    # and each frame's scan begin_scan's, bit for bit; every request is checked before any pose is evaluated
+    from railcert.sensors.lidar.scan import begin_scans
+
+    spec = load_scenario(ROOT / "scenarios" / "curve_radius.yaml")
+    case = expand(spec)[0]
+    assert case.params["radius_m"] == 150
+    world = build_case_world(spec, case)
+    sensor_spec = velodyne_spec(noise=True, sector_deg=(-60.0, 60.0))
+    geo = velodyne._geometry(sensor_spec)
+    calls = []
+
+    def pose(times):  # the rig's trajectory: 30 m of straight, then the 150 m arc (from 2.7 s at 40 km/h)
+        calls.append(np.array(times))
+        return world.sensor_pose_at("roof_lidar", times)
+
+    starts = [0.0, 0.1, 2.65, 3.7]
+    scans = begin_scans(sensor_spec, _requests(sensor_spec, starts, [1, 2, 3, 4]), pose, geo,
+                        **velodyne._scan_checks(geo))
+    assert len(calls) == 1 and calls[0].shape == (len(starts) * len(geo.block_pose_offset_s),)
+    for scan, start_s, alone in zip(scans, starts, (velodyne._begin(sensor_spec, geo, r, pose)
+                                                    for r in _requests(sensor_spec, starts, [1, 2, 3, 4]))):
+        assert scan.start_s == start_s
+        for name in ("poses", "pose_times_s", "block_start_s", "bias"):
+            assert getattr(scan, name).tobytes() == getattr(alone, name).tobytes(), name
+    calls.clear()
+    bad = _requests(sensor_spec, [0.0, 0.1], [1, 2])
+    bad[1] = dataclasses.replace(bad[1], part=(5, 2))
+    with pytest.raises(LidarSpecError, match="part"):
+        begin_scans(sensor_spec, bad, pose, geo, **velodyne._scan_checks(geo))
+    assert calls == []
+
+
 @pytest.mark.parametrize("n_lasers, n_sequences", [(64, 2080), (64, 694), (32, 1808), (16, 1809), (3, 5)])
 def test_kernel_1_reorders_whole_scan_line_packets_tile_by_tile(n_lasers, n_sequences):
     lanes = velodyne_fast._lane_order(n_lasers, n_sequences)
