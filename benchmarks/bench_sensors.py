@@ -63,7 +63,13 @@ class _Recorder:
         self.engine, self.name, self.rays = engine, engine.name, []
 
     def cast(self, origins, directions, time=0.0, **options):
-        self.rays.append((np.array(origins, dtype=np.float32), np.array(directions, dtype=np.float32)))
+        # rays from one point stay one point (a broadcast: the engines trace them without N copies, and the raw
+        # cast of the same rays may too)
+        from railcert.sensors.engines.base import shared_origin
+
+        one = shared_origin(origins)
+        kept = np.array(origins, dtype=np.float32) if one is None else np.broadcast_to(one, np.shape(origins))
+        self.rays.append((kept, np.array(directions, dtype=np.float32)))
         return self.engine.cast(origins, directions, time, **options)
 
     def cast_raw(self, origins, directions):

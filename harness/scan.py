@@ -255,7 +255,10 @@ def scan_case_batch(spec: ScenarioSpec, case: Case, sensor_name: str, *, times_s
     <railcert.harness.sensor_model.SensorModel>`: the Velodynes' fused frames, one launch for all), it gets
     them together; otherwise each frame is simulated on its own.  Each frame has its own noise stream
     (``sensor/<name>/noise@<t>``), so a frame is the same in any batch (issue 15: an open-loop case's frames
-    are known before the detector sees the first).
+    are known before the detector sees the first).  A batch evaluates every frame's block poses in one call
+    of the pose function (:func:`railcert.sensors.lidar.scan.begin_scans`), so a ``pose_wrapper``'s pose
+    function (:func:`scan_case`) must give each time's pose from that time alone, as the failure plans'
+    drift does.
 
     Returns
     -------

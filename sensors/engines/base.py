@@ -52,6 +52,7 @@ __all__ = [
     "Engine",
     "RayEngineBase",
     "check_rays",
+    "shared_origin",
     "ray_times",
     "face_normals",
     "rays_look_coherent",
@@ -160,7 +161,8 @@ class Engine(Protocol):
         Parameters
         ----------
         origins : ndarray of shape (N, 3)
-            Ray origins in metres, world frame.
+            Ray origins in metres, world frame; rays from one point may give
+            ``np.broadcast_to(origin, (N, 3))`` (:func:`shared_origin`).
         directions : ndarray of shape (N, 3)
             Unit ray directions, world frame (checked, never renormalised).
         time : float or ndarray of shape (N,), float64
@@ -179,12 +181,13 @@ class Engine(Protocol):
 
 def check_rays(origins: npt.ArrayLike, directions: npt.ArrayLike, *, check_unit: bool = True
               ) -> tuple[np.ndarray, np.ndarray]:
-    """Check rays and return them as C-contiguous float32 arrays.
+    """Check rays and return them as C-contiguous float32 arrays (one shared origin as a broadcast).
 
     Parameters
     ----------
     origins, directions : array_like of shape (N, 3)
-        Ray origins (metres) and unit directions.
+        Ray origins (metres) and unit directions.  Rays from one point (a camera's) may pass ``origins`` as
+        ``np.broadcast_to(origin, (N, 3))``: it stays a broadcast (:func:`shared_origin`), not N copies.
     check_unit : bool
         Also check that every direction has unit length within
         :data:`UNIT_TOLERANCE` and every origin is finite (two passes over
@@ -193,13 +196,15 @@ def check_rays(origins: npt.ArrayLike, directions: npt.ArrayLike, *, check_unit:
     Returns
     -------
     origins, directions : ndarray of shape (N, 3), float32
+        ``origins`` C-contiguous, or a read-only broadcast of one float32 row where it was given as one.
 
     Raises
     ------
     RayInputError
         Wrong shapes, non-finite origins, or a direction that is not unit length.
     """
-    o = np.ascontiguousarray(origins, dtype=np.float32)
+    one = shared_origin(origins)
+    o = np.ascontiguousarray(origins, dtype=np.float32) if one is None else np.broadcast_to(one, np.shape(origins))
     d = np.ascontiguousarray(directions, dtype=np.float32)
     if o.ndim != 2 or o.shape[1] != 3:
         raise RayInputError(f"origins must have shape (N, 3), got {o.shape}")
@@ -218,6 +223,19 @@ def check_rays(origins: npt.ArrayLike, directions: npt.ArrayLike, *, check_unit:
                 f"directions[{worst}] = {d[worst].tolist()} has |d| = {float(np.sqrt(np.dot(d[worst], d[worst]))):.6g}"
             )
     return o, d
+
+
+def shared_origin(origins: npt.ArrayLike) -> np.ndarray | None:
+    """The one origin of rays given as ``np.broadcast_to(origin, (N, 3))`` (row stride 0), float32 (3,); else None.
+
+    A camera-like sensor's N rays start at one point: the engines trace them from that point without N
+    copies of it (a 2000 x 2000 depth map's 48 MB; issue 15, ``benchmarks/README.md``).
+    """
+    if not isinstance(origins, np.ndarray) or origins.ndim != 2 or origins.shape[1] != 3 or len(origins) < 2:
+        return None
+    if origins.strides[0] != 0:
+        return None
+    return np.ascontiguousarray(origins[0], dtype=np.float32)
 
 
 def ray_times(time: npt.ArrayLike, n: int) -> np.ndarray:
@@ -415,7 +433,8 @@ class RayEngineBase:
         Parameters
         ----------
         origins : ndarray of shape (N, 3)
-            Ray origins in metres, world frame.
+            Ray origins in metres, world frame; rays from one point may give
+            ``np.broadcast_to(origin, (N, 3))`` (:func:`shared_origin`).
         directions : ndarray of shape (N, 3)
             Unit ray directions, world frame.  Checked (``| |d|^2 - 1 | <=
             1e-4``), never renormalised: t_hit is in units of the direction.

@@ -54,7 +54,7 @@ from railcert.harness.frames import invert_pose
 from railcert.harness.memo import BoundedMemo
 
 from .base import (EngineBackend, EngineError, MeshInstance, RayEngineBase, _distinct_times, _StaticResult,
-                   face_normals, ray_times)
+                   face_normals, ray_times, shared_origin)
 
 __all__ = ["MitsubaEngine", "FusedTrace", "find_libllvm", "configure_libllvm", "mitsuba_status", "MITSUBA_VARIANTS",
            "MITSUBA", "MAX_SHARED_SCENES", "MAX_OWN_FRACTION", "clear_shared_scenes", "trace_groups"]
@@ -457,8 +457,13 @@ class MitsubaEngine(RayEngineBase):
         """
         dr, m = self._dr, self._m
         i3 = dr.arange(m.UInt32, len(o)) * 3
-        flat_o, flat_d = m.Float(o.ravel()), m.Float(d.ravel())
-        origin = m.Point3f(*(dr.gather(m.Float, flat_o, i3 + k) for k in range(3)))
+        flat_d = m.Float(d.ravel())
+        one = shared_origin(o)
+        if one is not None:  # one origin for all (check_rays keeps it a broadcast): an opaque point, no N copies
+            origin = dr.opaque(m.Point3f, one.tolist())
+        else:
+            flat_o = m.Float(o.ravel())
+            origin = m.Point3f(*(dr.gather(m.Float, flat_o, i3 + k) for k in range(3)))
         direction = m.Vector3f(*(dr.gather(m.Float, flat_d, i3 + k) for k in range(3)))
         return m.Ray3f(origin, direction)
 

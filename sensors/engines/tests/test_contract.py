@@ -382,6 +382,31 @@ def test_coherent_modes_agree(name):
         np.testing.assert_allclose(other.t_hit[same], results[0].t_hit[same], rtol=1e-6)
 
 
+def test_rays_from_one_point_as_a_broadcast_are_the_rays_in_full(name):
+    # a camera's rays start at one point: np.broadcast_to(origin, (N, 3)) stays one point (check_rays, no N
+    # copies) and every engine gives the same hits, bit for bit, as for N copies of it, moving instances included
+    from railcert.sensors.engines.base import check_rays, shared_origin
+
+    rng = np.random.default_rng(8)
+    box = MeshInstance(5, *box_mesh([-1] * 3, [1] * 3), motion=constant_velocity([6.0, 0, 0], [0, 1.5, 0], 0.2))
+    sphere = MeshInstance(2, *icosphere(2, 1.5, [0, 4.0, 0]))
+    ground = MeshInstance(3, *square([0, 0, -2.0], [0, 0, 1], 30.0))
+    eng = make_engine(name, [box, sphere, ground])
+    origin = np.array([0.1, -0.2, 0.3], dtype=np.float32)
+    d = random_directions(rng, 5000).astype(np.float32)
+    shared = np.broadcast_to(origin, d.shape)
+    o, _ = check_rays(shared, d)
+    assert o.strides[0] == 0 and shared_origin(o).tolist() == origin.tolist()
+    assert shared_origin(np.tile(origin, (len(d), 1))) is None and shared_origin(shared[:1]) is None
+    for times in (0.4, np.linspace(0.0, 2.0, len(d))):
+        full = eng.cast(np.tile(origin, (len(d), 1)), d, times)
+        one = eng.cast(shared, d, times)
+        assert full.hit.sum() > 1000 and set(full.object_id.tolist()) >= {5, 2, 3}
+        for field in ("t_hit", "object_id", "primitive_id", "normal", "uv"):
+            assert getattr(one, field).tobytes() == getattr(full, field).tobytes(), field
+    assert eng.cast_raw(shared, d).tobytes() == eng.cast_raw(np.tile(origin, (len(d), 1)), d).tobytes()
+
+
 def test_engine_satisfies_protocol_and_accepts_float64_and_lists(name):
     eng = make_engine(name, [MeshInstance(1, *square([0, 0, 0], [0, 0, 1], 1.0))])
     assert isinstance(eng, Engine) and eng.name == name
