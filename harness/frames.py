@@ -153,7 +153,8 @@ def transform_directions(pose: npt.ArrayLike, directions: npt.ArrayLike) -> np.n
     return np.einsum("nij,nj->ni", pose[:, :3, :3], directions)
 
 
-def rotate_components_f32(rotation: npt.ArrayLike, x: npt.ArrayLike, y: npt.ArrayLike, z: npt.ArrayLike) -> np.ndarray:
+def rotate_components_f32(rotation: npt.ArrayLike, x: npt.ArrayLike, y: npt.ArrayLike, z: npt.ArrayLike, *,
+                          order: str = "C") -> np.ndarray:
     """``rotation @ v`` for the vectors ``v = (x[i], y[i], z[i])``, in float32, without BLAS.
 
     Parameters
@@ -161,10 +162,13 @@ def rotate_components_f32(rotation: npt.ArrayLike, x: npt.ArrayLike, y: npt.Arra
     rotation : array_like of shape (3, 3)
     x, y, z : ndarray of shape (N,)
         The vectors' components (contiguous arrays read fastest).
+    order : {"C", "F"}, keyword-only
+        The result's memory order: "C" interleaved rows; "F" each component contiguous (written without
+        the strided copy; the ray engines take it as it is, ``railcert.sensors.engines.base.check_rays``).
 
     Returns
     -------
-    ndarray of shape (N, 3), float32, C-contiguous
+    ndarray of shape (N, 3), float32, C- or Fortran-contiguous as ``order`` says
 
     Notes
     -----
@@ -175,16 +179,21 @@ def rotate_components_f32(rotation: npt.ArrayLike, x: npt.ArrayLike, y: npt.Arra
     threads starve and the same product took 62 ms (the best of 20 frames of
     the Kinect model); this takes about 3 ms either way.
     """
+    if order not in ("C", "F"):
+        raise ValueError(f"order={order!r}: must be 'C' (interleaved rows) or 'F' (contiguous components)")
     r = np.asarray(rotation, dtype=np.float32)
     n = len(x)
-    out = np.empty((n, 3), dtype=np.float32)
-    acc = np.empty(n, dtype=np.float32)
+    columns = np.empty((3, n), dtype=np.float32) if order == "F" else None
+    out = columns.T if columns is not None else np.empty((n, 3), dtype=np.float32)
     tmp = np.empty(n, dtype=np.float32)
+    acc = np.empty(n, dtype=np.float32) if columns is None else None
     for row in range(3):
-        np.multiply(x, r[row, 0], out=acc)
-        acc += np.multiply(y, r[row, 1], out=tmp)
-        acc += np.multiply(z, r[row, 2], out=tmp)
-        out[:, row] = acc
+        into = acc if columns is None else columns[row]
+        np.multiply(x, r[row, 0], out=into)
+        into += np.multiply(y, r[row, 1], out=tmp)
+        into += np.multiply(z, r[row, 2], out=tmp)
+        if columns is None:
+            out[:, row] = into
     return out
 
 

@@ -108,3 +108,9 @@ def test_rotate_components_f32_is_the_rotation_in_float32():
     out = frames.rotate_components_f32(rotation, *(np.ascontiguousarray(v[:, k]) for k in range(3)))
     assert out.dtype == np.float32 and out.shape == (1000, 3) and out.flags.c_contiguous
     np.testing.assert_allclose(out, v.astype(np.float64) @ rotation.T, atol=2e-6)
+    # each component contiguous: the same values, bit for bit, without the interleaving copy
+    columns = frames.rotate_components_f32(rotation, *(np.ascontiguousarray(v[:, k]) for k in range(3)), order="F")
+    assert columns.shape == (1000, 3) and columns.flags.f_contiguous and not columns.flags.c_contiguous
+    assert np.ascontiguousarray(columns).tobytes() == out.tobytes()
+    with pytest.raises(ValueError, match=r"order='K': must be 'C' \(interleaved rows\) or 'F'"):
+        frames.rotate_components_f32(rotation, *v.T, order="K")

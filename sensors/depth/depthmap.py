@@ -223,18 +223,17 @@ def render_depth_map(engine: Engine, pose_world: ArrayLike, *, width_px: int, he
     # optical = (x, y, 1) this is x * a + y * b + c for three world vectors.
     to_world = (pose[:3, :3] @ OPTICAL_FROM_BODY.T).astype(np.float32)
     a, b, c = to_world[:, 0], to_world[:, 1], to_world[:, 2]
-    directions = np.empty((height_px, width_px, 3), dtype=np.float32)
-    component = np.empty((height_px, width_px), dtype=np.float32)
+    # each component contiguous, handed over as (N, 3) in Fortran order (the engines take it without
+    # interleaving it; railcert.sensors.engines.base.check_rays), and the one origin as a broadcast
+    components = np.empty((3, height_px, width_px), dtype=np.float32)
     for k in range(3):
-        np.add((x * a[k])[None, :], (y * b[k] + c[k])[:, None], out=component)
-        component *= inv_norm
-        directions[..., k] = component
-    del component
-    directions = directions.reshape(-1, 3)
+        np.add((x * a[k])[None, :], (y * b[k] + c[k])[:, None], out=components[k])
+        components[k] *= inv_norm
+    directions = components.reshape(3, -1).T
     origins = np.broadcast_to(pose[:3, 3].astype(np.float32), directions.shape)
 
     hits = engine.cast(origins, directions, time_s, check=False, coherent=True)
-    del directions, origins
+    del components, directions, origins
 
     # The engine hands over fresh arrays with misses already inf / -1 / 0 (the contract):
     # only hits beyond max_distance_m need to become misses.

@@ -308,12 +308,13 @@ def _camera(spec: KinectSpec, geo: _Geometry, engine: Engine, pose: np.ndarray, 
             max_bounces: int) -> _Camera:
     """1. camera rays, one per pixel in scan-line order (unit by construction), and what they hit.
 
-    Contiguous float32 (N, 3) directions and the one origin as a broadcast go to
-    the engine without a copy; rotated without BLAS (railcert.harness.frames.rotate_components_f32: a threaded sgemm
-    stalls beside Dr.Jit's threads).
+    The directions' components contiguous (Fortran order) and the one origin as a
+    broadcast go to the engine without a copy; rotated without BLAS
+    (railcert.harness.frames.rotate_components_f32: a threaded sgemm stalls beside
+    Dr.Jit's threads).
     """
     n = spec.height_px * spec.width_px
-    directions = rotate_components_f32(pose[:3, :3], geo.ray_x, geo.ray_y, geo.ray_z)
+    directions = rotate_components_f32(pose[:3, :3], geo.ray_x, geo.ray_y, geo.ray_z, order="F")
     origins = np.broadcast_to(pose[:3, 3].astype(np.float32), (n, 3))  # one origin, not n copies (check_rays)
     # the camera path: with mirrors the ghost's range along the pixel ray
     cast = steps.cast_rays(engine, origins, directions, time_s, mirrors=scene.active_mirrors, max_bounces=max_bounces)
@@ -353,7 +354,7 @@ def _lit(spec: KinectSpec, geo: _Geometry, engine: Engine, pose: np.ndarray, tim
     qx *= inverse
     qy *= inverse
     qz *= inverse
-    projector_directions = rotate_components_f32(pose[:3, :3], qx, qy, qz)
+    projector_directions = rotate_components_f32(pose[:3, :3], qx, qy, qz, order="F")
     k = len(in_range)
     projector = steps.cast_rays(engine, np.broadcast_to(projector_w, (k, 3)), projector_directions, time_s,
                                 mirrors=mirrors, max_bounces=max_bounces)

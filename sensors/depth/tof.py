@@ -420,7 +420,7 @@ def _cast_pixels(spec: TofSpec, engine: Engine, pose: np.ndarray, t: float, scen
     else:
         # without BLAS: a threaded sgemm stalls beside Dr.Jit's threads (railcert.harness.frames.rotate_components_f32)
         directions = rotate_components_f32(rotation, *_ray_components(spec.width_px, spec.height_px, spec.fov_h_deg,
-                                                                      spec.fov_v_deg))
+                                                                      spec.fov_v_deg), order="F")
     origins = np.broadcast_to(pose[:3, 3].astype(np.float32), (n, 3))  # one origin, not n copies (check_rays)
     cast = steps.cast_rays(engine, origins, directions, t, mirrors=scene.active_mirrors, max_bounces=max_bounces)
     steps.check_object_ids(cast.hits.object_id, scene.n_objects, misses=True, error=TofSpecError)

@@ -181,13 +181,15 @@ class Engine(Protocol):
 
 def check_rays(origins: npt.ArrayLike, directions: npt.ArrayLike, *, check_unit: bool = True
               ) -> tuple[np.ndarray, np.ndarray]:
-    """Check rays and return them as C-contiguous float32 arrays (one shared origin as a broadcast).
+    """Check rays and return them as contiguous float32 arrays (one shared origin as a broadcast).
 
     Parameters
     ----------
     origins, directions : array_like of shape (N, 3)
         Ray origins (metres) and unit directions.  Rays from one point (a camera's) may pass ``origins`` as
         ``np.broadcast_to(origin, (N, 3))``: it stays a broadcast (:func:`shared_origin`), not N copies.
+        A float32 array whose three components are each contiguous (``(3, N)`` transposed, Fortran order)
+        is kept as it is, as a C-contiguous one is (no interleaving copy).
     check_unit : bool
         Also check that every direction has unit length within
         :data:`UNIT_TOLERANCE` and every origin is finite (two passes over
@@ -196,7 +198,7 @@ def check_rays(origins: npt.ArrayLike, directions: npt.ArrayLike, *, check_unit:
     Returns
     -------
     origins, directions : ndarray of shape (N, 3), float32
-        ``origins`` C-contiguous, or a read-only broadcast of one float32 row where it was given as one.
+        C- or Fortran-contiguous; ``origins`` a read-only broadcast of one float32 row where it was given as one.
 
     Raises
     ------
@@ -204,8 +206,8 @@ def check_rays(origins: npt.ArrayLike, directions: npt.ArrayLike, *, check_unit:
         Wrong shapes, non-finite origins, or a direction that is not unit length.
     """
     one = shared_origin(origins)
-    o = np.ascontiguousarray(origins, dtype=np.float32) if one is None else np.broadcast_to(one, np.shape(origins))
-    d = np.ascontiguousarray(directions, dtype=np.float32)
+    o = _float32_rows(origins) if one is None else np.broadcast_to(one, np.shape(origins))
+    d = _float32_rows(directions)
     if o.ndim != 2 or o.shape[1] != 3:
         raise RayInputError(f"origins must have shape (N, 3), got {o.shape}")
     if d.shape != o.shape:
@@ -223,6 +225,13 @@ def check_rays(origins: npt.ArrayLike, directions: npt.ArrayLike, *, check_unit:
                 f"directions[{worst}] = {d[worst].tolist()} has |d| = {float(np.sqrt(np.dot(d[worst], d[worst]))):.6g}"
             )
     return o, d
+
+
+def _float32_rows(values: npt.ArrayLike) -> np.ndarray:
+    """``values`` as float32, C-contiguous unless it already is float32 in either contiguous order."""
+    if isinstance(values, np.ndarray) and values.dtype == np.float32 and values.flags.f_contiguous:
+        return values
+    return np.ascontiguousarray(values, dtype=np.float32)
 
 
 def shared_origin(origins: npt.ArrayLike) -> np.ndarray | None:

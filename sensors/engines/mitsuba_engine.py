@@ -449,23 +449,27 @@ class MitsubaEngine(RayEngineBase):
         return lut.ravel()
 
     def _ray(self, o: np.ndarray, d: np.ndarray):
-        """Ray3f from (N, 3) float32 arrays.
+        """Ray3f from (N, 3) float32 arrays (as :func:`~railcert.sensors.engines.base.check_rays` gives them).
 
-        The interleaved arrays are copied as they are and de-interleaved by
+        Interleaved (C-contiguous) arrays are copied as they are and de-interleaved by
         gathers inside the kernel; faster than building Point3f from a
         transposed (3, N) copy in numpy (3.7 ms instead of 5.4 ms for 256k rays).
+        Arrays whose components are already contiguous (Fortran order) go in component by
+        component, and one shared origin as one opaque point.
         """
         dr, m = self._dr, self._m
         i3 = dr.arange(m.UInt32, len(o)) * 3
-        flat_d = m.Float(d.ravel())
+
+        def components(v: np.ndarray) -> list:
+            if v.flags.c_contiguous:  # interleaved rows: de-interleaved by gathers inside the kernel
+                flat = m.Float(v.ravel())
+                return [dr.gather(m.Float, flat, i3 + k) for k in range(3)]
+            return [m.Float(v[:, k]) for k in range(3)]  # Fortran order (check_rays): each component contiguous
+
         one = shared_origin(o)
-        if one is not None:  # one origin for all (check_rays keeps it a broadcast): an opaque point, no N copies
-            origin = dr.opaque(m.Point3f, one.tolist())
-        else:
-            flat_o = m.Float(o.ravel())
-            origin = m.Point3f(*(dr.gather(m.Float, flat_o, i3 + k) for k in range(3)))
-        direction = m.Vector3f(*(dr.gather(m.Float, flat_d, i3 + k) for k in range(3)))
-        return m.Ray3f(origin, direction)
+        # one origin for all (check_rays keeps it a broadcast): an opaque point, not N copies
+        origin = dr.opaque(m.Point3f, one.tolist()) if one is not None else m.Point3f(*components(o))
+        return m.Ray3f(origin, m.Vector3f(*components(d)))
 
     def _hit(self, scene, ray, coherent, normals, object_id=None, face_offset=None, moving_id=0):
         """Trace ``ray`` through one scene and map ids, gather and orient normals, mask misses (lazy Dr.Jit).

@@ -384,7 +384,8 @@ def test_coherent_modes_agree(name):
 
 def test_rays_from_one_point_as_a_broadcast_are_the_rays_in_full(name):
     # a camera's rays start at one point: np.broadcast_to(origin, (N, 3)) stays one point (check_rays, no N
-    # copies) and every engine gives the same hits, bit for bit, as for N copies of it, moving instances included
+    # copies) and every engine gives the same hits, bit for bit, as for N copies of it, moving instances included;
+    # so do directions in Fortran order
     from railcert.sensors.engines.base import check_rays, shared_origin
 
     rng = np.random.default_rng(8)
@@ -405,6 +406,13 @@ def test_rays_from_one_point_as_a_broadcast_are_the_rays_in_full(name):
         for field in ("t_hit", "object_id", "primitive_id", "normal", "uv"):
             assert getattr(one, field).tobytes() == getattr(full, field).tobytes(), field
     assert eng.cast_raw(shared, d).tobytes() == eng.cast_raw(np.tile(origin, (len(d), 1)), d).tobytes()
+    # directions whose components are contiguous (Fortran order) stay so (no interleaving copy), same hits
+    columns = np.asfortranarray(d)
+    assert check_rays(shared, columns)[1] is columns
+    for origins in (shared, np.asfortranarray(np.tile(origin, (len(d), 1)))):
+        hits = eng.cast(origins, columns, 0.4)
+        assert hits.t_hit.tobytes() == eng.cast(np.tile(origin, (len(d), 1)), d, 0.4).t_hit.tobytes()
+        assert hits.normal.tobytes() == eng.cast(np.tile(origin, (len(d), 1)), d, 0.4).normal.tobytes()
 
 
 def test_engine_satisfies_protocol_and_accepts_float64_and_lists(name):
