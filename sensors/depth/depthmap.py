@@ -30,6 +30,11 @@ so ``intrinsics = [[f_x, 0, c_x], [0, f_y, c_y], [0, 0, 1]]`` projects a
 point ``p_opt = OPTICAL_FROM_BODY @ (T_world_camera^-1 p_world)`` to
 ``(u, v, 1) = K p_opt / p_opt.z`` with ``depth_m[v, u] = p_opt.z``.
 
+On the Mitsuba engine (its :meth:`~railcert.sensors.engines.mitsuba_engine.MitsubaEngine.fused_trace`
+hook) the rays are made, cast and turned into depths in one Dr.Jit kernel, with the numpy path's float32
+operations in its order, so every array is the numpy path's byte for byte (issue 15: no (N, 3) ray arrays;
+``benchmarks/README.md``); other engines, and Mitsuba with ``fused=False``, take the numpy path.
+
 Files
 -----
 * ``.npz`` (:func:`write_npz` / :func:`read_npz`): every field, lossless;
@@ -223,6 +228,11 @@ def render_depth_map(engine: Engine, pose_world: ArrayLike, *, width_px: int, he
     # optical = (x, y, 1) this is x * a + y * b + c for three world vectors.
     to_world = (pose[:3, :3] @ OPTICAL_FROM_BODY.T).astype(np.float32)
     a, b, c = to_world[:, 0], to_world[:, 1], to_world[:, 2]
+    hook = getattr(engine, "fused_trace", None)
+    fused = hook() if hook is not None else None
+    if fused is not None and fused.hits is not None:
+        range_m, object_id, normal, depth_m = _cast_in_dr(fused, pose, x, y, to_world, time_s, max_distance_m)
+        return _depth_map(depth_m, range_m, object_id, normal, K, pose, time_s, max_distance_m)
     # each component contiguous, handed over as (N, 3) in Fortran order (the engines take it without
     # interleaving it; railcert.sensors.engines.base.check_rays), and the one origin as a broadcast
     components = np.empty((3, height_px, width_px), dtype=np.float32)
@@ -246,12 +256,51 @@ def render_depth_map(engine: Engine, pose_world: ArrayLike, *, width_px: int, he
         object_id.reshape(-1)[far] = -1
         normal.reshape(-1, 3)[far] = 0.0
     depth_m = range_m * inv_norm  # inf on a miss
+    return _depth_map(depth_m, range_m, object_id, normal, K, pose, time_s, max_distance_m)
+
+
+def _depth_map(depth_m: np.ndarray, range_m: np.ndarray, object_id: np.ndarray, normal: np.ndarray, K: np.ndarray,
+               pose: np.ndarray, time_s: float, max_distance_m: float) -> DepthMap:
+    """The :class:`DepthMap` of the arrays (made read-only, the pose copied)."""
     for array in (depth_m, range_m, object_id, normal, K):
         array.setflags(write=False)
     pose = pose.copy()
     pose.setflags(write=False)
     return DepthMap(depth_m=depth_m, range_m=range_m, object_id=object_id, normal_world=normal, intrinsics=K,
                     pose_world=pose, time_s=time_s, max_distance_m=max_distance_m)
+
+
+def _cast_in_dr(fused, pose: np.ndarray, x: np.ndarray, y: np.ndarray, to_world: np.ndarray, time_s: float,
+                max_distance_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`render_depth_map`'s rays, cast and depths in one Dr.Jit kernel (issue 15), the same bits.
+
+    The engine's :attr:`~railcert.sensors.engines.mitsuba_engine.FusedTrace.hits`: the pixel rays are made
+    in the kernel from the ``x`` (W,) and ``y`` (H,) tables with the numpy path's float32 operations in its
+    order (``(x a_k + (y b_k + c_k)) / sqrt(x^2 + (y^2 + 1))``, IEEE-rounded alike: Dr.Jit's portable target
+    has fast math off), so the engine traces the same rays to the same hits; no (N, 3) ray arrays, and the
+    depth, the cut-off and the misses in the same kernel.  Returns ``range_m``, ``object_id`` (H, W),
+    ``normal`` (H, W, 3) and ``depth_m`` (H, W).
+    """
+    dr, m = fused.dr, fused.m
+    height, width = len(y), len(x)
+    pixel = dr.arange(m.UInt32, height * width)
+    row = pixel // width
+    xs = dr.gather(m.Float, m.Float(x), pixel - row * width)
+    ys = dr.gather(m.Float, m.Float(y), row)
+    inv_norm = 1.0 / dr.sqrt(xs * xs + (ys * ys + 1.0))
+    a, b, c = (dr.opaque(m.Vector3f, to_world[:, k].tolist()) for k in range(3))
+    direction = m.Vector3f(*((xs * a[k] + (ys * b[k] + c[k])) * inv_norm for k in range(3)))
+    ray = m.Ray3f(dr.opaque(m.Point3f, pose[:3, 3].astype(np.float32).tolist()), direction)
+    t, oid, n = fused.hits(ray, time_s)
+    far = (t > dr.opaque(m.Float, max_distance_m)) & (oid >= 0)  # hits beyond max_distance_m become misses
+    t = dr.select(far, np.inf, t)
+    oid = dr.select(far, -1, oid)
+    n_flat = dr.ravel(dr.select(far, 0.0, n), order="F")  # (x0, y0, z0, x1, ...): C-contiguous (N, 3)
+    depth = t * inv_norm  # inf on a miss
+    dr.eval(t, oid, n_flat, depth)
+    shape = (height, width)
+    return (t.numpy().reshape(shape), oid.numpy().reshape(shape), n_flat.numpy().reshape(height, width, 3),
+            depth.numpy().reshape(shape))
 
 
 # --- files ----------------------------------------------------------------------------------

@@ -189,6 +189,12 @@ class FusedTrace:
         moving instances (their poses are computed in numpy per frame: not frozen).
     trace_groups : callable or None
         :func:`trace_groups` where ``groups`` is not empty.
+    hits : callable or None
+        ``hits(ray: m.Ray3f, time_s: float) -> (t, object_id, normal)``: the rays' first hits with their
+        normals, exactly :meth:`MitsubaEngine.cast`'s ``t_hit``, ``object_id`` and ``normal`` for the same
+        rays cast coherently at the one time ``time_s`` (moving instances placed at it), as Dr.Jit arrays
+        (``m.Float``, ``m.Int32``, ``m.Vector3f``; lazy on a static scene): for a sensor that makes its
+        rays in Dr.Jit (the depth map, :func:`railcert.sensors.depth.depthmap.render_depth_map`).
     """
 
     dr: Any
@@ -197,6 +203,7 @@ class FusedTrace:
     needs_times: bool = False
     groups: tuple = ()
     trace_groups: Callable[..., tuple[Any, Any]] | None = None
+    hits: Callable[..., tuple[Any, Any, Any]] | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -643,7 +650,15 @@ class MitsubaEngine(RayEngineBase):
             return None
         return FusedTrace(self._dr, self._m, self._fused_trace, needs_times=bool(self._moving),
                           groups=() if self._moving else tuple(self._groups),
-                          trace_groups=None if self._moving else trace_groups)
+                          trace_groups=None if self._moving else trace_groups, hits=self._fused_hits)
+
+    def _fused_hits(self, ray, time_s: float):
+        # cast()'s own steps for rays at one time (base.cast -> _cast_scene), without the numpy arrays
+        if not self._moving:
+            t, oid, _prim, _uv, n = self._static_hits(ray, True)
+        else:
+            t, oid, _prim, _uv, n = self._nearest_dr(ray, self._dr.width(ray.d), ray_times(time_s, 1), None, True)
+        return t, oid, n
 
     def _fused_trace(self, ray, times_s: np.ndarray | None = None):
         if not self._moving:

@@ -27,12 +27,12 @@ def engine_name(request) -> str:
     return request.param
 
 
-def tilted_plane(distance_m=10.0, yaw_deg=30.0, pitch_deg=15.0, size_m=400.0):
+def tilted_plane(distance_m=10.0, yaw_deg=30.0, pitch_deg=15.0, size_m=400.0, cells=1):
     """A big square plane in the camera's body frame through (distance, 0, 0), tilted; returns mesh and plane.
 
     Returns ``(vertices_body, faces, normal_body, offset)`` with ``normal . p = offset`` on the plane.
     """
-    vertices, faces = grid_mesh(1, 1, size_m, size_m)  # z = 0 plane, normal +z
+    vertices, faces = grid_mesh(cells, cells, size_m, size_m)  # z = 0 plane, normal +z
     # Turn +z toward -x (facing the camera), then tilt; place through (distance, 0, 0).
     rotation = rotation_rpy(0.0, 0.0, math.radians(yaw_deg)) @ rotation_rpy(0.0, math.radians(pitch_deg), 0.0) \
         @ rotation_rpy(0.0, -math.pi / 2, 0.0)
@@ -207,3 +207,39 @@ def test_2000x2000_render(engine_name):
     assert nbytes == 2000 * 2000 * (4 + 4 + 4 + 12)
     assert dm.object_id[1000, 1000] == 1 and dm.depth_m[1000, 1000] == pytest.approx(8.0, rel=1e-5)
     assert (dm.object_id == 0).any() and (dm.object_id == -1).any()
+
+
+@pytest.mark.parametrize("world", ["one scene", "kept static scene", "moving box"])
+def test_the_mitsuba_depth_map_made_in_dr_jit_is_the_numpy_path_byte_for_byte(world, monkeypatch):
+    # issue 15: on the Mitsuba engine the pixel rays are made, cast and turned into depths in one Dr.Jit kernel
+    # (FusedTrace.hits); every array is the numpy path's (fused=False), bit for bit, cut-off and misses included
+    from railcert.sensors.engines import mitsuba_engine
+
+    mitsuba_engine.clear_shared_scenes()
+    # a plane of 512 triangles: the box's 12 beside it are few enough for the plane's scene to be kept
+    vertices_b, faces, _, _ = tilted_plane(distance_m=20.0, size_m=30.0, cells=16)
+    box_v, box_f = box_mesh([8.0, -1.0, -1.0], [9.0, 1.0, 1.0])
+    key = {"geometry_key": "test/plane"} if world == "kept static scene" else {}
+    meshes = [MeshInstance(0, transform_points(CAMERA_POSE, vertices_b), faces, **key),
+              MeshInstance(1, transform_points(CAMERA_POSE, box_v), box_f)]
+    if world == "moving box":
+        def motion(times):
+            return CAMERA_POSE @ pose_matrix(np.eye(3), np.stack([12.0 + 0 * times, 3.0 - times, 0 * times], axis=-1))
+
+        meshes.append(MeshInstance(2, *box_mesh([-0.5] * 3, [0.5] * 3), motion=motion))
+    fused, general = make_engine("mitsuba", meshes), make_engine("mitsuba", meshes, fused=False)
+    if world == "kept static scene":
+        assert len(fused._groups) == 2
+    for options in (dict(width_px=320, height_px=240, fov_h_deg=90.0, time_s=0.3),
+                    dict(width_px=257, height_px=123, fov_h_deg=70.0, fov_v_deg=40.0, max_distance_m=15.0)):
+        expected = render_depth_map(general, CAMERA_POSE, **options)
+        monkeypatch.setattr(fused, "cast", None)  # not through the numpy rays
+        got = render_depth_map(fused, CAMERA_POSE, **options)
+        monkeypatch.undo()
+        for field in ("depth_m", "range_m", "object_id", "normal_world", "intrinsics", "pose_world"):
+            assert getattr(got, field).tobytes() == getattr(expected, field).tobytes(), field
+            assert getattr(got, field).shape == getattr(expected, field).shape
+        seen = set(np.unique(expected.object_id).tolist())
+        assert {-1, 1} <= seen and (world != "moving box" or 2 in seen)
+        assert (0 in seen) == ("max_distance_m" not in options)  # the plane at 20 m lies beyond the cut-off
+    mitsuba_engine.clear_shared_scenes()
