@@ -276,7 +276,7 @@ def _cast_in_dr(fused, pose: np.ndarray, x: np.ndarray, y: np.ndarray, to_world:
 
     The engine's :attr:`~railcert.sensors.engines.mitsuba_engine.FusedTrace.hits`: the pixel rays are made
     in the kernel from the ``x`` (W,) and ``y`` (H,) tables with the numpy path's float32 operations in its
-    order (``(x a_k + (y b_k + c_k)) / sqrt(x^2 + (y^2 + 1))``, IEEE-rounded alike: Dr.Jit's portable target
+    order (``(x a_k + (y b_k + c_k)) (1 / sqrt(x^2 + (y^2 + 1)))``, IEEE-rounded alike: Dr.Jit's portable target
     has fast math off), so the engine traces the same rays to the same hits; no (N, 3) ray arrays, and the
     depth, the cut-off and the misses in the same kernel.  Returns ``range_m``, ``object_id`` (H, W),
     ``normal`` (H, W, 3) and ``depth_m`` (H, W).
