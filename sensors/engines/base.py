@@ -206,8 +206,8 @@ def check_rays(origins: npt.ArrayLike, directions: npt.ArrayLike, *, check_unit:
         Wrong shapes, non-finite origins, or a direction that is not unit length.
     """
     one = shared_origin(origins)
-    o = _float32_rows(origins) if one is None else np.broadcast_to(one, np.shape(origins))
-    d = _float32_rows(directions)
+    o = _contiguous_float32(origins) if one is None else np.broadcast_to(one, np.shape(origins))
+    d = _contiguous_float32(directions)
     if o.ndim != 2 or o.shape[1] != 3:
         raise RayInputError(f"origins must have shape (N, 3), got {o.shape}")
     if d.shape != o.shape:
@@ -227,7 +227,7 @@ def check_rays(origins: npt.ArrayLike, directions: npt.ArrayLike, *, check_unit:
     return o, d
 
 
-def _float32_rows(values: npt.ArrayLike) -> np.ndarray:
+def _contiguous_float32(values: npt.ArrayLike) -> np.ndarray:
     """``values`` as float32, C-contiguous unless it already is float32 in either contiguous order."""
     if isinstance(values, np.ndarray) and values.dtype == np.float32 and values.flags.f_contiguous:
         return values

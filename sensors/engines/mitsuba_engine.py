@@ -654,10 +654,7 @@ class MitsubaEngine(RayEngineBase):
 
     def _fused_hits(self, ray, time_s: float):
         # cast()'s own steps for rays at one time (base.cast -> _cast_scene), without the numpy arrays
-        if not self._moving:
-            t, oid, _prim, _uv, n = self._static_hits(ray, True)
-        else:
-            t, oid, _prim, _uv, n = self._nearest_dr(ray, self._dr.width(ray.d), ray_times(time_s, 1), None, True)
+        t, oid, _prim, _uv, n = self._nearest_dr(ray, self._dr.width(ray.d), ray_times(time_s, 1), None, True)
         return t, oid, n
 
     def _fused_trace(self, ray, times_s: np.ndarray | None = None):

@@ -124,13 +124,10 @@ def begin_scans(spec: Any, requests: Sequence[FrameRequest], sensor_pose_fn: Cal
         return []
     pose_times = [start + geo.block_pose_offset_s for start, *_ in checked]
     n_blocks = len(geo.block_pose_offset_s)
-    if len(checked) == 1:
-        frame_poses = [steps.sensor_poses(sensor_pose_fn, pose_times[0], error=error)]
-    else:
-        poses = steps.sensor_poses(sensor_pose_fn, np.concatenate(pose_times), error=error)
-        frame_poses = [poses[k * n_blocks:(k + 1) * n_blocks] for k in range(len(checked))]
-    return [ScanStart(start, first, last, n_units, weather, bias, start + geo.block_start_offset_s, times, poses_k)
-            for (start, first, last, weather, bias), times, poses_k in zip(checked, pose_times, frame_poses)]
+    poses = steps.sensor_poses(sensor_pose_fn, np.concatenate(pose_times), error=error)
+    return [ScanStart(start, first, last, n_units, weather, bias, start + geo.block_start_offset_s, times,
+                      poses[k * n_blocks:(k + 1) * n_blocks])
+            for k, ((start, first, last, weather, bias), times) in enumerate(zip(checked, pose_times))]
 
 
 def scan_frame(spec: Any, scan: ScanStart, scene: SceneOptics, points: np.ndarray, *, block_index: np.ndarray,
