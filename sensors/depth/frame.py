@@ -118,12 +118,21 @@ class DepthFrame(RangeFrame):
         mirrors on the path, ``extras["mirror_object_id"]`` the first mirror
         (-1 for none), after the camera's own ``extras`` (images (H, W)).
         """
-        image = (spec.height_px, spec.width_px)
         if cast.trace is not None:
-            extras = {**extras, "mirror_object_id": cast.trace.first_mirror_id.reshape(image)}
+            extras = {**extras, "mirror_object_id": cast.trace.first_mirror_id.reshape(spec.height_px, spec.width_px)}
+        return cls.of_pixels(spec, range_clean_m=cast.path_m, object_id=cast.hits.object_id, start_time_s=start_time_s,
+                             pose=pose, rays_sensor=rays_sensor, range_m=range_m, valid=valid, intensity=intensity,
+                             max_distance_m=max_distance_m, scene=scene, extras=extras)
+
+    @classmethod
+    def of_pixels(cls, spec: Any, *, range_clean_m: np.ndarray, object_id: np.ndarray, start_time_s: float,
+                  pose: np.ndarray, rays_sensor: np.ndarray, range_m: np.ndarray, valid: np.ndarray,
+                  intensity: np.ndarray, max_distance_m: float, scene: SceneOptics, extras: dict) -> DepthFrame:
+        """A camera's image from per-pixel arrays (N = H W, scan-line order): :meth:`of_cast` without mirrors."""
+        image = (spec.height_px, spec.width_px)
         return cls(header=FrameHeader.single_pose(spec.model, start_time_s, pose, scene.object_table),
-                   rays_sensor=rays_sensor, range_clean_m=cast.path_m.reshape(image), range_m=range_m.reshape(image),
-                   valid=valid.reshape(image), object_id=cast.hits.object_id.reshape(image),
+                   rays_sensor=rays_sensor, range_clean_m=range_clean_m.reshape(image), range_m=range_m.reshape(image),
+                   valid=valid.reshape(image), object_id=object_id.reshape(image),
                    intensity=intensity.reshape(image), max_distance_m=max_distance_m, extras=extras)
 
     @property

@@ -63,7 +63,9 @@ Measurement (thesis §6.3.3 and beyond)
    (9.75 ms), and the scatter grows as ``d / sqrt(rho)`` for a wall at
    distance ``d`` of reflectivity ``rho``
    (``sensors/depth/tests/test_tof_noise_anchor.py``).  ``noise_model="constant"``
-   gives the thesis's flat 4 mm.
+   gives the thesis's flat 4 mm.  ``eps`` of pixel ``p`` (row-major) is the
+   counter-based normal ``streams.normals(key, p)`` of the frame's one noise
+   key (:func:`simulate`'s ``request``).
 5. *Back-folding* of the noisy range (``backfolding``): ``"phase"`` (default,
    the general phase wrap, ``(d + eps) mod (c / (2 f_mod))``), ``"eq6.3"``
    (the thesis's and BlenSor's single fold at ``max_distance / 2``) or
@@ -96,7 +98,7 @@ from railcert.harness.frames import OPTICAL_FROM_BODY, rotate_components_f32
 from railcert.harness.scene import SceneOptics
 from railcert.sensors import optics
 from railcert.sensors.engines.base import Engine
-from railcert.sensors.range import FrameRequest, steps
+from railcert.sensors.range import FrameRequest, steps, streams
 
 from .frame import DepthFrame
 from .tof_model import (
@@ -340,7 +342,10 @@ def simulate(spec: TofSpec, engine: Engine, sensor_pose_fn: Callable[[np.ndarray
     ----------
     spec : TofSpec
     engine : railcert.sensors.engines.Engine
-        ``engine.cast(origins (N, 3), directions (N, 3), time) -> Hits``.
+        ``engine.cast(origins (N, 3), directions (N, 3), time) -> Hits``.  On an
+        engine that lends its trace (the Mitsuba engine's ``fused_trace``), a
+        frame without mirrors and textures is one Dr.Jit kernel around the trace
+        (:func:`_simulate_in_dr`), the same bytes as through ``cast``.
     sensor_pose_fn : callable
         ``sensor_pose_fn(times ndarray of shape (1,)) -> ndarray of shape (1, 4, 4)``
         (a single ``(4, 4)`` is accepted too): ``T_world_sensor``, called
@@ -361,11 +366,15 @@ def simulate(spec: TofSpec, engine: Engine, sensor_pose_fn: Callable[[np.ndarray
     request : FrameRequest
         ``start_time_s``: the frame's instant (the middle of the exposure);
         sensor pose and moving objects are evaluated at it.  ``rng``: the
-        frame's noise stream, exactly ``W H`` float32 standard normals, one per
-        pixel in row-major order whatever the pixel sees
-        (``rng.standard_normal(W * H, dtype=float32)``), so the stream's use
-        does not depend on the scene.  Unused (may be None) when ``spec.noise``
-        is False.  No other randomness; the global RNG is never touched.
+        frame's noise stream, exactly one draw, the frame's noise key
+        (:func:`railcert.sensors.range.streams.draw_key`); pixel ``p`` (row-major,
+        ``p = v W + u``) uses the normal ``streams.normals(key, p)``, a pure
+        function of the key and the pixel (counter-based, as the LiDARs' rays),
+        so the stream's use does not depend on the scene and the fused kernel
+        computes each pixel's normal where it computes the pixel.  (Until issue
+        15 the noise was ``rng.standard_normal(W * H, dtype=float32)``, drawn whole
+        for every frame: 0.33 ms of a 2 ms frame.)  Unused (may be None) when
+        ``spec.noise`` is False.  No other randomness; the global RNG is never touched.
 
     Returns
     -------
@@ -396,6 +405,14 @@ def simulate(spec: TofSpec, engine: Engine, sensor_pose_fn: Callable[[np.ndarray
     if spec.noise:
         steps.require_generator(request.rng, "noise is on", error=TofSpecError)
     pose = steps.sensor_poses(sensor_pose_fn, np.array([t]), single_ok=True, error=TofSpecError)[0]
+    shape = (spec.height_px, spec.width_px)
+    fused = _fused_hits(engine, scene)
+    if fused is not None:
+        t_hit, object_id, amp, valid, range_m, sigma, wraps = _simulate_in_dr(fused, spec, pose, t, scene, request.rng)
+        return DepthFrame.of_pixels(spec, range_clean_m=t_hit, object_id=object_id, start_time_s=t, pose=pose,
+                                    rays_sensor=pixel_rays(spec), range_m=range_m, valid=valid, intensity=amp,
+                                    max_distance_m=float(spec.scan_distance_m), scene=scene,
+                                    extras={"sigma_m": sigma.reshape(shape), "wraps": wraps.reshape(shape)})
     cast = _cast_pixels(spec, engine, pose, t, scene, request.max_mirror_bounces)
     amp = _amplitude(cast, scene)
     t_hit = cast.path_m
@@ -403,7 +420,6 @@ def simulate(spec: TofSpec, engine: Engine, sensor_pose_fn: Callable[[np.ndarray
     threshold = np.float32(spec.amplitude_threshold)
     valid &= (amp >= threshold) if threshold > 0 else (amp > 0)  # ... bright enough (confidence)
     range_m, sigma, wraps = _reported_range(spec, t_hit, amp, valid, request.rng)
-    shape = (spec.height_px, spec.width_px)
     return DepthFrame.of_cast(spec, cast, start_time_s=t, pose=pose, rays_sensor=pixel_rays(spec), range_m=range_m,
                               valid=valid, intensity=amp, max_distance_m=float(spec.scan_distance_m), scene=scene,
                               extras={"sigma_m": sigma.reshape(shape), "wraps": wraps.reshape(shape)})
@@ -453,15 +469,16 @@ def _reported_range(spec: TofSpec, t_hit: np.ndarray, amp: np.ndarray, valid: np
     n = len(t_hit)
     invalid = ~valid
     if spec.noise:
-        noisy = rng.standard_normal(n, dtype=np.float32)
+        key = streams.draw_key(rng)
         if spec.noise_model == "constant":
             sigma = np.full(n, spec.sigma_m, dtype=np.float32)
         else:
             with np.errstate(divide="ignore"):
                 sigma = np.float32(spec.sigma_m) * np.sqrt(np.float32(spec.reference_amplitude) / amp)
         sigma[invalid] = 0.0
-        noisy *= sigma
-        noisy += t_hit
+        noisy = t_hit.copy()
+        shown = np.flatnonzero(valid)  # the others' noise is never seen (NaN): not computed
+        noisy[shown] = streams.normals(key, shown) * sigma[shown] + t_hit[shown]
     else:
         noisy = t_hit
         sigma = np.zeros(n, dtype=np.float32)
@@ -476,3 +493,97 @@ def _reported_range(spec: TofSpec, t_hit: np.ndarray, amp: np.ndarray, valid: np
     reported[invalid] = np.nan  # a fresh array in every branch
     wraps[invalid] = 0.0
     return reported, sigma, wraps.astype(np.int16)
+
+
+# ---------------------------------------------------------------------------------------------
+# The frame in one Dr.Jit kernel (issue 15)
+# ---------------------------------------------------------------------------------------------
+
+
+def _fused_hits(engine: Engine, scene: SceneOptics):
+    """The engine's :class:`~railcert.sensors.engines.mitsuba_engine.FusedTrace` when the frame can be fused, else None.
+
+    Mirrors (several segments per ray) and textured reflectivities (looked up at the hit point) take the
+    numpy path, and so do object ids outside the scene's tables (the numpy path names the bad id).
+    """
+    hook = getattr(engine, "fused_trace", None)
+    if hook is None or scene.active_mirrors is not None or optics.has_texture(scene.materials):
+        return None
+    ids = tuple(engine.object_ids)
+    if ids and (min(ids) < 0 or max(ids) >= scene.n_objects):
+        return None
+    fused = hook()
+    return fused if fused is not None and fused.hits is not None else None
+
+
+def _simulate_in_dr(fused, spec: TofSpec, pose: np.ndarray, t: float, scene: SceneOptics,
+                    rng: np.random.Generator | None) -> tuple[np.ndarray, ...]:
+    """:func:`simulate`'s pixel rays, cast, amplitude, validity, noise and back-folding in one kernel: the same bits.
+
+    The numpy path's float32 operations in its order (Dr.Jit's portable target has fast math off, so
+    each is IEEE-rounded as numpy's): the rotation of the pixel rays (``rotate_components_f32``), the
+    engine's own trace at ``t`` (:attr:`~railcert.sensors.engines.mitsuba_engine.FusedTrace.hits`),
+    ``rho max(-n.d, 0) / (d d)`` with ``n.d`` summed left to right (as ``numpy.einsum`` does for three
+    terms), ``np.maximum`` and ``np.clip`` as selects that keep NaN and return the bound on equal zeros.
+    Each pixel's normal is computed in the kernel (:func:`~railcert.sensors.range.streams.normals_dr`,
+    the bits of the numpy path's ``streams.normals``).  Returns ``t_hit``, ``object_id``, ``amplitude``, ``valid``, ``range_m``, ``sigma_m`` and
+    ``wraps`` (int16), each of shape (N,).
+    """
+    dr, m = fused.dr, fused.m
+    n = spec.height_px * spec.width_px
+    components = [m.Float(c) for c in _ray_components(spec.width_px, spec.height_px, spec.fov_h_deg,
+                                                      spec.fov_v_deg)]
+    rotation = pose[:3, :3].astype(np.float32)
+    if np.array_equal(rotation, np.eye(3, dtype=np.float32)):
+        direction = m.Vector3f(*components)
+    else:
+        r = [[dr.opaque(m.Float, float(rotation[i, k])) for k in range(3)] for i in range(3)]
+        x, y, z = components
+        direction = m.Vector3f(*((x * r[i][0] + y * r[i][1]) + z * r[i][2] for i in range(3)))
+    ray = m.Ray3f(dr.opaque(m.Point3f, pose[:3, 3].astype(np.float32).tolist()), direction)
+    t_hit, oid, normal = fused.hits(ray, t)
+
+    def maximum(a, b):  # numpy.maximum: NaN kept, b on equal zeros
+        return dr.select((a > b) | dr.isnan(a), a, b)
+
+    def minimum(a, b):
+        return dr.select((a < b) | dr.isnan(a), a, b)
+
+    k = scene.n_objects
+    rho_table = m.Float(np.append(scene.reflectivity_by_object, np.float32(0.0)).astype(np.float32))
+    rho = dr.gather(m.Float, rho_table, m.UInt32(dr.select((oid >= 0) & (oid < k), oid, k)))  # a miss: 0
+    d = ray.d
+    cos = maximum(-((normal.x * d.x + normal.y * d.y) + normal.z * d.z), m.Float(0.0))
+    amp = (rho * cos) / (t_hit * t_hit)
+    valid = t_hit <= dr.opaque(m.Float, float(np.float32(spec.scan_distance_m)))
+    threshold = np.float32(spec.amplitude_threshold)
+    valid &= (amp >= dr.opaque(m.Float, float(threshold))) if threshold > 0 else (amp > 0.0)
+    if spec.noise:
+        normals = streams.normals_dr(dr, m, dr.opaque(m.UInt64, int(streams.draw_key(rng))), dr.arange(m.UInt32, n))
+        if spec.noise_model == "constant":
+            sigma = dr.full(m.Float, float(np.float32(spec.sigma_m)), n)
+        else:
+            sigma = dr.opaque(m.Float, float(np.float32(spec.sigma_m))) * dr.sqrt(
+                dr.opaque(m.Float, float(np.float32(spec.reference_amplitude))) / amp)
+        sigma = dr.select(valid, sigma, 0.0)
+        noisy = normals * sigma + t_hit
+    else:
+        noisy, sigma = t_hit, dr.zeros(m.Float, n)
+    if spec.backfolding == "phase":
+        r_f32 = np.float32(spec.non_ambiguity_range_m)
+        wraps = dr.floor(noisy * dr.opaque(m.Float, float(np.float32(1) / r_f32)))
+        folded = noisy - wraps * dr.opaque(m.Float, float(r_f32))
+        reported = minimum(maximum(folded, m.Float(0.0)), dr.opaque(m.Float, float(np.nextafter(r_f32, 0))))
+    elif spec.backfolding == "eq6.3":
+        half = dr.opaque(m.Float, float(np.float32(0.5 * float(spec.scan_distance_m))))
+        reported = dr.select(noisy < half, noisy, noisy - half)
+        wraps = dr.select(reported != noisy, 1.0, 0.0)
+    else:
+        reported, wraps = noisy, dr.zeros(m.Float, n)
+    reported = dr.select(valid, reported, np.nan)
+    wraps = m.Int32(dr.select(valid, wraps, 0.0))
+    dr.eval(t_hit, oid, amp, valid, reported, sigma, wraps)
+    object_id = oid.numpy()
+    steps.check_object_ids(object_id, k, misses=True, error=TofSpecError)
+    return (t_hit.numpy(), object_id, amp.numpy(), valid.numpy(), reported.numpy(), sigma.numpy(),
+            wraps.numpy().astype(np.int16))

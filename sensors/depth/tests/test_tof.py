@@ -14,7 +14,8 @@ import pytest
 from scipy import stats
 
 import railcert.sensors.engines as engines
-from railcert.harness.frames import OPTICAL_FROM_BODY, mount_pose, pose_matrix, rotation_rpy, transform_directions
+from railcert.harness.frames import (OPTICAL_FROM_BODY, mount_pose, pose_matrix, rotation_rpy, transform_directions,
+                                     transform_points)
 from railcert.harness.scene import SceneError
 from railcert.sensors.depth.frame import DepthFrame
 from railcert.sensors.depth.tof import (
@@ -35,11 +36,11 @@ from railcert.sensors.depth.tof import (
     tof_spec,
 )
 from railcert.sensors.engines import ENGINE_NAMES, MeshInstance, make_engine
-from railcert.sensors.engines.testing import box_mesh, constant_velocity
+from railcert.sensors.engines.testing import box_mesh, constant_velocity, grid_mesh
 from railcert.sensors.lidar.frame import ObjectEntry
 from railcert.sensors.lidar.io import read_pcd, write_pcd
 from railcert.sensors.lidar.testing import quad_mesh, wall_x
-from railcert.sensors.range import FrameRequest, SceneOptics
+from railcert.sensors.range import FrameRequest, SceneOptics, streams
 
 C = SPEED_OF_LIGHT_M_S
 R30 = C / (2 * 30e6)  # 4.99654 m: the SR4000's "5 m"
@@ -329,6 +330,66 @@ def test_moving_objects_are_placed_at_the_frame_time():
         assert frame.range_m[71:73, 87:89] == pytest.approx(expected, abs=1e-3)
 
 
+@pytest.mark.parametrize("world", ["one scene", "kept static scene", "moving box"])
+def test_the_mitsuba_frame_made_in_dr_jit_is_the_numpy_path_byte_for_byte(world, monkeypatch):
+    # issue 15: on the Mitsuba engine the pixel rays, the cast, amplitude, validity, noise and back-folding are
+    # one Dr.Jit kernel; every array of the frame is the numpy path's (fused=False), bit for bit, misses,
+    # dark pixels, pixels beyond the scanning distance and pixels folded up to five times included
+    from railcert.sensors.engines import mitsuba_engine
+
+    mitsuba_engine.clear_shared_scenes()
+    # in the camera's frame: walls of 512 triangles at 7 m (folds once at 30 MHz) and 26 m (five times: 5 R is not a float32), a
+    # dark box and a bright one in front of them, sky above; all turned (no normal along an axis: n.d rounds)
+    wall_v, wall_f = grid_mesh(16, 16, 12.0, 3.0)  # z = 0, normal +z: turned to face the camera
+    facing = wall_v @ rotation_rpy(0.0, -math.pi / 2, 0.0).T
+    scene_pose = pose_matrix(rotation_rpy(0.3, -0.2, 0.5), [1.0, -2.0, 0.5])
+    key = {"geometry_key": "test/walls"} if world == "kept static scene" else {}
+    meshes = [MeshInstance(0, transform_points(scene_pose, facing + [7.0, 2.0, 0.5]), wall_f, **key),
+              MeshInstance(4, transform_points(scene_pose, 3.0 * facing + [26.0, -6.0, 1.5]), wall_f, **key),
+              MeshInstance(1, transform_points(scene_pose, box_mesh([2.0, -1.2, -0.6], [2.4, -0.4, 0.2])[0]),
+                           box_mesh([0.0] * 3, [1.0] * 3)[1]),
+              MeshInstance(2, transform_points(scene_pose, box_mesh([3.0, 0.3, -0.4], [3.3, 0.9, 0.4])[0]),
+                           box_mesh([0.0] * 3, [1.0] * 3)[1])]
+    if world == "moving box":
+        meshes.append(MeshInstance(3, *box_mesh([-0.2] * 3, [0.2] * 3), motion=lambda times: scene_pose @ pose_matrix(
+            rotation_rpy(0.4, 0.3, 0.2), np.stack([1.5 + 0 * times, 0.5 * times - 0.2, 0 * times], axis=-1))))
+    reflectivity = [0.9, 0.02, 0.7, 0.5, 0.95]
+    fused, general = make_engine("mitsuba", meshes), make_engine("mitsuba", meshes, fused=False)
+    if world == "kept static scene":
+        assert len(fused._groups) == 2
+    pose = scene_pose @ pose_matrix(rotation_rpy(0.02, 0.05, -0.04), [0.1, 0.2, 0.3])
+    cases = ((pose, {}), (np.eye(4), dict(noise_model="constant", backfolding="eq6.3")),
+             (pose, dict(amplitude_threshold=0.0, max_distance_m=30.0)), (pose, dict(backfolding="none", max_distance_m=6.0)),
+             (pose, dict(noise=False, modulation_frequency_hz=15e6)))
+    most_wraps = []
+    for pose_now, options in cases:
+        spec = tof_spec(**options)
+        frames = []
+        for engine in (general, fused):
+            if engine is fused:
+                monkeypatch.setattr(fused, "cast", None)  # not through the numpy rays
+            frames.append(simulate(spec, engine, static(pose_now), scene=SceneOptics(reflectivity_by_object=reflectivity),
+                                   request=FrameRequest(start_time_s=0.4, rng=np.random.default_rng(5))))
+            monkeypatch.undo()
+        expected, got = frames
+        for field in ("range_clean_m", "range_m", "valid", "object_id", "intensity", "rays_sensor"):
+            assert getattr(got, field).dtype == getattr(expected, field).dtype, field
+            assert getattr(got, field).tobytes() == getattr(expected, field).tobytes(), field
+        assert sorted(got.extras) == sorted(expected.extras) == ["sigma_m", "wraps"]
+        for name in expected.extras:
+            assert got.extras[name].dtype == expected.extras[name].dtype, name
+            assert got.extras[name].tobytes() == expected.extras[name].tobytes(), name
+        assert got.header.pose_world.tobytes() == expected.header.pose_world.tobytes()
+        if pose_now is pose:
+            seen = set(np.unique(expected.object_id).tolist())
+            assert {-1, 0, 1, 2, 4} <= seen and (world != "moving box" or 3 in seen)
+        if not options:  # dark or far pixels, and shown ones
+            assert (~expected.valid & (expected.object_id >= 0)).any() and expected.valid.any()
+        most_wraps.append(int(expected.extras["wraps"].max()))
+    assert most_wraps == [1, 1, 5, 0, 0]
+    mitsuba_engine.clear_shared_scenes()
+
+
 # ---------------------------------------------------------------------------------------------
 # Back-folding: the general phase wrap and eq. 6.3
 # ---------------------------------------------------------------------------------------------
@@ -495,13 +556,18 @@ def test_noise_uses_only_the_given_generator():
     np.random.seed(1234)
     before = np.random.get_state()[1].copy()
     rng = np.random.default_rng(11)
-    simulate(spec, engine, static(np.eye(4)), scene=SceneOptics(reflectivity_by_object=[0.9]),
-             request=FrameRequest(start_time_s=0.0, rng=rng))
+    frame = simulate(spec, engine, static(np.eye(4)), scene=SceneOptics(reflectivity_by_object=[0.9]),
+                     request=FrameRequest(start_time_s=0.0, rng=rng))
     np.testing.assert_array_equal(np.random.get_state()[1], before)
-    # exactly W * H float32 normals were drawn
+    # exactly one draw, the frame's noise key; pixel p's noise is the counter-based normal of (key, p)
     twin = np.random.default_rng(11)
-    twin.standard_normal(176 * 144, dtype=np.float32)
+    key = streams.draw_key(twin)
     assert rng.random() == twin.random()
+    pixels = np.flatnonzero(frame.valid.ravel())
+    assert len(pixels) > 20000  # the wall at 3 m fills most of the image, nothing folds (5 m non-ambiguity)
+    expected = streams.normals(key, pixels) * frame.extras["sigma_m"].ravel()[pixels] + frame.range_clean_m.ravel()[
+        pixels]
+    assert frame.range_m.ravel()[pixels].tobytes() == expected.tobytes()
     # no noise: no generator needed
     simulate(spec.replace(noise=False), engine, static(np.eye(4)), scene=SceneOptics(reflectivity_by_object=[0.9]),
              request=FrameRequest(start_time_s=0.0, rng=None))
