@@ -117,9 +117,17 @@ Random streams: the speckle map is a property of the sensor instance (the
 real projector's pattern never changes): draw it once with
 :func:`draw_speckle_map` and pass it to every frame as ``speckle_map``; if it
 is not given, :func:`simulate` draws it from ``rng`` first.  Then, when
-``noise`` and ``sigma_disparity_px > 0``, one float32 standard normal per
-both-visible pixel, in row-major pixel order.  Nothing else is random; no
-global RNG is touched.
+``noise`` and ``sigma_disparity_px > 0``, one draw, the frame's noise key
+(:func:`railcert.sensors.range.streams.draw_key`): pixel ``p`` (row-major)'s
+disparity noise is ``sigma_disparity_px streams.normals(key, p)``, a pure
+function of the key and the pixel, so the fused kernel computes it where it
+computes the pixel.  (Until issue 15: one ``rng.standard_normal`` per
+both-visible pixel, in row-major order.)  Nothing else is random; no global
+RNG is touched.
+
+On an engine that lends its trace (the Mitsuba engine's ``fused_trace``), a frame
+without mirrors and textures makes steps 1-3 in one Dr.Jit kernel
+(:func:`_lit_in_dr`), the same bytes as through ``cast``; steps 4-7 are numpy.
 """
 
 from __future__ import annotations
@@ -133,7 +141,7 @@ from railcert.harness.frames import rotate_components_f32
 from railcert.harness.scene import SceneOptics
 from railcert.sensors import optics
 from railcert.sensors.engines.base import Engine
-from railcert.sensors.range import FrameRequest, steps
+from railcert.sensors.range import FrameRequest, steps, streams
 
 from .frame import DepthFrame
 from .kinect_model import (
@@ -211,7 +219,9 @@ def _speckle_map_for(spec: KinectSpec, speckle_map, rng) -> SpeckleMap:
 class _Camera:
     """The camera rays as cast (pixels in scan-line order) and what they see."""
 
-    cast: steps.Cast
+    cast: steps.Cast | None  # None from the fused kernel (_lit_in_dr, no mirrors)
+    path_m: np.ndarray  # (N,) float32 the camera ray's path (cast.path_m), inf on a miss
+    object_id: np.ndarray  # (N,) int32 the object finally hit, -1 for none
     intensity: np.ndarray  # (N,) float32 reflectivity at the hit, 0 on a miss
     depth_clean: np.ndarray  # (N,) float32 depth along the optical axis, inf on a miss
     in_range: np.ndarray  # (n,) pixels with min_distance_m <= depth <= max_distance_m
@@ -255,8 +265,9 @@ def simulate(spec: KinectSpec, engine: Engine, sensor_pose_fn: Callable[[np.ndar
     request : FrameRequest
         ``start_time_s``: the exposure instant (every ray is cast at it, thesis
         §6.4.1).  ``rng``: draws the speckle map when ``speckle_map`` is None,
-        then the disparity noise when ``spec.noise`` and
-        ``spec.sigma_disparity_px > 0``; may be None when neither is needed.
+        then the disparity noise's key when ``spec.noise`` and
+        ``spec.sigma_disparity_px > 0`` (module docstring, "Random streams");
+        may be None when neither is needed.
         ``speckle_map`` (:class:`SpeckleMap` or ndarray (H, W) bool): the sensor
         instance's pattern (:func:`draw_speckle_map`); give the same one to every
         frame of one instance.
@@ -280,19 +291,24 @@ def simulate(spec: KinectSpec, engine: Engine, sensor_pose_fn: Callable[[np.ndar
     if draw_noise:
         steps.require_generator(request.rng, "disparity noise is on", error=DepthSpecError)
     pose = steps.sensor_poses(sensor_pose_fn, np.array([time_s]), error=DepthSpecError)[0]
-    mirrors = scene.active_mirrors
-    camera = _camera(spec, geo, engine, pose, time_s, scene, request.max_mirror_bounces)
-    both = _lit(spec, geo, engine, pose, time_s, camera, mirrors, request.max_mirror_bounces)
-    # 3. disparity (+ noise), quantised with eq. 6.4
-    fb = np.float32(spec.focal_baseline_px_m)
-    d_true = fb / np.take(camera.depth_clean, both)
-    if draw_noise:  # noise may make d negative
-        d_meas = d_true + request.rng.standard_normal(len(both), dtype=np.float32) * np.float32(
-            spec.sigma_disparity_px)
-        d_q = quantize_disparity(d_meas, spec.disparity_step_px)
-    else:  # eq. 6.4 for d > 0, in three passes
-        step = np.float32(spec.disparity_step_px)
-        d_q = np.floor(d_true / step + np.float32(0.5)) * step
+    # the frame's noise key (the stream contract: drawn after the speckle map)
+    noise_key = streams.draw_key(request.rng) if draw_noise else None
+    fused = steps.fused_hits(engine, scene)
+    if fused is not None:
+        camera, both, d_true, d_q = _lit_in_dr(fused, spec, geo, pose, time_s, scene, noise_key)
+    else:
+        mirrors = scene.active_mirrors
+        camera = _camera(spec, geo, engine, pose, time_s, scene, request.max_mirror_bounces)
+        both = _lit(spec, geo, engine, pose, time_s, camera, mirrors, request.max_mirror_bounces)
+        # 3. disparity (+ noise), quantised with eq. 6.4
+        fb = np.float32(spec.focal_baseline_px_m)
+        d_true = fb / np.take(camera.depth_clean, both)
+        if draw_noise:  # noise may make d negative
+            d_meas = d_true + streams.normals(noise_key, both) * np.float32(spec.sigma_disparity_px)
+            d_q = quantize_disparity(d_meas, spec.disparity_step_px)
+        else:  # eq. 6.4 for d > 0, in three passes
+            step = np.float32(spec.disparity_step_px)
+            d_q = np.floor(d_true / step + np.float32(0.5)) * step
     candidate, stored, stored_d = _speckle_matches(spec, geo, pattern, camera.intensity, both, d_true, d_q)
     # 6. hole filling (eq. 6.5)
     n = spec.height_px * spec.width_px
@@ -327,7 +343,7 @@ def _camera(spec: KinectSpec, geo: _Geometry, engine: Engine, pose: np.ndarray, 
         intensity[hit] = steps.hit_reflectivity(cast, hit, np.take(object_id, hit), scene)
     depth_clean = cast.path_m * geo.ray_x  # inf on a miss
     in_range_mask = (depth_clean >= np.float32(spec.min_distance_m)) & (depth_clean <= np.float32(spec.max_distance_m))
-    return _Camera(cast, intensity, depth_clean, np.flatnonzero(in_range_mask))
+    return _Camera(cast, cast.path_m, object_id, intensity, depth_clean, np.flatnonzero(in_range_mask))
 
 
 def _lit(spec: KinectSpec, geo: _Geometry, engine: Engine, pose: np.ndarray, time_s: float, camera: _Camera,
@@ -423,13 +439,78 @@ def _frame(spec: KinectSpec, geo: _Geometry, pose: np.ndarray, time_s: float, sc
     window_valid = np.zeros(n, dtype=bool)
     window_valid[stored] = True
     image = (spec.height_px, spec.width_px)
-    return DepthFrame.of_cast(
-        spec, camera.cast, start_time_s=time_s, pose=pose, rays_sensor=geo.rays_image, range_m=range_m, valid=valid,
-        intensity=camera.intensity, max_distance_m=spec.max_distance_m, scene=scene,
-        extras={
-            "disparity_px": disparity.reshape(image),
-            "disparity_measured_px": measured.reshape(image),
-            "visible_both": visible_both.reshape(image),
-            "speckle": speckle.reshape(image),
-            "window_valid": window_valid.reshape(image),
-        })
+    extras = {
+        "disparity_px": disparity.reshape(image),
+        "disparity_measured_px": measured.reshape(image),
+        "visible_both": visible_both.reshape(image),
+        "speckle": speckle.reshape(image),
+        "window_valid": window_valid.reshape(image),
+    }
+    if camera.cast is not None:
+        return DepthFrame.of_cast(
+            spec, camera.cast, start_time_s=time_s, pose=pose, rays_sensor=geo.rays_image, range_m=range_m,
+            valid=valid, intensity=camera.intensity, max_distance_m=spec.max_distance_m, scene=scene, extras=extras)
+    return DepthFrame.of_pixels(
+        spec, range_clean_m=camera.path_m, object_id=camera.object_id, start_time_s=time_s, pose=pose,
+        rays_sensor=geo.rays_image, range_m=range_m, valid=valid, intensity=camera.intensity,
+        max_distance_m=spec.max_distance_m, scene=scene, extras=extras)
+
+
+def _lit_in_dr(fused, spec: KinectSpec, geo: _Geometry, pose: np.ndarray, time_s: float, scene: SceneOptics,
+               noise_key: np.uint64 | None) -> tuple[_Camera, np.ndarray, np.ndarray, np.ndarray]:
+    """Steps 1-3 in one Dr.Jit kernel (issue 15): camera rays, projector rays, disparities; the numpy path's bits.
+
+    Per pixel lane: the camera ray (:func:`_camera`'s rotation, ``rotate_components_f32``'s float32
+    operations in its order) traced by the engine's own steps
+    (:attr:`~railcert.sensors.engines.mitsuba_engine.FusedTrace.hits`), the reflectivity and the depth;
+    for the in-range pixels the projector ray towards the hit (:func:`_lit`'s float32 operations in its
+    order) traced in the same kernel, the other lanes inactive instead of compacted away (a ray's hit
+    does not depend on its packet's other rays); then eq. 6.4's disparity with the pixel's
+    counter-based noise (``streams.normals_dr``).  Dr.Jit's portable target has fast math off, so every
+    operation rounds as numpy's.  Returns the camera, the both-visible pixels and their true and
+    quantised disparities.
+    """
+    dr, m = fused.dr, fused.m
+    n = spec.height_px * spec.width_px
+    rotation = pose[:3, :3].astype(np.float32)
+    r = [[dr.opaque(m.Float, float(rotation[i, k])) for k in range(3)] for i in range(3)]
+
+    def rotated(x, y, z):  # rotate_components_f32
+        return m.Vector3f(*((x * r[i][0] + y * r[i][1]) + z * r[i][2] for i in range(3)))
+
+    ray_x, ray_y, ray_z = (m.Float(c) for c in (geo.ray_x, geo.ray_y, geo.ray_z))
+    camera = m.Ray3f(dr.opaque(m.Point3f, pose[:3, 3].astype(np.float32).tolist()), rotated(ray_x, ray_y, ray_z))
+    t_cam, oid, _normal = fused.hits(camera, time_s)
+    k = scene.n_objects
+    rho = m.Float(np.concatenate([np.zeros(1, np.float32), scene.reflectivity_by_object]).astype(np.float32))
+    intensity = dr.gather(m.Float, rho, m.UInt32(dr.select((oid >= -1) & (oid < k), oid + 1, 0)))  # a miss: 0
+    depth_clean = t_cam * ray_x  # inf on a miss
+    in_range = (depth_clean >= float(np.float32(spec.min_distance_m))) & (
+        depth_clean <= float(np.float32(spec.max_distance_m)))
+    # 2. the projector's ray towards the camera's hit point (sensor frame q = t r - C_p, then rotated)
+    projector_s = projector_position_sensor(spec)
+    projector_w = (pose[:3, :3] @ projector_s + pose[:3, 3]).astype(np.float32)
+    c_p = [dr.opaque(m.Float, float(np.float32(c))) for c in projector_s]  # opaque: -0.0 stays -0.0
+    qx, qy, qz = t_cam * ray_x - c_p[0], t_cam * ray_y - c_p[1], t_cam * ray_z - c_p[2]
+    distance = dr.sqrt((qx * qx + qy * qy) + qz * qz)
+    inverse = 1.0 / distance
+    projector = m.Ray3f(dr.opaque(m.Point3f, projector_w.tolist()), rotated(qx * inverse, qy * inverse, qz * inverse))
+    t_projector, _oid, _n = fused.hits(projector, time_s, active=in_range)
+    both = in_range & (t_projector >= distance - float(np.float32(spec.occlusion_tolerance_m)))
+    # 3. disparity (+ noise), quantised with eq. 6.4
+    d_true = dr.opaque(m.Float, float(np.float32(spec.focal_baseline_px_m))) / depth_clean
+    step = dr.opaque(m.Float, float(np.float32(spec.disparity_step_px)))
+    if noise_key is not None:  # quantize_disparity: sgn(d) floor(|d| / step + 1/2) step; numpy's sgn(-0) is +0
+        eps = streams.normals_dr(dr, m, dr.opaque(m.UInt64, int(noise_key)), dr.arange(m.UInt32, n))
+        d_meas = d_true + eps * dr.opaque(m.Float, float(np.float32(spec.sigma_disparity_px)))
+        sign = dr.select(d_meas > 0.0, 1.0, dr.select(d_meas < 0.0, -1.0, dr.select(dr.isnan(d_meas), d_meas, 0.0)))
+        d_q = (sign * dr.floor(dr.abs(d_meas) / step + 0.5)) * step
+    else:
+        d_q = dr.floor(d_true / step + 0.5) * step
+    dr.eval(t_cam, oid, intensity, depth_clean, both, d_true, d_q)
+    object_id = oid.numpy()
+    steps.check_object_ids(object_id, k, misses=True, error=DepthSpecError)
+    lit = np.flatnonzero(both.numpy())
+    depth = depth_clean.numpy()
+    return (_Camera(None, t_cam.numpy(), object_id, intensity.numpy(), depth, None), lit,
+            np.take(d_true.numpy(), lit), np.take(d_q.numpy(), lit))

@@ -406,7 +406,7 @@ def simulate(spec: TofSpec, engine: Engine, sensor_pose_fn: Callable[[np.ndarray
         steps.require_generator(request.rng, "noise is on", error=TofSpecError)
     pose = steps.sensor_poses(sensor_pose_fn, np.array([t]), single_ok=True, error=TofSpecError)[0]
     shape = (spec.height_px, spec.width_px)
-    fused = _fused_hits(engine, scene)
+    fused = steps.fused_hits(engine, scene)
     if fused is not None:
         t_hit, object_id, amp, valid, range_m, sigma, wraps = _simulate_in_dr(fused, spec, pose, t, scene, request.rng)
         return DepthFrame.of_pixels(spec, range_clean_m=t_hit, object_id=object_id, start_time_s=t, pose=pose,
@@ -498,22 +498,6 @@ def _reported_range(spec: TofSpec, t_hit: np.ndarray, amp: np.ndarray, valid: np
 # ---------------------------------------------------------------------------------------------
 # The frame in one Dr.Jit kernel (issue 15)
 # ---------------------------------------------------------------------------------------------
-
-
-def _fused_hits(engine: Engine, scene: SceneOptics):
-    """The engine's :class:`~railcert.sensors.engines.mitsuba_engine.FusedTrace` when the frame can be fused, else None.
-
-    Mirrors (several segments per ray) and textured reflectivities (looked up at the hit point) take the
-    numpy path, and so do object ids outside the scene's tables (the numpy path names the bad id).
-    """
-    hook = getattr(engine, "fused_trace", None)
-    if hook is None or scene.active_mirrors is not None or optics.has_texture(scene.materials):
-        return None
-    ids = tuple(engine.object_ids)
-    if ids and (min(ids) < 0 or max(ids) >= scene.n_objects):
-        return None
-    fused = hook()
-    return fused if fused is not None and fused.hits is not None else None
 
 
 def _simulate_in_dr(fused, spec: TofSpec, pose: np.ndarray, t: float, scene: SceneOptics,

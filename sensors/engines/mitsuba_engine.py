@@ -190,11 +190,13 @@ class FusedTrace:
     trace_groups : callable or None
         :func:`trace_groups` where ``groups`` is not empty.
     hits : callable or None
-        ``hits(ray: m.Ray3f, time_s: float) -> (t, object_id, normal)``: the rays' first hits with their
-        normals, exactly :meth:`MitsubaEngine.cast`'s ``t_hit``, ``object_id`` and ``normal`` for the same
-        rays cast coherently at the one time ``time_s`` (moving instances placed at it), as Dr.Jit arrays
-        (``m.Float``, ``m.Int32``, ``m.Vector3f``; lazy on a static scene): for a sensor that makes its
-        rays in Dr.Jit (the depth map, :func:`railcert.sensors.depth.depthmap.render_depth_map`).
+        ``hits(ray: m.Ray3f, time_s: float, active=None) -> (t, object_id, normal)``: the rays' first hits
+        with their normals, exactly :meth:`MitsubaEngine.cast`'s ``t_hit``, ``object_id`` and ``normal``
+        for the same rays cast coherently at the one time ``time_s`` (moving instances placed at it), as
+        Dr.Jit arrays (``m.Float``, ``m.Int32``, ``m.Vector3f``; lazy on a static scene): for a sensor that
+        makes its rays in Dr.Jit (the depth map, :func:`railcert.sensors.depth.depthmap.render_depth_map`;
+        the ToF camera and the Kinect).  ``active`` (``m.Bool``): only these lanes are traced, the others
+        are misses (the Kinect's projector rays of its in-range pixels, without compacting them).
     """
 
     dr: Any
@@ -478,17 +480,23 @@ class MitsubaEngine(RayEngineBase):
         origin = dr.opaque(m.Point3f, one.tolist()) if one is not None else m.Point3f(*components(o))
         return m.Ray3f(origin, m.Vector3f(*components(d)))
 
-    def _hit(self, scene, ray, coherent, normals, object_id=None, face_offset=None, moving_id=0):
+    def _hit(self, scene, ray, coherent, normals, object_id=None, face_offset=None, moving_id=0, active=None):
         """Trace ``ray`` through one scene and map ids, gather and orient normals, mask misses (lazy Dr.Jit).
 
         ``normals`` is the flat (3F,) face-normal table of the structure;
         ``object_id`` and ``face_offset`` map a hit shape to its object id and
         first face (a static group), else every hit is ``moving_id``, face = prim.
+        ``active`` (``m.Bool``, optional): the lanes to trace, the others a miss.
         Returns the lazy arrays ``(t, valid, object_id, prim, uv, normal)``.
         """
         dr, m = self._dr, self._m
-        pi = scene.ray_intersect_preliminary(ray, coherent=coherent)
-        valid = pi.is_valid()
+        if active is None:
+            pi = scene.ray_intersect_preliminary(ray, coherent=coherent)
+            valid = pi.is_valid()
+        else:
+            pi = scene.ray_intersect_preliminary(ray, coherent=coherent, active=active)
+            valid = pi.is_valid() & active
+            pi.t = dr.select(valid, pi.t, np.inf)
         prim = pi.prim_index
         if object_id is None:
             oid = dr.select(valid, m.Int32(moving_id), m.Int32(-1))
@@ -505,19 +513,21 @@ class MitsubaEngine(RayEngineBase):
         uv = dr.select(valid, pi.prim_uv, m.Point2f(0.0))
         return pi.t, valid, oid, prim_out, uv, n
 
-    def _static_hits(self, ray, coherent):
+    def _static_hits(self, ray, coherent, active=None):
         """The nearest static hit of ``ray`` over the engine's scene groups: lazy ``(t, id, prim, uv, normal)``.
 
         One group: its trace.  Two (the shared static world, then the case's own instances): the second is
         traced up to the first's hit and wins only where strictly nearer, so an exact tie of distances
         between the two scenes goes to the static world (in one scene Embree's traversal order decides).
+        ``active``: only these lanes are traced (:meth:`_hit`).
         """
         dr, first = self._dr, self._groups[0]
         t, _valid, oid, prim, uv, n = self._hit(first.scene, ray, coherent, first.normals, first.object_id,
-                                                first.face_offset)
+                                                first.face_offset, active=active)
         state = (t, oid, prim, uv, n)
         for group in self._groups[1:]:
-            traced, active = _beyond(self._m, ray, state[0], group)
+            traced, meets = _beyond(self._m, ray, state[0], group)
+            active_here = meets if active is None else meets & active
 
             def nearer_hit(traced, *now, group=group):
                 t, valid, oid, prim, uv, n = self._hit(group.scene, traced, coherent, group.normals,
@@ -526,7 +536,7 @@ class MitsubaEngine(RayEngineBase):
                 return tuple(dr.select(nearer, new, old) for new, old in zip((t, oid, prim, uv, n), now))
 
             # symbolic: a packet of rays none of which meets the box jumps over the trace (see trace_groups)
-            state = dr.if_stmt((traced, *state), active, nearer_hit, lambda traced, *now: now, mode="symbolic")
+            state = dr.if_stmt((traced, *state), active_here, nearer_hit, lambda traced, *now: now, mode="symbolic")
         return state
 
     def _flat(self, t, oid, prim, uv, n) -> _StaticResult:
@@ -579,15 +589,16 @@ class MitsubaEngine(RayEngineBase):
         return _StaticResult(t=t.numpy(), object_id=oid.numpy(), prim=prim.numpy(),
                              uv=uv_flat.numpy().reshape(count, 2), normal=n_flat.numpy().reshape(count, 3))
 
-    def _nearest_dr(self, world, count, unique, inverse, coherent):
+    def _nearest_dr(self, world, count, unique, inverse, coherent, active=None):
         """The nearest hit over the static scene and every moving instance: Dr.Jit ``(t, id, prim, uv, normal)``.
 
         ``unique`` and ``inverse`` are :func:`railcert.sensors.engines.base._distinct_times`'s; the
-        state is evaluated after each moving instance (see :meth:`_cast_scene`).
+        state is evaluated after each moving instance (see :meth:`_cast_scene`).  ``active``: only these
+        lanes are traced, the others are misses.
         """
         dr, m = self._dr, self._m
         if self._groups:
-            state = self._static_hits(world, coherent)
+            state = self._static_hits(world, coherent, active)
         else:
             state = (dr.full(m.Float, np.inf, count), dr.full(m.Int32, -1, count), dr.full(m.Int32, -1, count),
                      dr.zeros(m.Point2f, count), dr.zeros(m.Vector3f, count))
@@ -598,11 +609,11 @@ class MitsubaEngine(RayEngineBase):
         else:
             pose = m.UInt32(inverse.astype(np.uint32))
         for k, inst in enumerate(self._moving):
-            state = self._merge_moving_dr(k, inst, world, unique, pose, coherent, state)
+            state = self._merge_moving_dr(k, inst, world, unique, pose, coherent, state, active)
             dr.eval(*state)
         return state
 
-    def _merge_moving_dr(self, k, inst, world, unique, pose, coherent, state):
+    def _merge_moving_dr(self, k, inst, world, unique, pose, coherent, state, lanes=None):
         dr, m = self._dr, self._m
         t_now, oid, prim, uv, n = state
         poses = inst.poses(unique)
@@ -616,6 +627,8 @@ class MitsubaEngine(RayEngineBase):
         w = m.Vector3f(g[12], g[13], g[14]) - world.o
         b = dr.dot(w, world.d)
         active = (dr.squared_norm(w) - b * b <= radius * radius) & (b >= -radius) & (b - radius < t_now)
+        if lanes is not None:
+            active &= lanes
         ray = m.Ray3f(
             m.Point3f(*(dr.dot(rows[i], world.o) + g[4 * i + 3] for i in range(3))),
             m.Vector3f(*(dr.dot(rows[i], world.d) for i in range(3))),
@@ -652,9 +665,10 @@ class MitsubaEngine(RayEngineBase):
                           groups=() if self._moving else tuple(self._groups),
                           trace_groups=None if self._moving else trace_groups, hits=self._fused_hits)
 
-    def _fused_hits(self, ray, time_s: float):
+    def _fused_hits(self, ray, time_s: float, active=None):
         # cast()'s own steps for rays at one time (base.cast -> _cast_scene), without the numpy arrays
-        t, oid, _prim, _uv, n = self._nearest_dr(ray, self._dr.width(ray.d), ray_times(time_s, 1), None, True)
+        t, oid, _prim, _uv, n = self._nearest_dr(ray, self._dr.width(ray.d), ray_times(time_s, 1), None, True,
+                                                 active)
         return t, oid, n
 
     def _fused_trace(self, ray, times_s: np.ndarray | None = None):

@@ -35,7 +35,7 @@ from railcert.sensors.weather import (
 from .errors import RangeSensorError
 from .request import FrameRequest
 
-__all__ = ["sensor_poses", "Cast", "cast_rays", "check_object_ids", "hit_reflectivity", "instance_bias",
+__all__ = ["sensor_poses", "Cast", "cast_rays", "fused_hits", "check_object_ids", "hit_reflectivity", "instance_bias",
            "weather_model_for", "apply_weather_to_rays", "mirror_ids_of_returns", "require_generator"]
 
 
@@ -100,6 +100,25 @@ def cast_rays(engine: Engine, origins: np.ndarray, directions: np.ndarray, times
                                       max_bounces=max_bounces, coherent=True)
     return Cast(trace.hits, trace.path_length_m.astype(np.float32), trace.final_origins, trace.final_directions,
                 trace)
+
+
+def fused_hits(engine: Engine, scene: SceneOptics) -> Any:
+    """The engine's fused trace with ``hits`` for a camera frame made in one Dr.Jit kernel, else None.
+
+    For the depth cameras that make their rays in the kernel (the ToF camera, the Kinect): the
+    Mitsuba engine's :class:`~railcert.sensors.engines.mitsuba_engine.FusedTrace` when the frame can be
+    fused.  Mirrors (several segments per ray) and textured reflectivities (looked up at the hit point)
+    take the camera's numpy path through :func:`cast_rays`, and so do object ids outside the scene's
+    tables (that path names the bad id, :func:`check_object_ids`).
+    """
+    hook = getattr(engine, "fused_trace", None)
+    if hook is None or scene.active_mirrors is not None or optics.has_texture(scene.materials):
+        return None
+    ids = tuple(engine.object_ids)
+    if ids and (min(ids) < 0 or max(ids) >= scene.n_objects):
+        return None
+    fused = hook()
+    return fused if fused is not None and fused.hits is not None else None
 
 
 def check_object_ids(object_ids: np.ndarray, k: int, *, misses: bool = False,

@@ -29,7 +29,7 @@ from railcert.sensors.depth.kinect import (
 from railcert.sensors.engines import MeshInstance, make_engine
 from railcert.sensors.engines.testing import box_mesh
 from railcert.sensors.lidar.testing import quad_mesh, static_pose_fn, wall_x
-from railcert.sensors.range import FrameRequest, SceneOptics
+from railcert.sensors.range import FrameRequest, SceneOptics, streams
 
 #: Engine for every test: None is railcert's default (Mitsuba, else Open3D); the tests pass with both.
 ENGINE = None
@@ -354,9 +354,20 @@ def test_random_streams(speckles):
     meshes = [_wall(3.0)]
     with pytest.raises(DepthSpecError, match="rng"):
         _frame(meshes, spec=spec, speckle_map=speckles, rng=None)
-    a = _frame(meshes, spec=spec, speckle_map=speckles, rng=np.random.default_rng(3))
+    rng = np.random.default_rng(3)
+    a = _frame(meshes, spec=spec, speckle_map=speckles, rng=rng)
     b = _frame(meshes, spec=spec, speckle_map=speckles, rng=np.random.default_rng(3))
     np.testing.assert_array_equal(a.range_m, b.range_m)
+    # with the pattern given: one draw, the noise key; pixel p's disparity noise is the counter-based normal (key, p)
+    twin = np.random.default_rng(3)
+    key = streams.draw_key(twin)
+    assert rng.random() == twin.random()
+    lit = np.flatnonzero(a.extras["visible_both"].ravel())
+    assert len(lit) > 100000
+    depth = a.range_clean_m.ravel()[lit] * a.rays_sensor[..., 0].ravel()[lit]
+    d_true = np.float32(spec.focal_baseline_px_m) / depth
+    expected = quantize_disparity(d_true + streams.normals(key, lit) * np.float32(0.3), spec.disparity_step_px)
+    assert a.extras["disparity_measured_px"].ravel()[lit].tobytes() == expected.tobytes()
     measured = a.extras["disparity_measured_px"]
     assert 0.2 < np.std(measured) < 0.4  # the noise, on the 1/8 px grid
     np.testing.assert_array_equal(measured * 8, np.round(measured * 8))
@@ -423,3 +434,63 @@ def test_default_random_error_follows_khoshelham_at_1_2_4_m():
     # the noiseless camera: a wall square to the sensor has no scatter at all
     quiet = _frame([_wall(4.0)], speckle_map=pattern)
     assert np.std(quiet.depth_m[quiet.valid]) < 1e-6 * 4.0  # float32 rounding of z = range * ray_x only
+
+
+@pytest.mark.parametrize("world", ["one scene", "kept static scene", "moving box"])
+def test_the_mitsuba_frame_made_in_dr_jit_is_the_numpy_path_byte_for_byte(world, monkeypatch, speckles):
+    # issue 15: on the Mitsuba engine the camera rays, their trace, the projector rays towards the in-range
+    # hits, their trace and the (noisy) quantised disparities are one Dr.Jit kernel; every array of the frame
+    # is the numpy path's (fused=False), bit for bit: misses, pixels out of range, projector shadows included
+    from railcert.harness.frames import transform_points
+    from railcert.sensors.engines import mitsuba_engine
+    from railcert.sensors.engines.testing import grid_mesh
+
+    mitsuba_engine.clear_shared_scenes()
+    # in the camera's frame: a wall of 512 triangles at 3.5 m and boxes before it that shadow the projector's
+    # light, all turned (no normal along an axis); sky and far ground beside them
+    wall_v, wall_f = grid_mesh(16, 16, 5.0, 3.0)
+    wall_v = wall_v @ rotation_rpy(0.0, -math.pi / 2, 0.0).T + [3.5, 0.5, 0.0]
+    scene_pose = pose_matrix(rotation_rpy(0.2, -0.1, 0.4), [1.0, -2.0, 0.5])
+    box_v, box_f = box_mesh([1.5, -0.3, -0.4], [1.8, 0.1, 0.3])
+    key = {"geometry_key": "test/kinect-wall"} if world == "kept static scene" else {}
+    meshes = [MeshInstance(0, transform_points(scene_pose, wall_v), wall_f, **key),
+              MeshInstance(1, transform_points(scene_pose, box_v), box_f),
+              MeshInstance(2, transform_points(scene_pose, box_v + [0.9, 0.8, 0.2]), box_f)]
+    if world == "moving box":
+        meshes.append(MeshInstance(3, *box_mesh([-0.15] * 3, [0.15] * 3), motion=lambda times: scene_pose @ pose_matrix(
+            rotation_rpy(0.4, 0.3, 0.2), np.stack([1.2 + 0 * times, 0.5 * times - 0.6, 0 * times], axis=-1))))
+    reflectivity = [0.6, 0.5, 0.0, 0.7]  # box 2 black: no speckle
+    fused, general = make_engine("mitsuba", meshes), make_engine("mitsuba", meshes, fused=False)
+    if world == "kept static scene":
+        assert len(fused._groups) == 2
+    pose = scene_pose @ pose_matrix(rotation_rpy(0.02, 0.05, -0.04), [0.1, 0.2, 0.3])
+    beyond = []
+    for pose_now, spec in ((pose, kinect_spec()), (np.eye(4), kinect_spec(sigma_disparity_px=0.0)),
+                           (pose, kinect_spec(window=False, fill_radius_px=0.0, max_distance_m=3.0))):
+        frames = []
+        for engine in (general, fused):
+            if engine is fused:
+                monkeypatch.setattr(fused, "cast", None)  # not through the numpy rays
+            frames.append(simulate(spec, engine, static_pose_fn(pose_now),
+                                   scene=SceneOptics(reflectivity_by_object=reflectivity),
+                                   request=FrameRequest(start_time_s=0.4, rng=np.random.default_rng(5),
+                                                        speckle_map=speckles)))
+            monkeypatch.undo()
+        expected, got = frames
+        for field in ("range_clean_m", "range_m", "valid", "object_id", "intensity", "rays_sensor"):
+            assert getattr(got, field).dtype == getattr(expected, field).dtype, field
+            assert getattr(got, field).tobytes() == getattr(expected, field).tobytes(), field
+        assert sorted(got.extras) == sorted(expected.extras)
+        for name in expected.extras:
+            assert got.extras[name].dtype == expected.extras[name].dtype, name
+            assert got.extras[name].tobytes() == expected.extras[name].tobytes(), name
+        if pose_now is pose:
+            seen = set(np.unique(expected.object_id).tolist())
+            assert {-1, 0, 1, 2} <= seen and (world != "moving box" or 3 in seen)
+            depth = expected.range_clean_m * expected.rays_sensor[..., 0]
+            in_range = (depth >= spec.min_distance_m) & (depth <= spec.max_distance_m)
+            shadow = in_range & ~expected.extras["visible_both"]  # the projector's light does not reach them
+            assert expected.valid.sum() > 2000 and (shadow.sum() > 1000 or spec.max_distance_m < 3.5)
+            beyond.append(int((~in_range & (expected.object_id >= 0)).sum()))
+    assert beyond[0] == 0 and beyond[1] > 100000  # the wall at 3.5 m lies beyond max_distance_m=3
+    mitsuba_engine.clear_shared_scenes()
