@@ -132,6 +132,7 @@ without mirrors and textures makes steps 1-3 in one Dr.Jit kernel
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -167,6 +168,7 @@ from .speckle import (
     SpeckleMap,
     _fill_sparse,
     _window_on_pairs,
+    _window_on_pairs_dr,
     draw_speckle_map,
     fill_holes,
     matching_window,
@@ -295,7 +297,8 @@ def simulate(spec: KinectSpec, engine: Engine, sensor_pose_fn: Callable[[np.ndar
     noise_key = streams.draw_key(request.rng) if draw_noise else None
     fused = steps.fused_hits(engine, scene)
     if fused is not None:
-        camera, both, d_true, d_q = _lit_in_dr(fused, spec, geo, pose, time_s, scene, noise_key)
+        camera, images, candidate, cand_d, cand_pixel = _lit_in_dr(fused, spec, geo, pattern, pose, time_s, scene,
+                                                                  noise_key)
     else:
         mirrors = scene.active_mirrors
         camera = _camera(spec, geo, engine, pose, time_s, scene, request.max_mirror_bounces)
@@ -309,7 +312,9 @@ def simulate(spec: KinectSpec, engine: Engine, sensor_pose_fn: Callable[[np.ndar
         else:  # eq. 6.4 for d > 0, in three passes
             step = np.float32(spec.disparity_step_px)
             d_q = np.floor(d_true / step + np.float32(0.5)) * step
-    candidate, stored, stored_d = _speckle_matches(spec, geo, pattern, camera.intensity, both, d_true, d_q)
+        candidate, cand_d, cand_pixel = _speckle_candidates(geo, pattern, camera.intensity, both, d_true, d_q)
+        images = _Images.of(spec, both, d_q)
+    stored, stored_d = _window_matches(spec, pattern, candidate, cand_d, cand_pixel, fused)
     # 6. hole filling (eq. 6.5)
     n = spec.height_px * spec.width_px
     if spec.fill_radius_px > 0.0 and len(stored):
@@ -317,7 +322,7 @@ def simulate(spec: KinectSpec, engine: Engine, sensor_pose_fn: Callable[[np.ndar
     else:
         disparity = np.full(n, np.nan, dtype=np.float32)
         disparity[stored] = stored_d
-    return _frame(spec, geo, pose, time_s, scene, camera, disparity, both, d_q, candidate, stored)
+    return _frame(spec, geo, pose, time_s, scene, camera, disparity, images, candidate, stored)
 
 
 def _camera(spec: KinectSpec, geo: _Geometry, engine: Engine, pose: np.ndarray, time_s: float, scene: SceneOptics,
@@ -386,30 +391,55 @@ def _lit(spec: KinectSpec, geo: _Geometry, engine: Engine, pose: np.ndarray, tim
     return in_range if seen.all() else in_range[np.flatnonzero(seen)]
 
 
-def _speckle_matches(spec: KinectSpec, geo: _Geometry, pattern: SpeckleMap, intensity: np.ndarray, both: np.ndarray,
-                     d_true: np.ndarray, d_q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """4.-5. the pixels that see a speckle, and those whose matching window holds: ``candidate, stored, stored_d``."""
-    # 4. speckle at the point's projector pixel (v, floor(u + 0.5 - d)), inside the pattern, reflectivity > 0.
-    #    The projector column is floor(u + 0.5 - d) = u - shift with shift = ceil(d - 0.5) >= 0,
-    #    so the projector pixel's flat index is the camera pixel's minus shift.
+@dataclass(frozen=True, eq=False)
+class _Images:
+    """Step 3's per-pixel images (N,): ``extras["visible_both"]`` and ``extras["disparity_measured_px"]``."""
+
+    visible_both: np.ndarray  # bool
+    measured: np.ndarray  # float32, the quantised disparity of the both-visible pixels, NaN elsewhere
+
+    @classmethod
+    def of(cls, spec: KinectSpec, both: np.ndarray, d_q: np.ndarray) -> _Images:
+        n = spec.height_px * spec.width_px
+        measured = np.full(n, np.nan, dtype=np.float32)
+        measured[both] = d_q
+        visible_both = np.zeros(n, dtype=bool)
+        visible_both[both] = True
+        return cls(visible_both, measured)
+
+
+def _speckle_candidates(geo: _Geometry, pattern: SpeckleMap, intensity: np.ndarray, both: np.ndarray,
+                        d_true: np.ndarray, d_q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """4. the pixels that see a speckle: ``candidate`` pixels, their disparities and their projector pixels."""
+    # speckle at the point's projector pixel (v, floor(u + 0.5 - d)), inside the pattern, reflectivity > 0.
+    # The projector column is floor(u + 0.5 - d) = u - shift with shift = ceil(d - 0.5) >= 0,
+    # so the projector pixel's flat index is the camera pixel's minus shift.
     shift = np.ceil(d_true - np.float32(0.5)).astype(np.int32)
     pixel = both.astype(np.int32) - shift
     has_speckle = np.take(pattern.mask.reshape(-1), pixel, mode="clip")
     has_speckle &= np.take(geo.column, both) >= shift
     sel = np.flatnonzero(has_speckle)
     sel = sel[np.take(intensity, np.take(both, sel)) > 0.0]
-    candidate = np.take(both, sel)
-    cand_d = np.take(d_q, sel)
-    cand_pixel = np.take(pixel, sel)
-    # 5. matching window (§6.3.4.3) in the projector-indexed map (as BlenSor), re-quantised,
+    return np.take(both, sel), np.take(d_q, sel), np.take(pixel, sel)
+
+
+def _window_matches(spec: KinectSpec, pattern: SpeckleMap, candidate: np.ndarray, cand_d: np.ndarray,
+                    cand_pixel: np.ndarray, fused=None) -> tuple[np.ndarray, np.ndarray]:
+    """5. the candidates whose matching window holds, and their disparities: ``stored, stored_d``.
+
+    With ``fused`` (the engine's fused trace) the window rule runs as a Dr.Jit kernel
+    (``speckle._window_on_pairs_dr``, the numpy function's bits).
+    """
+    # matching window (§6.3.4.3) in the projector-indexed map (as BlenSor), re-quantised,
     #    range check; each camera pixel keeps the result of the speckle it sees.
     if spec.window and len(candidate):
         pairs = pattern.window_pairs(spec.window_px)
         speckle_id = np.take(pairs.speckle_of_pixel, cand_pixel)
         value = np.full(len(pairs.pixel), np.nan, dtype=np.float32)
         value[speckle_id] = cand_d  # a speckle seen by several pixels keeps one of their values
-        average, ok = _window_on_pairs(pairs, value, threshold_px=spec.window_threshold_px,
-                                       min_fraction=spec.window_min_fraction)
+        options = dict(threshold_px=spec.window_threshold_px, min_fraction=spec.window_min_fraction)
+        window = None if fused is None else _window_on_pairs_dr(fused.dr, fused.m, pairs, value, **options)
+        average, ok = _window_on_pairs(pairs, value, **options) if window is None else window
         ok_c = np.take(ok, speckle_id)
         stored = candidate[ok_c]
         stored_d = quantize_disparity(np.take(average, speckle_id[ok_c]), spec.disparity_step_px)
@@ -419,21 +449,16 @@ def _speckle_matches(spec: KinectSpec, geo: _Geometry, pattern: SpeckleMap, inte
         stored_z = np.float32(spec.focal_baseline_px_m) / stored_d
     keep = (stored_d > 0) & (stored_z >= np.float32(spec.min_distance_m))
     keep &= stored_z <= np.float32(spec.max_distance_m)
-    return candidate, stored[keep], stored_d[keep]
+    return stored[keep], stored_d[keep]
 
 
 def _frame(spec: KinectSpec, geo: _Geometry, pose: np.ndarray, time_s: float, scene: SceneOptics, camera: _Camera,
-           disparity: np.ndarray, both: np.ndarray, d_q: np.ndarray, candidate: np.ndarray,
-           stored: np.ndarray) -> DepthFrame:
+           disparity: np.ndarray, images: _Images, candidate: np.ndarray, stored: np.ndarray) -> DepthFrame:
     """7. depth -> radial range along each pixel's own ray, and the frame with its extras."""
     n = spec.height_px * spec.width_px
     valid = np.isfinite(disparity)
     with np.errstate(divide="ignore", invalid="ignore"):
         range_m = np.float32(spec.focal_baseline_px_m) / disparity / geo.ray_x
-    measured = np.full(n, np.nan, dtype=np.float32)
-    measured[both] = d_q
-    visible_both = np.zeros(n, dtype=bool)
-    visible_both[both] = True
     speckle = np.zeros(n, dtype=bool)
     speckle[candidate] = True
     window_valid = np.zeros(n, dtype=bool)
@@ -441,8 +466,8 @@ def _frame(spec: KinectSpec, geo: _Geometry, pose: np.ndarray, time_s: float, sc
     image = (spec.height_px, spec.width_px)
     extras = {
         "disparity_px": disparity.reshape(image),
-        "disparity_measured_px": measured.reshape(image),
-        "visible_both": visible_both.reshape(image),
+        "disparity_measured_px": images.measured.reshape(image),
+        "visible_both": images.visible_both.reshape(image),
         "speckle": speckle.reshape(image),
         "window_valid": window_valid.reshape(image),
     }
@@ -456,9 +481,10 @@ def _frame(spec: KinectSpec, geo: _Geometry, pose: np.ndarray, time_s: float, sc
         max_distance_m=spec.max_distance_m, scene=scene, extras=extras)
 
 
-def _lit_in_dr(fused, spec: KinectSpec, geo: _Geometry, pose: np.ndarray, time_s: float, scene: SceneOptics,
-               noise_key: np.uint64 | None) -> tuple[_Camera, np.ndarray, np.ndarray, np.ndarray]:
-    """Steps 1-3 in one Dr.Jit kernel (issue 15): camera rays, projector rays, disparities; the numpy path's bits.
+def _lit_in_dr(fused, spec: KinectSpec, geo: _Geometry, pattern: SpeckleMap, pose: np.ndarray, time_s: float,
+               scene: SceneOptics, noise_key: np.uint64 | None) -> tuple[_Camera, _Images, np.ndarray, np.ndarray,
+                                                                         np.ndarray]:
+    """Steps 1-4 in one Dr.Jit kernel (issue 15): camera rays, projector rays, disparities, speckles; the numpy bits.
 
     Per pixel lane: the camera ray (:func:`_camera`'s rotation, ``rotate_components_f32``'s float32
     operations in its order) traced by the engine's own steps
@@ -466,9 +492,9 @@ def _lit_in_dr(fused, spec: KinectSpec, geo: _Geometry, pose: np.ndarray, time_s
     for the in-range pixels the projector ray towards the hit (:func:`_lit`'s float32 operations in its
     order) traced in the same kernel, the other lanes inactive instead of compacted away (a ray's hit
     does not depend on its packet's other rays); then eq. 6.4's disparity with the pixel's
-    counter-based noise (``streams.normals_dr``).  Dr.Jit's portable target has fast math off, so every
-    operation rounds as numpy's.  Returns the camera, the both-visible pixels and their true and
-    quantised disparities.
+    counter-based noise (``streams.normals_dr``) and the speckle test of :func:`_speckle_candidates`.
+    Dr.Jit's portable target has fast math off, so every operation rounds as numpy's.  Returns the
+    camera, step 3's images and the speckle candidates (pixels, disparities, projector pixels).
     """
     dr, m = fused.dr, fused.m
     n = spec.height_px * spec.width_px
@@ -478,7 +504,7 @@ def _lit_in_dr(fused, spec: KinectSpec, geo: _Geometry, pose: np.ndarray, time_s
     def rotated(x, y, z):  # rotate_components_f32
         return m.Vector3f(*((x * r[i][0] + y * r[i][1]) + z * r[i][2] for i in range(3)))
 
-    ray_x, ray_y, ray_z = (m.Float(c) for c in (geo.ray_x, geo.ray_y, geo.ray_z))
+    ray_x, ray_y, ray_z, column, speckle_at = _device_tables(m, geo, pattern)
     camera = m.Ray3f(dr.opaque(m.Point3f, pose[:3, 3].astype(np.float32).tolist()), rotated(ray_x, ray_y, ray_z))
     t_cam, oid, _normal = fused.hits(camera, time_s)
     k = scene.n_objects
@@ -507,10 +533,33 @@ def _lit_in_dr(fused, spec: KinectSpec, geo: _Geometry, pose: np.ndarray, time_s
         d_q = (sign * dr.floor(dr.abs(d_meas) / step + 0.5)) * step
     else:
         d_q = dr.floor(d_true / step + 0.5) * step
-    dr.eval(t_cam, oid, intensity, depth_clean, both, d_true, d_q)
+    measured = dr.select(both, d_q, np.nan)
+    # 4. the speckle at the projector pixel p - ceil(d - 1/2) (_speckle_candidates), on a surface that reflects
+    shift = m.Int32(dr.ceil(dr.select(both, d_true, 0.0) - 0.5))
+    pixel = m.Int32(dr.arange(m.UInt32, n)) - shift
+    has_speckle = dr.gather(m.Bool, speckle_at, m.UInt32(dr.clip(pixel, 0, n - 1)))  # numpy's take(mode="clip")
+    candidate = both & has_speckle & (column >= shift) & (intensity > 0.0)
+    dr.eval(t_cam, oid, intensity, both, measured, candidate, pixel)
     object_id = oid.numpy()
     steps.check_object_ids(object_id, k, misses=True, error=DepthSpecError)
-    lit = np.flatnonzero(both.numpy())
-    depth = depth_clean.numpy()
-    return (_Camera(None, t_cam.numpy(), object_id, intensity.numpy(), depth, None), lit,
-            np.take(d_true.numpy(), lit), np.take(d_q.numpy(), lit))
+    lit = np.flatnonzero(candidate.numpy())
+    measured_np = measured.numpy()
+    return (_Camera(None, t_cam.numpy(), object_id, intensity.numpy(), None, None),
+            _Images(both.numpy(), measured_np), lit, np.take(measured_np, lit), np.take(pixel.numpy(), lit))
+
+
+def _device_tables(m, geo: _Geometry, pattern: SpeckleMap) -> tuple:
+    """The camera's ray components and columns and the pattern's mask as Dr.Jit arrays, made once each."""
+    tables = geo.device.get(m)
+    if tables is None:
+        tables = geo.device[m] = (m.Float(geo.ray_x), m.Float(geo.ray_y), m.Float(geo.ray_z), m.Int32(geo.column))
+    on_device = _PATTERNS_ON_DEVICE.setdefault(pattern, {})
+    mask = on_device.get(m)
+    if mask is None:
+        mask = on_device[m] = m.Bool(pattern.mask.reshape(-1))
+    return (*tables, mask)
+
+
+#: A pattern's mask as Dr.Jit arrays, by module, for as long as the pattern lives (kept out of the
+#: SpeckleMap itself, which stays a plain picklable value).
+_PATTERNS_ON_DEVICE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()

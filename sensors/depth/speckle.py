@@ -34,6 +34,7 @@ class _WindowPairs:
     q: np.ndarray  # (P,) int32
     weight: np.ndarray  # (P,) float32, window_weights at q - p
     expected: np.ndarray  # (S,) float64, speckles in p's window (= its pair count)
+    device: dict = field(default_factory=dict, repr=False)  # Dr.Jit copies by module (_window_on_pairs_dr)
 
 
 def _window_pairs(mask: np.ndarray, window_px: int) -> _WindowPairs:
@@ -99,6 +100,90 @@ def _window_on_pairs(pairs: _WindowPairs, value: np.ndarray, *, threshold_px, mi
     with np.errstate(invalid="ignore", divide="ignore"):
         average = (wdsum / wsum).astype(np.float32)
     return average, valid
+
+
+#: The longest run numpy's pairwise summation adds without splitting it (numpy's ``PW_BLOCKSIZE``).
+_PAIRWISE_BLOCK = 128
+
+
+def _window_on_pairs_dr(dr, m, pairs: _WindowPairs, value: np.ndarray, *, threshold_px, min_fraction):
+    """:func:`_window_on_pairs` in one Dr.Jit kernel over the speckles, the same bits; None where it cannot be.
+
+    One lane per speckle ``p`` walks its segment of pairs and forms the three sums as
+    ``numpy.add.reduceat`` does, operation for operation: the segment's first term, plus the rest summed
+    by numpy's pairwise summation (below 8 terms one after the other from ``-0.0``; from 8 up to 128
+    terms eight running sums over whole blocks of 8, combined as ``((r0 + r1) + (r2 + r3)) + ((r4 + r5)
+    + (r6 + r7))``, then the remaining terms one by one), every step a float32 addition, so no
+    reordering and the same rounding.  The lanes' different segment lengths are selects.  ``dr`` and
+    ``m`` are Dr.Jit and Mitsuba's variant module (passed in: this module does not import Dr.Jit).
+    None when a segment is longer than numpy's block of 128 (its sum would be split again): then the
+    numpy function.
+    """
+    n_s = len(pairs.pixel)
+    longest = int(pairs.expected.max()) if n_s else 0
+    if n_s == 0 or longest - 1 > _PAIRWISE_BLOCK:
+        return None
+    device = pairs.device.get(m)
+    if device is None:
+        # the e-th pair of every speckle as one (S,) array per e, read lane by lane (a gather per pair and
+        # lane cost 3x the kernel); past a segment's end q = 0, weight 0 (masked below)
+        n_pairs = pairs.expected.astype(np.intp)
+        q_by_e, weight_by_e = [], []
+        for e in range(longest):
+            j = np.minimum(pairs.start + e, len(pairs.q) - 1)
+            here = e < n_pairs
+            q_by_e.append(m.UInt32(np.where(here, pairs.q[j], 0).astype(np.uint32)))
+            weight_by_e.append(m.Float(np.where(here, pairs.weight[j], np.float32(0.0)).astype(np.float32)))
+        device = pairs.device[m] = (q_by_e, weight_by_e, m.UInt32(n_pairs.astype(np.uint32)), m.Float64(pairs.expected))
+    q_by_e, weight_by_e, count_n, expected = device
+    raw = m.Float(value)
+    unmeasured = float(_UNMEASURED)
+
+    def substituted(v):
+        return dr.select(dr.isfinite(v), v, unmeasured)
+
+    v_p = substituted(raw)
+    threshold = float(np.float32(threshold_px))
+    rest = count_n - 1  # the terms after the first, m
+    blocks_end = (rest >> 3) << 3  # terms in whole blocks of 8 (numpy: n - n % 8 when n >= 8, else none)
+    count = dr.zeros(m.UInt32, n_s)
+    first = [None, None]
+    r = [[None] * 8, [None] * 8]
+    res = [dr.full(m.Float, -0.0, n_s), dr.full(m.Float, -0.0, n_s)]
+
+    def combined(r):
+        return ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+
+    for e in range(longest):
+        here = e < count_n
+        vq = substituted(dr.gather(m.Float, raw, q_by_e[e], here))
+        agree = dr.abs(v_p - vq) <= threshold
+        weight = weight_by_e[e] * dr.select(agree, 1.0, 0.0)
+        terms = (weight, weight * vq)
+        count += dr.select(agree & here, 1, 0)
+        if e == 0:
+            first = list(terms)
+            continue
+        i = e - 1  # the term's place among the rest
+        in_block = i < blocks_end
+        ended = (blocks_end >= 8) & (i == blocks_end)  # the first term after the blocks: combine them first
+        for k, term in enumerate(terms):
+            if i < 8:
+                r[k][i] = dr.select(in_block, term, 0.0)
+            elif i < _PAIRWISE_BLOCK:
+                r[k][i % 8] = dr.select(in_block, r[k][i % 8] + term, r[k][i % 8])
+            if i >= 8:
+                res[k] = dr.select(ended, combined(r[k]), res[k])
+            res[k] = dr.select(~in_block & (i < rest), res[k] + term, res[k])
+    if longest > 8:  # segments that end on a whole block: their blocks combined at the end
+        no_tail = (blocks_end >= 8) & (rest == blocks_end)
+        for k in range(2):
+            res[k] = dr.select(no_tail, combined(r[k]), res[k])
+    wsum, wdsum = (first[k] + res[k] for k in range(2))
+    valid = dr.isfinite(raw) & ((m.Float64(count) - min_fraction * expected) > _FRACTION_EPS)
+    average = wdsum / wsum
+    dr.eval(average, valid)
+    return average.numpy(), valid.numpy()
 
 
 @dataclass(frozen=True, eq=False)

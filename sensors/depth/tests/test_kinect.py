@@ -494,3 +494,38 @@ def test_the_mitsuba_frame_made_in_dr_jit_is_the_numpy_path_byte_for_byte(world,
             beyond.append(int((~in_range & (expected.object_id >= 0)).sum()))
     assert beyond[0] == 0 and beyond[1] > 100000  # the wall at 3.5 m lies beyond max_distance_m=3
     mitsuba_engine.clear_shared_scenes()
+
+
+@pytest.mark.parametrize("density, window_px", [(0.12, 9), (0.5, 9), (0.9, 11), (0.7, 15)])
+def test_the_window_rule_in_dr_jit_is_the_numpy_function_bit_for_bit(density, window_px):
+    # issue 15: speckle._window_on_pairs_dr sums each speckle's window as numpy.add.reduceat does (the first
+    # term, then numpy's pairwise summation of the rest: one by one below 8 terms, else eight running sums);
+    # windows from 1 to 121 speckles, measured and unmeasured ones, disparities of any size; beyond 129 terms
+    # (a 15 x 15 window at 70 %) it declines and the numpy function runs
+    import drjit as dr
+    import mitsuba as mi
+
+    from railcert.sensors.depth.speckle import _window_on_pairs, _window_on_pairs_dr
+
+    mi.set_variant("llvm_ad_rgb")
+    m = mi.llvm_ad_rgb
+    rng = np.random.default_rng(int(density * 100) + window_px)
+    pattern = SpeckleMap(rng.random((60, 80)) < density)
+    pairs = pattern.window_pairs(window_px)
+    counts = pairs.expected.astype(int)
+    for unmeasured, zeros in ((0.3, 0.05), (0.8, 0.3), (0.0, 0.0)):  # -0.0 sums keep their sign only in order
+        value = (rng.uniform(5.0, 80.0, len(pairs.pixel)) * 10.0 ** rng.uniform(-3, 1, len(pairs.pixel))).astype(
+            np.float32)
+        value[rng.random(len(value)) < unmeasured] = np.nan
+        value[rng.random(len(value)) < zeros] = -0.0
+        for threshold, fraction in ((0.5, 2 / 3), (1e9, 0.1)):
+            expected = _window_on_pairs(pairs, value, threshold_px=threshold, min_fraction=fraction)
+            got = _window_on_pairs_dr(dr, m, pairs, value, threshold_px=threshold, min_fraction=fraction)
+            if counts.max() - 1 > 128:
+                assert got is None
+                continue
+            assert got[0].dtype == expected[0].dtype and got[1].dtype == expected[1].dtype
+            assert got[0].tobytes() == expected[0].tobytes()
+            assert got[1].tobytes() == expected[1].tobytes()
+    # rests summed one by one (the sparse pattern's windows) and in one or several blocks of 8
+    assert counts.max() >= 10 and (density > 0.2 or counts.min() <= 8) and (density < 0.5 or counts.max() >= 26)
