@@ -63,6 +63,7 @@ from numpy.typing import ArrayLike
 from railcert.harness.fileio import atomic_write_bytes
 from railcert.harness.frames import OPTICAL_FROM_BODY
 from railcert.sensors.engines.base import Engine
+from railcert.sensors.range.device import device_array
 
 __all__ = [
     "DepthMap",
@@ -285,8 +286,8 @@ def _cast_in_dr(fused, pose: np.ndarray, x: np.ndarray, y: np.ndarray, to_world:
     height, width = len(y), len(x)
     pixel = dr.arange(m.UInt32, height * width)
     row = pixel // width
-    xs = dr.gather(m.Float, m.Float(x), pixel - row * width)
-    ys = dr.gather(m.Float, m.Float(y), row)
+    xs = dr.gather(m.Float, device_array(m.Float, x), pixel - row * width)
+    ys = dr.gather(m.Float, device_array(m.Float, y), row)
     inv_norm = 1.0 / dr.sqrt(xs * xs + (ys * ys + 1.0))
     a, b, c = (dr.opaque(m.Vector3f, to_world[:, k].tolist()) for k in range(3))
     direction = m.Vector3f(*((xs * a[k] + (ys * b[k] + c[k])) * inv_norm for k in range(3)))

@@ -143,6 +143,7 @@ from railcert.harness.scene import SceneOptics
 from railcert.sensors import optics
 from railcert.sensors.engines.base import Engine
 from railcert.sensors.range import FrameRequest, steps, streams
+from railcert.sensors.range.device import device_array
 
 from .frame import DepthFrame
 from .kinect_model import (
@@ -508,7 +509,8 @@ def _lit_in_dr(fused, spec: KinectSpec, geo: _Geometry, pattern: SpeckleMap, pos
     camera = m.Ray3f(dr.opaque(m.Point3f, pose[:3, 3].astype(np.float32).tolist()), rotated(ray_x, ray_y, ray_z))
     t_cam, oid, _normal = fused.hits(camera, time_s)
     k = scene.n_objects
-    rho = m.Float(np.concatenate([np.zeros(1, np.float32), scene.reflectivity_by_object]).astype(np.float32))
+    rho = device_array(m.Float, np.concatenate([np.zeros(1, np.float32), scene.reflectivity_by_object]).astype(
+        np.float32))
     intensity = dr.gather(m.Float, rho, m.UInt32(dr.select((oid >= -1) & (oid < k), oid + 1, 0)))  # a miss: 0
     depth_clean = t_cam * ray_x  # inf on a miss
     in_range = (depth_clean >= float(np.float32(spec.min_distance_m))) & (
@@ -552,11 +554,12 @@ def _device_tables(m, geo: _Geometry, pattern: SpeckleMap) -> tuple:
     """The camera's ray components and columns and the pattern's mask as Dr.Jit arrays, made once each."""
     tables = geo.device.get(m)
     if tables is None:
-        tables = geo.device[m] = (m.Float(geo.ray_x), m.Float(geo.ray_y), m.Float(geo.ray_z), m.Int32(geo.column))
+        tables = geo.device[m] = (device_array(m.Float, geo.ray_x), device_array(m.Float, geo.ray_y),
+                                  device_array(m.Float, geo.ray_z), device_array(m.Int32, geo.column))
     on_device = _PATTERNS_ON_DEVICE.setdefault(pattern, {})
     mask = on_device.get(m)
     if mask is None:
-        mask = on_device[m] = m.Bool(pattern.mask.reshape(-1))
+        mask = on_device[m] = device_array(m.Bool, pattern.mask.reshape(-1))
     return (*tables, mask)
 
 

@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from railcert.sensors.range.device import device_array
+
 from .kinect_model import _FRACTION_EPS, DepthSpecError, KinectSpec
 
 __all__ = ["SpeckleMap", "SPECKLE_CELL_PX", "draw_speckle_map", "window_weights", "matching_window", "fill_holes"]
@@ -132,11 +134,12 @@ def _window_on_pairs_dr(dr, m, pairs: _WindowPairs, value: np.ndarray, *, thresh
         for e in range(longest):
             j = np.minimum(pairs.start + e, len(pairs.q) - 1)
             here = e < n_pairs
-            q_by_e.append(m.UInt32(np.where(here, pairs.q[j], 0).astype(np.uint32)))
-            weight_by_e.append(m.Float(np.where(here, pairs.weight[j], np.float32(0.0)).astype(np.float32)))
-        device = pairs.device[m] = (q_by_e, weight_by_e, m.UInt32(n_pairs.astype(np.uint32)), m.Float64(pairs.expected))
+            q_by_e.append(device_array(m.UInt32, np.where(here, pairs.q[j], 0).astype(np.uint32)))
+            weight_by_e.append(device_array(m.Float, np.where(here, pairs.weight[j], np.float32(0.0))))
+        device = pairs.device[m] = (q_by_e, weight_by_e, device_array(m.UInt32, n_pairs.astype(np.uint32)),
+                                    device_array(m.Float64, pairs.expected))
     q_by_e, weight_by_e, count_n, expected = device
-    raw = m.Float(value)
+    raw = device_array(m.Float, value)  # aligned: the kernel compiles once
     unmeasured = float(_UNMEASURED)
 
     def substituted(v):

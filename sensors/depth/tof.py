@@ -99,6 +99,7 @@ from railcert.harness.scene import SceneOptics
 from railcert.sensors import optics
 from railcert.sensors.engines.base import Engine
 from railcert.sensors.range import FrameRequest, steps, streams
+from railcert.sensors.range.device import device_array
 
 from .frame import DepthFrame
 from .tof_model import (
@@ -510,13 +511,13 @@ def _simulate_in_dr(fused, spec: TofSpec, pose: np.ndarray, t: float, scene: Sce
     ``rho max(-n.d, 0) / (d d)`` with ``n.d`` summed left to right (as ``numpy.einsum`` does for three
     terms), ``np.maximum`` and ``np.clip`` as selects that keep NaN and return the bound on equal zeros.
     Each pixel's normal is computed in the kernel (:func:`~railcert.sensors.range.streams.normals_dr`,
-    the bits of the numpy path's ``streams.normals``).  Returns ``t_hit``, ``object_id``, ``amplitude``, ``valid``, ``range_m``, ``sigma_m`` and
-    ``wraps`` (int16), each of shape (N,).
+    the bits of the numpy path's ``streams.normals``).  Returns ``t_hit``, ``object_id``, ``amplitude``,
+    ``valid``, ``range_m``, ``sigma_m`` and ``wraps`` (int16), each of shape (N,).
     """
     dr, m = fused.dr, fused.m
     n = spec.height_px * spec.width_px
-    components = [m.Float(c) for c in _ray_components(spec.width_px, spec.height_px, spec.fov_h_deg,
-                                                      spec.fov_v_deg)]
+    components = [device_array(m.Float, c) for c in _ray_components(spec.width_px, spec.height_px, spec.fov_h_deg,
+                                                                    spec.fov_v_deg)]
     rotation = pose[:3, :3].astype(np.float32)
     if np.array_equal(rotation, np.eye(3, dtype=np.float32)):
         direction = m.Vector3f(*components)
@@ -534,7 +535,7 @@ def _simulate_in_dr(fused, spec: TofSpec, pose: np.ndarray, t: float, scene: Sce
         return dr.select((a < b) | dr.isnan(a), a, b)
 
     k = scene.n_objects
-    rho_table = m.Float(np.append(scene.reflectivity_by_object, np.float32(0.0)).astype(np.float32))
+    rho_table = device_array(m.Float, np.append(scene.reflectivity_by_object, np.float32(0.0)).astype(np.float32))
     rho = dr.gather(m.Float, rho_table, m.UInt32(dr.select((oid >= 0) & (oid < k), oid, k)))  # a miss: 0
     d = ray.d
     cos = maximum(-((normal.x * d.x + normal.y * d.y) + normal.z * d.z), m.Float(0.0))

@@ -97,7 +97,6 @@ batch saves is the serial host work and the launches per frame (~1 ms of a
 from __future__ import annotations
 
 import functools
-import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -109,6 +108,7 @@ from railcert.harness.memo import BoundedMemo
 from railcert.harness.scene import SceneOptics
 from railcert.sensors import optics
 from railcert.sensors.range import streams
+from railcert.sensors.range.device import aligned_empty, device_array
 
 from .frame import POINT_DTYPE, LidarFrame, ReturnKind
 from .scan import ScanStart, scan_frame
@@ -171,35 +171,6 @@ class _Tables:
     f_u: tuple  # 3 x (N,) Float
     f_o: tuple
     f_block: Any  # (N,) Int32
-
-
-#: Byte alignment of every numpy array handed to the kernels (a whole AVX-512 register).
-_ALIGN = 64
-
-
-def _aligned_empty(shape: int | tuple[int, ...], dtype: Any) -> np.ndarray:
-    """An uninitialised numpy array whose data start on a 64-byte boundary (for :func:`_jit`)."""
-    dtype = np.dtype(dtype)
-    n_bytes = math.prod((shape,) if isinstance(shape, int) else shape) * dtype.itemsize
-    buffer = np.empty(n_bytes + _ALIGN, dtype=np.uint8)
-    start = -buffer.ctypes.data % _ALIGN
-    return buffer[start:start + n_bytes].view(dtype).reshape(shape)
-
-
-def _jit(array_type: Any, values: np.ndarray) -> Any:
-    """``values`` as a Dr.Jit array of ``array_type``, from memory that starts on a 64-byte boundary.
-
-    Dr.Jit maps numpy memory without copying it, and compiles its loads as aligned or unaligned
-    from the address it is given: numpy's addresses would make the kernels' code (and so their
-    cache key) change from frame to frame, and each new variant costs a compilation (~0.1 s).
-    ``values`` is copied unless it is aligned already.
-    """
-    values = np.ascontiguousarray(values)
-    if values.ctypes.data % _ALIGN:
-        aligned = _aligned_empty(values.shape, values.dtype)
-        aligned[...] = values
-        values = aligned
-    return array_type(values.ravel())  # Dr.Jit keeps a reference to the memory's owner
 
 
 #: Sequences per tile of kernel 1's lane order for whole frames (:func:`_lane_order`): a tile's firing
@@ -284,17 +255,17 @@ def _make_tables(geo: _Geometry, m: Any, n_frames: int, sliced: bool) -> _Tables
                 + (np.arange(n_frames, dtype=values.dtype) * step)[:, None]).ravel()
 
     return _Tables(
-        u=tuple(_jit(m.Float, tiled(c.ravel()[lanes])) for c in geo.u_components),
-        o=tuple(_jit(m.Float, tiled(c.ravel()[lanes])) for c in geo.o_components),
-        scanline_position=_jit(m.UInt32, tiled(geo.scanline_position.astype(np.uint32)[lanes], n_rays)),
-        block=_jit(m.UInt32, tiled(geo.block_index.astype(np.uint32)[lanes], n_blocks)),
-        f_time_offset_s=_jit(m.Float64, tiled(geo.f_time_offset_s)),
-        f_yaw=_jit(m.Float, tiled(geo.f_yaw32)),
-        f_pitch=_jit(m.Float, tiled(geo.f_pitch32)),
-        f_laser=_jit(m.UInt32, tiled(geo.f_laser_id.astype(np.uint32))),
-        f_u=tuple(_jit(m.Float, tiled(c)) for c in geo.f_direction32),
-        f_o=tuple(_jit(m.Float, tiled(c)) for c in geo.f_origin32),
-        f_block=_jit(m.Int32, tiled(geo.f_block_index)),
+        u=tuple(device_array(m.Float, tiled(c.ravel()[lanes])) for c in geo.u_components),
+        o=tuple(device_array(m.Float, tiled(c.ravel()[lanes])) for c in geo.o_components),
+        scanline_position=device_array(m.UInt32, tiled(geo.scanline_position.astype(np.uint32)[lanes], n_rays)),
+        block=device_array(m.UInt32, tiled(geo.block_index.astype(np.uint32)[lanes], n_blocks)),
+        f_time_offset_s=device_array(m.Float64, tiled(geo.f_time_offset_s)),
+        f_yaw=device_array(m.Float, tiled(geo.f_yaw32)),
+        f_pitch=device_array(m.Float, tiled(geo.f_pitch32)),
+        f_laser=device_array(m.UInt32, tiled(geo.f_laser_id.astype(np.uint32))),
+        f_u=tuple(device_array(m.Float, tiled(c)) for c in geo.f_direction32),
+        f_o=tuple(device_array(m.Float, tiled(c)) for c in geo.f_origin32),
+        f_block=device_array(m.Int32, tiled(geo.f_block_index)),
     )
 
 
@@ -322,25 +293,25 @@ _BY_CONTENT = BoundedMemo(_CACHE_ENTRIES)
 
 
 def _jit_by_content(array_type: Any, values: np.ndarray) -> Any:
-    """:func:`_jit` of a copy of ``values``, made once per content (a scene's tables, an instance's bias).
+    """:func:`device_array` of a copy of ``values``, made once per content (a scene's tables, an instance's bias).
 
     Keyed by the bytes themselves, not by the object that holds them, so an array changed in place or a
     new scene with other values gets its own Dr.Jit array; the copy is read-only and never the caller's
-    memory (which :func:`_jit` would map without copying).  For the small per-scene and per-instance
+    memory (which :func:`device_array` would map without copying).  For the small per-scene and per-instance
     tables (K objects, L lasers) the key costs a ``tobytes`` of a few hundred bytes instead of the
     numpy work and the aligned copy of every frame.
     """
     values = np.ascontiguousarray(values)
     return _BY_CONTENT.get_or_build((array_type, values.dtype.str, values.shape, values.tobytes()),
-                                    lambda: _own_jit(array_type, values))
+                                    lambda: _own_device_array(array_type, values))
 
 
-def _own_jit(array_type: Any, values: np.ndarray) -> Any:
-    """:func:`_jit` of a read-only aligned copy of ``values`` (never the caller's memory)."""
-    own = _aligned_empty(values.shape, values.dtype)
+def _own_device_array(array_type: Any, values: np.ndarray) -> Any:
+    """:func:`device_array` of a read-only aligned copy of ``values`` (never the caller's memory)."""
+    own = aligned_empty(values.shape, values.dtype)
     own[...] = values
     own.setflags(write=False)
-    return _jit(array_type, own)
+    return device_array(array_type, own)
 
 
 def _block_poses(dr: Any, m: Any, poses: np.ndarray) -> Any:
@@ -349,14 +320,14 @@ def _block_poses(dr: Any, m: Any, poses: np.ndarray) -> Any:
     Rounded to float32 as ``velodyne._world_rays`` rounds them (``R_rc`` at ``4 r + c``, ``t_r`` at
     ``4 r + 3``), in one numpy cast straight into a fresh Dr.Jit buffer (``dr.empty``: Dr.Jit's own
     64-byte aligned memory, written through its numpy view), so no aligned copy and no address
-    check per frame (:func:`_jit`, whose first ``ctypes`` call of a frame costs more than the rest of
+    check per frame (:func:`device_array`, whose first ``ctypes`` call of a frame costs more than the rest of
     this).  Where a numpy view would not write through (:func:`_numpy_view_writes_through`, checked
-    once), the poses take :func:`_jit`.
+    once), the poses take :func:`device_array`.
     """
     if not _numpy_view_writes_through(dr, m):
-        out = _aligned_empty((len(poses), 16), np.float32)
+        out = aligned_empty((len(poses), 16), np.float32)
         out[...] = poses.reshape(len(poses), 16)
-        return _jit(m.Float, out)
+        return device_array(m.Float, out)
     out = dr.empty(m.Float, 16 * len(poses))
     out.numpy()[...] = poses.reshape(-1)
     return out
@@ -688,7 +659,7 @@ def _object_words(m: Any, scene: SceneOptics) -> Any:
         words[:, 0] = reflectivity.view(np.uint32)
         words[:, 1] = classes.astype(np.uint16).astype(np.uint32) << 16
         words[:, 2] = rgb32[:, 0] | (rgb32[:, 1] << 8) | (rgb32[:, 2] << 16) | (np.uint32(ReturnKind.HARD) << 24)
-        return _own_jit(m.UInt32, words)
+        return _own_device_array(m.UInt32, words)
 
     return _BY_CONTENT.get_or_build(key, build)
 

@@ -338,8 +338,8 @@ def test_the_mitsuba_frame_made_in_dr_jit_is_the_numpy_path_byte_for_byte(world,
     from railcert.sensors.engines import mitsuba_engine
 
     mitsuba_engine.clear_shared_scenes()
-    # in the camera's frame: walls of 512 triangles at 7 m (folds once at 30 MHz) and 26 m (five times: 5 R is not a float32), a
-    # dark box and a bright one in front of them, sky above; all turned (no normal along an axis: n.d rounds)
+    # in the camera's frame: walls of 512 triangles at 7 m (folds once at 30 MHz) and 26 m (five times: 5 R is not
+    # a float32), a dark box and a bright one in front of them, sky above; all turned (no normal along an axis)
     wall_v, wall_f = grid_mesh(16, 16, 12.0, 3.0)  # z = 0, normal +z: turned to face the camera
     facing = wall_v @ rotation_rpy(0.0, -math.pi / 2, 0.0).T
     scene_pose = pose_matrix(rotation_rpy(0.3, -0.2, 0.5), [1.0, -2.0, 0.5])
@@ -359,7 +359,8 @@ def test_the_mitsuba_frame_made_in_dr_jit_is_the_numpy_path_byte_for_byte(world,
         assert len(fused._groups) == 2
     pose = scene_pose @ pose_matrix(rotation_rpy(0.02, 0.05, -0.04), [0.1, 0.2, 0.3])
     cases = ((pose, {}), (np.eye(4), dict(noise_model="constant", backfolding="eq6.3")),
-             (pose, dict(amplitude_threshold=0.0, max_distance_m=30.0)), (pose, dict(backfolding="none", max_distance_m=6.0)),
+             (pose, dict(amplitude_threshold=0.0, max_distance_m=30.0)),
+             (pose, dict(backfolding="none", max_distance_m=6.0)),
              (pose, dict(noise=False, modulation_frequency_hz=15e6)))
     most_wraps = []
     for pose_now, options in cases:
@@ -368,7 +369,8 @@ def test_the_mitsuba_frame_made_in_dr_jit_is_the_numpy_path_byte_for_byte(world,
         for engine in (general, fused):
             if engine is fused:
                 monkeypatch.setattr(fused, "cast", None)  # not through the numpy rays
-            frames.append(simulate(spec, engine, static(pose_now), scene=SceneOptics(reflectivity_by_object=reflectivity),
+            frames.append(simulate(spec, engine, static(pose_now),
+                                   scene=SceneOptics(reflectivity_by_object=reflectivity),
                                    request=FrameRequest(start_time_s=0.4, rng=np.random.default_rng(5))))
             monkeypatch.undo()
         expected, got = frames

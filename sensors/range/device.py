@@ -1,0 +1,44 @@
+"""Numpy arrays handed to the Dr.Jit kernels fused around a ray engine's trace, from aligned memory.
+
+Dr.Jit maps numpy memory without copying it and compiles its loads as aligned or
+unaligned from the address it is given, so numpy's addresses would make a kernel's
+code (and so its cache key) change from frame to frame, each new variant costing a
+compilation (~0.1 s; measured on the Kinect's matching window, benchmarks/README.md).
+Every per-frame input of a fused kernel (the Velodyne's, the depth cameras') goes
+through :func:`device_array`.  This module does not import Dr.Jit: the array types
+are passed in.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+__all__ = ["ALIGN_BYTES", "aligned_empty", "device_array"]
+
+#: Byte alignment of every numpy array handed to the kernels (a whole AVX-512 register).
+ALIGN_BYTES = 64
+
+
+def aligned_empty(shape: int | tuple[int, ...], dtype: Any) -> np.ndarray:
+    """An uninitialised numpy array whose data start on a 64-byte boundary (for :func:`device_array`)."""
+    dtype = np.dtype(dtype)
+    n_bytes = math.prod((shape,) if isinstance(shape, int) else shape) * dtype.itemsize
+    buffer = np.empty(n_bytes + ALIGN_BYTES, dtype=np.uint8)
+    start = -buffer.ctypes.data % ALIGN_BYTES
+    return buffer[start:start + n_bytes].view(dtype).reshape(shape)
+
+
+def device_array(array_type: Any, values: np.ndarray) -> Any:
+    """``values`` as a Dr.Jit array of ``array_type`` (``m.Float`` ...), from memory on a 64-byte boundary.
+
+    ``values`` is copied unless it is contiguous and aligned already.
+    """
+    values = np.ascontiguousarray(values)
+    if values.ctypes.data % ALIGN_BYTES:
+        aligned = aligned_empty(values.shape, values.dtype)
+        aligned[...] = values
+        values = aligned
+    return array_type(values.ravel())  # Dr.Jit keeps a reference to the memory's owner
