@@ -126,8 +126,10 @@ both-visible pixel, in row-major order.)  Nothing else is random; no global
 RNG is touched.
 
 On an engine that lends its trace (the Mitsuba engine's ``fused_trace``), a frame
-without mirrors and textures makes steps 1-3 in one Dr.Jit kernel
-(:func:`_lit_in_dr`), the same bytes as through ``cast``; steps 4-7 are numpy.
+without mirrors and textures makes steps 1-4 in one Dr.Jit kernel
+(:func:`_lit_in_dr`) and the matching window of step 5 in a second one
+(``speckle._window_on_pairs_dr``), the same bytes as the numpy path through
+``cast``; the rest of steps 5-7 is numpy.
 """
 
 from __future__ import annotations
@@ -143,7 +145,7 @@ from railcert.harness.scene import SceneOptics
 from railcert.sensors import optics
 from railcert.sensors.engines.base import Engine
 from railcert.sensors.range import FrameRequest, steps, streams
-from railcert.sensors.range.device import device_array
+from railcert.sensors.range.device import device_array, rotate_components_dr
 
 from .frame import DepthFrame
 from .kinect_model import (
@@ -226,8 +228,8 @@ class _Camera:
     path_m: np.ndarray  # (N,) float32 the camera ray's path (cast.path_m), inf on a miss
     object_id: np.ndarray  # (N,) int32 the object finally hit, -1 for none
     intensity: np.ndarray  # (N,) float32 reflectivity at the hit, 0 on a miss
-    depth_clean: np.ndarray  # (N,) float32 depth along the optical axis, inf on a miss
-    in_range: np.ndarray  # (n,) pixels with min_distance_m <= depth <= max_distance_m
+    depth_clean: np.ndarray | None  # (N,) float32 depth along the optical axis, inf on a miss (numpy path)
+    in_range: np.ndarray | None  # (n,) pixels with min_distance_m <= depth <= max_distance_m (numpy path)
 
 
 def simulate(spec: KinectSpec, engine: Engine, sensor_pose_fn: Callable[[np.ndarray], np.ndarray], *,
@@ -432,7 +434,7 @@ def _window_matches(spec: KinectSpec, pattern: SpeckleMap, candidate: np.ndarray
     (``speckle._window_on_pairs_dr``, the numpy function's bits).
     """
     # matching window (§6.3.4.3) in the projector-indexed map (as BlenSor), re-quantised,
-    #    range check; each camera pixel keeps the result of the speckle it sees.
+    # range check; each camera pixel keeps the result of the speckle it sees.
     if spec.window and len(candidate):
         pairs = pattern.window_pairs(spec.window_px)
         speckle_id = np.take(pairs.speckle_of_pixel, cand_pixel)
@@ -499,11 +501,9 @@ def _lit_in_dr(fused, spec: KinectSpec, geo: _Geometry, pattern: SpeckleMap, pos
     """
     dr, m = fused.dr, fused.m
     n = spec.height_px * spec.width_px
-    rotation = pose[:3, :3].astype(np.float32)
-    r = [[dr.opaque(m.Float, float(rotation[i, k])) for k in range(3)] for i in range(3)]
 
-    def rotated(x, y, z):  # rotate_components_f32
-        return m.Vector3f(*((x * r[i][0] + y * r[i][1]) + z * r[i][2] for i in range(3)))
+    def rotated(x, y, z):  # _camera's and _lit's rotate_components_f32
+        return rotate_components_dr(dr, m, pose[:3, :3], x, y, z)
 
     ray_x, ray_y, ray_z, column, speckle_at = _device_tables(m, geo, pattern)
     camera = m.Ray3f(dr.opaque(m.Point3f, pose[:3, 3].astype(np.float32).tolist()), rotated(ray_x, ray_y, ray_z))

@@ -173,7 +173,7 @@ def _window_on_pairs_dr(dr, m, pairs: _WindowPairs, value: np.ndarray, *, thresh
         for k, term in enumerate(terms):
             if i < 8:
                 r[k][i] = dr.select(in_block, term, 0.0)
-            elif i < _PAIRWISE_BLOCK:
+            else:
                 r[k][i % 8] = dr.select(in_block, r[k][i % 8] + term, r[k][i % 8])
             if i >= 8:
                 res[k] = dr.select(ended, combined(r[k]), res[k])

@@ -99,7 +99,7 @@ from railcert.harness.scene import SceneOptics
 from railcert.sensors import optics
 from railcert.sensors.engines.base import Engine
 from railcert.sensors.range import FrameRequest, steps, streams
-from railcert.sensors.range.device import device_array
+from railcert.sensors.range.device import device_array, rotate_components_dr
 
 from .frame import DepthFrame
 from .tof_model import (
@@ -519,12 +519,10 @@ def _simulate_in_dr(fused, spec: TofSpec, pose: np.ndarray, t: float, scene: Sce
     components = [device_array(m.Float, c) for c in _ray_components(spec.width_px, spec.height_px, spec.fov_h_deg,
                                                                     spec.fov_v_deg)]
     rotation = pose[:3, :3].astype(np.float32)
-    if np.array_equal(rotation, np.eye(3, dtype=np.float32)):
+    if np.array_equal(rotation, np.eye(3, dtype=np.float32)):  # _cast_pixels' shortcut
         direction = m.Vector3f(*components)
     else:
-        r = [[dr.opaque(m.Float, float(rotation[i, k])) for k in range(3)] for i in range(3)]
-        x, y, z = components
-        direction = m.Vector3f(*((x * r[i][0] + y * r[i][1]) + z * r[i][2] for i in range(3)))
+        direction = rotate_components_dr(dr, m, rotation, *components)
     ray = m.Ray3f(dr.opaque(m.Point3f, pose[:3, 3].astype(np.float32).tolist()), direction)
     t_hit, oid, normal = fused.hits(ray, t)
 

@@ -106,8 +106,7 @@ import numpy as np
 
 from railcert.harness.memo import BoundedMemo
 from railcert.harness.scene import SceneOptics
-from railcert.sensors import optics
-from railcert.sensors.range import streams
+from railcert.sensors.range import steps, streams
 from railcert.sensors.range.device import aligned_empty, device_array
 
 from .frame import POINT_DTYPE, LidarFrame, ReturnKind
@@ -141,15 +140,9 @@ _RETURN_MODES = ("strongest", "last")
 
 def fusable(spec: VelodyneSpec, engine: Any, scene: SceneOptics, scan: ScanStart) -> Any:
     """The engine's fused-trace hook when this frame can be simulated fused (module docstring), else None."""
-    hook = getattr(engine, "fused_trace", None)
-    if hook is None or scan.weather is not None or spec.incidence_cosine or scene.active_mirrors is not None:
+    if scan.weather is not None or spec.incidence_cosine or spec.return_mode not in _RETURN_MODES:
         return None
-    if optics.has_texture(scene.materials) or spec.return_mode not in _RETURN_MODES:
-        return None
-    ids = tuple(engine.object_ids)  # a short tuple of ints: Python's min and max, no numpy call per frame
-    if ids and (min(ids) < 0 or max(ids) >= scene.n_objects):
-        return None  # the general path names the bad object id (steps.check_object_ids)
-    return hook()
+    return steps.fused_trace(engine, scene)  # no mirrors, no textures, object ids in the tables
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,4 +1,4 @@
-"""Numpy arrays handed to the Dr.Jit kernels fused around a ray engine's trace, from aligned memory.
+"""What the Dr.Jit kernels fused around a ray engine's trace share: aligned numpy inputs, the rays' rotation.
 
 Dr.Jit maps numpy memory without copying it and compiles its loads as aligned or
 unaligned from the address it is given, so numpy's addresses would make a kernel's
@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["ALIGN_BYTES", "aligned_empty", "device_array"]
+__all__ = ["ALIGN_BYTES", "aligned_empty", "device_array", "rotate_components_dr"]
 
 #: Byte alignment of every numpy array handed to the kernels (a whole AVX-512 register).
 ALIGN_BYTES = 64
@@ -42,3 +42,15 @@ def device_array(array_type: Any, values: np.ndarray) -> Any:
         aligned[...] = values
         values = aligned
     return array_type(values.ravel())  # Dr.Jit keeps a reference to the memory's owner
+
+
+def rotate_components_dr(dr: Any, m: Any, rotation: np.ndarray, x: Any, y: Any, z: Any) -> Any:
+    """:func:`railcert.harness.frames.rotate_components_f32` inside a kernel: the same float32 operations in order.
+
+    Row ``i`` of the rotation (float32, opaque: one kernel whatever the pose) gives ``(x r_i0 + y r_i1) + z
+    r_i2``, rounded as numpy rounds it (Dr.Jit's portable target has fast math off: no FMA contraction).
+    Returns an ``m.Vector3f``.
+    """
+    r = np.asarray(rotation, dtype=np.float32)
+    rows = [[dr.opaque(m.Float, float(r[i, k])) for k in range(3)] for i in range(3)]
+    return m.Vector3f(*((x * rows[i][0] + y * rows[i][1]) + z * rows[i][2] for i in range(3)))

@@ -35,8 +35,8 @@ from railcert.sensors.weather import (
 from .errors import RangeSensorError
 from .request import FrameRequest
 
-__all__ = ["sensor_poses", "Cast", "cast_rays", "fused_hits", "check_object_ids", "hit_reflectivity", "instance_bias",
-           "weather_model_for", "apply_weather_to_rays", "mirror_ids_of_returns", "require_generator"]
+__all__ = ["sensor_poses", "Cast", "cast_rays", "fused_trace", "fused_hits", "check_object_ids", "hit_reflectivity",
+           "instance_bias", "weather_model_for", "apply_weather_to_rays", "mirror_ids_of_returns", "require_generator"]
 
 
 def sensor_poses(sensor_pose_fn: Callable[[np.ndarray], np.ndarray], times_s: np.ndarray, *,
@@ -102,22 +102,26 @@ def cast_rays(engine: Engine, origins: np.ndarray, directions: np.ndarray, times
                 trace)
 
 
-def fused_hits(engine: Engine, scene: SceneOptics) -> Any:
-    """The engine's fused trace with ``hits`` for a camera frame made in one Dr.Jit kernel, else None.
+def fused_trace(engine: Engine, scene: SceneOptics) -> Any:
+    """The engine's fused trace for a frame made in Dr.Jit kernels around it, or None where the frame cannot be.
 
-    For the depth cameras that make their rays in the kernel (the ToF camera, the Kinect): the
-    Mitsuba engine's :class:`~railcert.sensors.engines.mitsuba_engine.FusedTrace` when the frame can be
-    fused.  Mirrors (several segments per ray) and textured reflectivities (looked up at the hit point)
-    take the camera's numpy path through :func:`cast_rays`, and so do object ids outside the scene's
-    tables (that path names the bad id, :func:`check_object_ids`).
+    The Mitsuba engine's :class:`~railcert.sensors.engines.mitsuba_engine.FusedTrace` (its
+    ``fused_trace()``; other engines have none).  Mirrors (several segments per ray) and textured
+    reflectivities (looked up at the hit point) take the sensor's numpy path through :func:`cast_rays`,
+    and so do object ids outside the scene's tables (that path names the bad id, :func:`check_object_ids`).
     """
     hook = getattr(engine, "fused_trace", None)
     if hook is None or scene.active_mirrors is not None or optics.has_texture(scene.materials):
         return None
-    ids = tuple(engine.object_ids)
+    ids = tuple(engine.object_ids)  # a short tuple of ints: Python's min and max, no numpy call per frame
     if ids and (min(ids) < 0 or max(ids) >= scene.n_objects):
         return None
-    fused = hook()
+    return hook()
+
+
+def fused_hits(engine: Engine, scene: SceneOptics) -> Any:
+    """:func:`fused_trace` where it lends ``hits``, for the depth cameras that make their rays in the kernel."""
+    fused = fused_trace(engine, scene)
     return fused if fused is not None and fused.hits is not None else None
 
 
