@@ -29,6 +29,7 @@ from railcert.sensors.depth.kinect import (
 from railcert.sensors.engines import MeshInstance, make_engine
 from railcert.sensors.engines.testing import box_mesh
 from railcert.sensors.lidar.testing import quad_mesh, static_pose_fn, wall_x
+from railcert.sensors.depth.testing import assert_same_frame, numpy_and_fused_frames
 from railcert.sensors.range import FrameRequest, SceneOptics, streams
 
 #: Engine for every test: None is railcert's default (Mitsuba, else Open3D); the tests pass with both.
@@ -467,23 +468,11 @@ def test_the_mitsuba_frame_made_in_dr_jit_is_the_numpy_path_byte_for_byte(world,
     beyond = []
     for pose_now, spec in ((pose, kinect_spec()), (np.eye(4), kinect_spec(sigma_disparity_px=0.0)),
                            (pose, kinect_spec(window=False, fill_radius_px=0.0, max_distance_m=3.0))):
-        frames = []
-        for engine in (general, fused):
-            if engine is fused:
-                monkeypatch.setattr(fused, "cast", None)  # not through the numpy rays
-            frames.append(simulate(spec, engine, static_pose_fn(pose_now),
-                                   scene=SceneOptics(reflectivity_by_object=reflectivity),
-                                   request=FrameRequest(start_time_s=0.4, rng=np.random.default_rng(5),
-                                                        speckle_map=speckles)))
-            monkeypatch.undo()
-        expected, got = frames
-        for field in ("range_clean_m", "range_m", "valid", "object_id", "intensity", "rays_sensor"):
-            assert getattr(got, field).dtype == getattr(expected, field).dtype, field
-            assert getattr(got, field).tobytes() == getattr(expected, field).tobytes(), field
-        assert sorted(got.extras) == sorted(expected.extras)
-        for name in expected.extras:
-            assert got.extras[name].dtype == expected.extras[name].dtype, name
-            assert got.extras[name].tobytes() == expected.extras[name].tobytes(), name
+        expected, got = numpy_and_fused_frames(lambda engine: simulate(
+            spec, engine, static_pose_fn(pose_now), scene=SceneOptics(reflectivity_by_object=reflectivity),
+            request=FrameRequest(start_time_s=0.4, rng=np.random.default_rng(5), speckle_map=speckles)),
+            general, fused, monkeypatch)
+        assert_same_frame(got, expected)
         if pose_now is pose:
             seen = set(np.unique(expected.object_id).tolist())
             assert {-1, 0, 1, 2} <= seen and (world != "moving box" or 3 in seen)

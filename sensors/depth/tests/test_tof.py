@@ -40,6 +40,7 @@ from railcert.sensors.engines.testing import box_mesh, constant_velocity, grid_m
 from railcert.sensors.lidar.frame import ObjectEntry
 from railcert.sensors.lidar.io import read_pcd, write_pcd
 from railcert.sensors.lidar.testing import quad_mesh, wall_x
+from railcert.sensors.depth.testing import assert_same_frame, numpy_and_fused_frames
 from railcert.sensors.range import FrameRequest, SceneOptics, streams
 
 C = SPEED_OF_LIGHT_M_S
@@ -365,23 +366,11 @@ def test_the_mitsuba_frame_made_in_dr_jit_is_the_numpy_path_byte_for_byte(world,
     most_wraps = []
     for pose_now, options in cases:
         spec = tof_spec(**options)
-        frames = []
-        for engine in (general, fused):
-            if engine is fused:
-                monkeypatch.setattr(fused, "cast", None)  # not through the numpy rays
-            frames.append(simulate(spec, engine, static(pose_now),
-                                   scene=SceneOptics(reflectivity_by_object=reflectivity),
-                                   request=FrameRequest(start_time_s=0.4, rng=np.random.default_rng(5))))
-            monkeypatch.undo()
-        expected, got = frames
-        for field in ("range_clean_m", "range_m", "valid", "object_id", "intensity", "rays_sensor"):
-            assert getattr(got, field).dtype == getattr(expected, field).dtype, field
-            assert getattr(got, field).tobytes() == getattr(expected, field).tobytes(), field
-        assert sorted(got.extras) == sorted(expected.extras) == ["sigma_m", "wraps"]
-        for name in expected.extras:
-            assert got.extras[name].dtype == expected.extras[name].dtype, name
-            assert got.extras[name].tobytes() == expected.extras[name].tobytes(), name
-        assert got.header.pose_world.tobytes() == expected.header.pose_world.tobytes()
+        expected, got = numpy_and_fused_frames(lambda engine: simulate(
+            spec, engine, static(pose_now), scene=SceneOptics(reflectivity_by_object=reflectivity),
+            request=FrameRequest(start_time_s=0.4, rng=np.random.default_rng(5))), general, fused, monkeypatch)
+        assert_same_frame(got, expected)
+        assert sorted(got.extras) == ["sigma_m", "wraps"]
         if pose_now is pose:
             seen = set(np.unique(expected.object_id).tolist())
             assert {-1, 0, 1, 2, 4} <= seen and (world != "moving box" or 3 in seen)
