@@ -494,9 +494,8 @@ class MitsubaEngine(RayEngineBase):
             pi = scene.ray_intersect_preliminary(ray, coherent=coherent)
             valid = pi.is_valid()
         else:
-            pi = scene.ray_intersect_preliminary(ray, coherent=coherent, active=active)
+            pi = scene.ray_intersect_preliminary(ray, coherent=coherent, active=active)  # inactive lanes: t = inf
             valid = pi.is_valid() & active
-            pi.t = dr.select(valid, pi.t, np.inf)
         prim = pi.prim_index
         if object_id is None:
             oid = dr.select(valid, m.Int32(moving_id), m.Int32(-1))

@@ -92,3 +92,39 @@ def test_mitsuba_fused_moving_path_equals_generic_numpy_path():
     np.testing.assert_allclose(fused.t_hit[same], generic.t[same], atol=1e-4)
     np.testing.assert_allclose(fused.normal[same], generic.normal[same], atol=1e-5)
     np.testing.assert_array_equal(fused.primitive_id[same], generic.prim[same])
+
+
+@pytest.mark.parametrize("world", ["one scene", "kept static scene"])
+def test_mitsuba_fused_hits_trace_only_the_active_lanes(world):
+    # FusedTrace.hits(ray, time, active=...) (the Kinect's projector rays of its in-range pixels): the active
+    # lanes are cast()'s hits of the same rays bit for bit, the others misses (inf, -1, a zero normal), with the
+    # static world kept apart (two scenes) or not and moving instances placed at the time
+    from railcert.sensors.engines import mitsuba_engine
+
+    mitsuba_engine.clear_shared_scenes()
+    rng = np.random.default_rng(21)
+    static, moving = scene(rng)
+    if world == "kept static scene":  # the spheres keyed: a kept scene of their own, the slab the case's
+        static = [static[0], *(MeshInstance(s.object_id, s.vertices, s.faces, geometry_key=f"test/sphere{k}")
+                               for k, s in enumerate(static[1:]))]
+    engine = make_engine("mitsuba", static + moving)
+    assert len(engine._groups) == (2 if world == "kept static scene" else 1)
+    o, d = (a.astype(np.float32) for a in rays(rng, 4096))
+    active = rng.random(len(o)) < 0.6
+    active[:64] = False  # whole packets inactive too
+    expected = engine.cast(o, d, 0.7, coherent=True)
+    fused = engine.fused_trace()
+    dr, m = fused.dr, fused.m
+    ray = m.Ray3f(m.Point3f(*(m.Float(np.ascontiguousarray(o[:, k])) for k in range(3))),
+                  m.Vector3f(*(m.Float(np.ascontiguousarray(d[:, k])) for k in range(3))))
+    t, oid, normal = fused.hits(ray, 0.7, active=m.Bool(active))
+    n_flat = dr.ravel(normal, order="F")
+    dr.eval(t, oid, n_flat)
+    t, oid, normal = t.numpy(), oid.numpy(), n_flat.numpy().reshape(-1, 3)
+    assert t[active].tobytes() == expected.t_hit[active].tobytes()
+    assert oid[active].tobytes() == expected.object_id[active].tobytes()
+    assert normal[active].tobytes() == expected.normal[active].tobytes()
+    assert np.all(np.isposinf(t[~active])) and np.all(oid[~active] == -1) and not normal[~active].any()
+    hit_ids = set(np.unique(expected.object_id[active]).tolist())
+    assert 0 in hit_ids and any(1 <= i <= 6 for i in hit_ids) and any(i >= 100 for i in hit_ids)  # slab, spheres, boxes
+    mitsuba_engine.clear_shared_scenes()
