@@ -134,7 +134,6 @@ without mirrors and textures makes steps 1-4 in one Dr.Jit kernel
 
 from __future__ import annotations
 
-import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -145,7 +144,7 @@ from railcert.harness.scene import SceneOptics
 from railcert.sensors import optics
 from railcert.sensors.engines.base import Engine
 from railcert.sensors.range import FrameRequest, steps, streams
-from railcert.sensors.range.device import device_array, rotate_components_dr
+from railcert.sensors.range.device import device_array, device_copies, rotate_components_dr
 
 from .frame import DepthFrame
 from .kinect_model import (
@@ -552,17 +551,6 @@ def _lit_in_dr(fused, spec: KinectSpec, geo: _Geometry, pattern: SpeckleMap, pos
 
 def _device_tables(m, geo: _Geometry, pattern: SpeckleMap) -> tuple:
     """The camera's ray components and columns and the pattern's mask as Dr.Jit arrays, made once each."""
-    tables = geo.device.get(m)
-    if tables is None:
-        tables = geo.device[m] = (device_array(m.Float, geo.ray_x), device_array(m.Float, geo.ray_y),
-                                  device_array(m.Float, geo.ray_z), device_array(m.Int32, geo.column))
-    on_device = _PATTERNS_ON_DEVICE.setdefault(pattern, {})
-    mask = on_device.get(m)
-    if mask is None:
-        mask = on_device[m] = device_array(m.Bool, pattern.mask.reshape(-1))
-    return (*tables, mask)
-
-
-#: A pattern's mask as Dr.Jit arrays, by module, for as long as the pattern lives (kept out of the
-#: SpeckleMap itself, which stays a plain picklable value).
-_PATTERNS_ON_DEVICE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+    tables = device_copies(geo, m, lambda: tuple(device_array(t, a) for t, a in (
+        (m.Float, geo.ray_x), (m.Float, geo.ray_y), (m.Float, geo.ray_z), (m.Int32, geo.column))))
+    return (*tables, device_copies(pattern, m, lambda: device_array(m.Bool, pattern.mask.reshape(-1))))

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -340,7 +340,6 @@ class _Geometry:
     ray_y: np.ndarray
     ray_z: np.ndarray
     column: np.ndarray  # (N,) int32 u
-    device: dict = field(default_factory=dict, repr=False)  # Dr.Jit copies by module (kinect._device_tables)
 
 
 @functools.lru_cache(maxsize=16)

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from railcert.sensors.range.device import device_array
+from railcert.sensors.range.device import device_array, device_copies
 
 from .kinect_model import _FRACTION_EPS, DepthSpecError, KinectSpec
 
@@ -36,7 +36,6 @@ class _WindowPairs:
     q: np.ndarray  # (P,) int32
     weight: np.ndarray  # (P,) float32, window_weights at q - p
     expected: np.ndarray  # (S,) float64, speckles in p's window (= its pair count)
-    device: dict = field(default_factory=dict, repr=False)  # Dr.Jit copies by module (_window_on_pairs_dr)
 
 
 def _window_pairs(mask: np.ndarray, window_px: int) -> _WindowPairs:
@@ -125,20 +124,7 @@ def _window_on_pairs_dr(dr, m, pairs: _WindowPairs, value: np.ndarray, *, thresh
     longest = int(pairs.expected.max()) if n_s else 0
     if n_s == 0 or longest - 1 > _PAIRWISE_BLOCK:
         return None
-    device = pairs.device.get(m)
-    if device is None:
-        # the e-th pair of every speckle as one (S,) array per e, read lane by lane (a gather per pair and
-        # lane cost 3x the kernel); past a segment's end q = 0, weight 0 (masked below)
-        n_pairs = pairs.expected.astype(np.intp)
-        q_by_e, weight_by_e = [], []
-        for e in range(longest):
-            j = np.minimum(pairs.start + e, len(pairs.q) - 1)
-            here = e < n_pairs
-            q_by_e.append(device_array(m.UInt32, np.where(here, pairs.q[j], 0).astype(np.uint32)))
-            weight_by_e.append(device_array(m.Float, np.where(here, pairs.weight[j], np.float32(0.0))))
-        device = pairs.device[m] = (q_by_e, weight_by_e, device_array(m.UInt32, n_pairs.astype(np.uint32)),
-                                    device_array(m.Float64, pairs.expected))
-    q_by_e, weight_by_e, count_n, expected = device
+    q_by_e, weight_by_e, count_n, expected = device_copies(pairs, m, lambda: _pairs_by_place(m, pairs, longest))
     raw = device_array(m.Float, value)  # aligned: the kernel compiles once
     unmeasured = float(_UNMEASURED)
 
@@ -187,6 +173,20 @@ def _window_on_pairs_dr(dr, m, pairs: _WindowPairs, value: np.ndarray, *, thresh
     average = wdsum / wsum
     dr.eval(average, valid)
     return average.numpy(), valid.numpy()
+
+
+def _pairs_by_place(m, pairs: _WindowPairs, longest: int) -> tuple:
+    """The e-th pair of every speckle as one (S,) array per e, read lane by lane by the window's kernel (a
+    gather per pair and lane cost 3x the kernel); past a segment's end q = 0, weight 0 (masked there)."""
+    n_pairs = pairs.expected.astype(np.intp)
+    q_by_e, weight_by_e = [], []
+    for e in range(longest):
+        j = np.minimum(pairs.start + e, len(pairs.q) - 1)
+        here = e < n_pairs
+        q_by_e.append(device_array(m.UInt32, np.where(here, pairs.q[j], 0).astype(np.uint32)))
+        weight_by_e.append(device_array(m.Float, np.where(here, pairs.weight[j], np.float32(0.0))))
+    return q_by_e, weight_by_e, device_array(m.UInt32, n_pairs.astype(np.uint32)), device_array(m.Float64,
+                                                                                                  pairs.expected)
 
 
 @dataclass(frozen=True, eq=False)

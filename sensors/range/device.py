@@ -12,11 +12,13 @@ are passed in.
 from __future__ import annotations
 
 import math
+import weakref
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-__all__ = ["ALIGN_BYTES", "aligned_empty", "device_array", "rotate_components_dr"]
+__all__ = ["ALIGN_BYTES", "aligned_empty", "device_array", "device_copies", "rotate_components_dr"]
 
 #: Byte alignment of every numpy array handed to the kernels (a whole AVX-512 register).
 ALIGN_BYTES = 64
@@ -54,3 +56,21 @@ def rotate_components_dr(dr: Any, m: Any, rotation: np.ndarray, x: Any, y: Any, 
     r = np.asarray(rotation, dtype=np.float32)
     rows = [[dr.opaque(m.Float, float(r[i, k])) for k in range(3)] for i in range(3)]
     return m.Vector3f(*((x * rows[i][0] + y * rows[i][1]) + z * rows[i][2] for i in range(3)))
+
+
+#: :func:`device_copies`' arrays: per owner (weakly: they go with it), per array module.
+_COPIES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def device_copies(owner: Any, m: Any, build: Callable[[], Any]) -> Any:
+    """The Dr.Jit arrays made by ``build()`` from what ``owner`` holds, made once per ``owner`` and module ``m``.
+
+    For the per-instance constants of a fused kernel (a camera's ray tables, a speckle pattern and its window
+    pairs): kept beside ``owner`` for as long as it lives, never inside it, so ``owner`` stays a plain
+    (picklable) value.  ``owner`` is hashed by identity (a frozen dataclass with ``eq=False``).
+    """
+    by_module = _COPIES.setdefault(owner, {})
+    arrays = by_module.get(m)
+    if arrays is None:
+        arrays = by_module[m] = build()
+    return arrays

@@ -491,13 +491,10 @@ def test_the_window_rule_in_dr_jit_is_the_numpy_function_bit_for_bit(density, wi
     # term, then numpy's pairwise summation of the rest: one by one below 8 terms, else eight running sums);
     # windows from 1 to 121 speckles, measured and unmeasured ones, disparities of any size; beyond 129 terms
     # (a 15 x 15 window at 70 %) it declines and the numpy function runs
-    import drjit as dr
-    import mitsuba as mi
-
     from railcert.sensors.depth.speckle import _window_on_pairs, _window_on_pairs_dr
 
-    mi.set_variant("llvm_ad_rgb")
-    m = mi.llvm_ad_rgb
+    fused = make_engine("mitsuba", [_wall(3.0)]).fused_trace()  # the kernel's Dr.Jit and variant, as a frame's
+    dr, m = fused.dr, fused.m
     rng = np.random.default_rng(int(density * 100) + window_px)
     pattern = SpeckleMap(rng.random((60, 80)) < density)
     pairs = pattern.window_pairs(window_px)
