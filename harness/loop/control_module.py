@@ -353,8 +353,9 @@ class ControlModule(canopen.LocalNode):
 
     Notes
     -----
-    Use: ``attach(network)``, ``boot()``; each step ``tick(t)`` then (after the
-    bus settled) ``step(t, dt, velocity_mps=...)``.
+    Use: ``attach(network)``, ``measure(velocity_mps=...)`` (the train at
+    start-up), ``boot()``; each step ``tick(t)`` then (after the bus settled)
+    ``step(t, dt, velocity_mps=...)``.
     """
 
     def __init__(self, train: TrainParameters, limits: ControlLimits, *, node_id: int = CONTROL_MODULE_NODE_ID,
@@ -641,6 +642,30 @@ class ControlModule(canopen.LocalNode):
                 value = self._on_read(var.index, var.subindex, var.od)
                 var.raw = value
 
+    def measure(self, *, velocity_mps: float, acceleration_mps2: float = 0.0) -> None:
+        """Take the train's measured state, what the TPDOs report until the next :meth:`step` or ``measure``.
+
+        :meth:`step` measures too; call this before :meth:`boot` so that a TPDO
+        sent before the first step reports the train, not the constructor's
+        standstill.
+
+        Parameters
+        ----------
+        velocity_mps, acceleration_mps2 : float, keyword-only
+            The train's measured speed (finite, >= 0) and acceleration.
+
+        Raises
+        ------
+        LoopError
+            A speed that is not finite and >= 0, or an acceleration that is not finite.
+        """
+        if not (math.isfinite(velocity_mps) and velocity_mps >= 0):
+            raise LoopError(f"velocity_mps={velocity_mps!r}: must be finite and >= 0")
+        if not math.isfinite(acceleration_mps2):
+            raise LoopError(f"acceleration_mps2={acceleration_mps2!r}: must be finite (m/s^2)")
+        with self._lock:
+            self._velocity, self._acceleration = float(velocity_mps), float(acceleration_mps2)
+
     def step(self, time_s: float, dt: float, *, velocity_mps: float, acceleration_mps2: float = 0.0) -> AppliedCommand:
         """Decide the traction and brake demands for the step starting at ``time_s``.
 
@@ -657,13 +682,11 @@ class ControlModule(canopen.LocalNode):
         """
         if not (math.isfinite(dt) and dt > 0):
             raise LoopError(f"dt={dt!r}: must be a finite step > 0 in seconds")
-        if not (math.isfinite(velocity_mps) and velocity_mps >= 0):
-            raise LoopError(f"velocity_mps={velocity_mps!r}: must be finite and >= 0")
         lim = self.limits
         with self._lock:
+            self.measure(velocity_mps=velocity_mps, acceleration_mps2=acceleration_mps2)
             self.now_s = float(time_s)
-            v = float(velocity_mps)
-            self._velocity, self._acceleration = v, float(acceleration_mps2)
+            v = self._velocity
             standstill = v <= lim.standstill_mps
             operational = self.nmt.state == "OPERATIONAL"
             monitored = self._last_heartbeat_s is not None

@@ -301,7 +301,7 @@ def run_loop(*, train_fmu: FmuTrain | ReferenceTrain, control_module: ControlMod
                    detector_latency_s=detector_latency_s, sensor_phase_s=sensor_phase_s,
                    match_tolerance_m=match_tolerance_m)
     t0 = float(train_fmu.state.time_s)
-    link, frames_start = _start_up(bus, control_module, autonomy, t0)
+    link, frames_start = _start_up(bus, control_module, autonomy, train_fmu.state)
     context = context if context is not None else getattr(policy, "context", None)
     grade = gradient if callable(gradient) else (lambda _s, g=float(gradient): g)
     n_steps, latency_steps, frame_steps = _step_grid(duration_s, detector_latency_s, sensor_phase_s=sensor_phase_s,
@@ -368,15 +368,18 @@ def _check_numbers(**values: float) -> None:
 
 
 def _start_up(bus: LoopBus | None, control_module: ControlModule, autonomy: Autonomy,
-              t0: float) -> tuple[LoopBus, int]:
-    """The loop's bus, with the control module booted and the autonomy started up (NMT) at ``t0`` if not yet,
-    and the length of its frame log then (the loop's own frames follow)."""
+              state: TrainState) -> tuple[LoopBus, int]:
+    """The loop's bus, with the control module booted (measuring ``state``) and the autonomy started up (NMT) at
+    ``state.time_s`` if not yet, and the length of its frame log then (the loop's own frames follow)."""
+    t0 = float(state.time_s)
     link = bus if bus is not None else getattr(control_module.network, "link", None)
     if not isinstance(link, LoopBus):
         raise LoopError("run_loop: the control module is not attached to a LoopBus network; pass bus=")
     link.time_s = t0
     control_module.now_s = t0
     if not autonomy.booted:
+        # the first TPDO goes out before the first step: it must carry the train, not a standstill
+        control_module.measure(velocity_mps=state.velocity_mps, acceleration_mps2=state.acceleration_mps2)
         control_module.boot()
         link.settle()
     if not autonomy.started:

@@ -39,7 +39,7 @@ from railcert.harness.loop.reference_train import closed_form_stopping_distance_
 from railcert.harness.loop.master import build_loop, run_loop
 from railcert.harness.loop.policy import (Decision, PolicyContext, RangeDetection, load_policy, policy_names,
                                  register_policy)
-from railcert.harness.loop.errors import PolicyError
+from railcert.harness.loop.errors import LoopError, PolicyError
 
 from railcert.harness.loop.tests.conftest import BRAKE
 
@@ -166,6 +166,24 @@ def test_detections_outside_the_clearance_do_not_brake(train, limits):
     assert result.outcome == "collision"  # the case's obstacle position is crossed: the verdict says so
     assert result.emergency_brakes == 0 and result.first_detection_s is None
     assert not result.series.horn.any()
+
+
+def test_the_policy_sees_the_trains_speed_from_the_first_step(train, limits):
+    """The first TPDO1 goes out at t0, before the module's first step: it reports the moving train, not 0 m/s."""
+    seen = []
+
+    def cruise(inp):
+        seen.append(inp.speed_mps)
+        return Decision(V, False, False, "cruise")
+
+    with build_loop(train, limits, initial_speed_mps=V) as loop:
+        run_loop(train_fmu=loop.train_fmu, control_module=loop.control_module, autonomy=loop.autonomy,
+                 policy=cruise, sense=lambda time_s, state: [], duration_s=0.05, detector_latency_s=0.0)
+        assert loop.autonomy.reported.tpdo1_time_s == pytest.approx(0.04)
+    assert len(seen) == 5
+    assert seen == pytest.approx([V] * 5, abs=0.5 / 360)  # TPDO1 carries 0.01 km/h steps
+    with pytest.raises(LoopError, match=r"^velocity_mps=nan: must be finite and >= 0$"):
+        loop.control_module.measure(velocity_mps=float("nan"))
 
 
 def test_lost_heartbeat_in_the_loop_brakes_to_a_stop(train, limits):

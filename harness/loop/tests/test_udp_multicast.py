@@ -47,7 +47,9 @@ def test_sdo_nmt_and_pdo_across_two_processes():
 
             ticker = threading.Thread(target=keep_ticking, daemon=True)
             ticker.start()
-            bus.wait_until(lambda: autonomy.reported.velocity_mps is not None, timeout_s=5.0)
+            # a PRE-OPERATIONAL heartbeat sent just before the module took the NMT start may be read after it
+            bus.wait_until(lambda: autonomy.reported.velocity_mps is not None
+                           and autonomy.module_nmt_state == "OPERATIONAL", timeout_s=5.0)
             assert autonomy.reported.velocity_mps == pytest.approx(5.0, abs=0.01)
             assert autonomy.module_nmt_state == "OPERATIONAL"
             autonomy.write_command_sdo(target_speed_mps=10.0, horn=True)

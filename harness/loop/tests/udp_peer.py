@@ -29,6 +29,8 @@ def main(group: str, port: int) -> int:
         print("ready", flush=True)
         if sys.stdin.readline().strip() != "boot":
             return 2
+        # the whole start-up can arrive in the first pump, before the first step: its TPDO must not say 0 m/s
+        module.measure(velocity_mps=5.0)
         module.boot()
         start = time.monotonic()
         seen_operational = False
