@@ -618,7 +618,7 @@ class ControlModule(canopen.LocalNode):
     def tick(self, time_s: float) -> None:
         """Produce what is due at ``time_s``: the heartbeat (0x1017) and, in OPERATIONAL, the TPDOs.
 
-        The TPDOs carry the state of the last :meth:`step` (event timers 0x1800:05 / 0x1801:05).
+        The TPDOs carry the state of the last :meth:`step` or :meth:`measure` (event timers 0x1800:05 / 0x1801:05).
         """
         with self._lock:
             self.now_s = float(time_s)

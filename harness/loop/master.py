@@ -3,7 +3,8 @@
 One step of ``step_s`` at ``t = t0 + k step_s`` (integer ``k``, no accumulated
 time) runs, in this order:
 
-1. the control module's heartbeat and TPDOs due at ``t`` (state of the last step);
+1. the control module's heartbeat and TPDOs due at ``t`` (state of the last step; at ``t0`` the train's
+   initial state, measured before the module boots);
    the bus settles, so the autonomy's view of the module is that of ``t``;
 2. if a sensor frame is due at step ``k``: ``sense(t, train_state)`` at the
    train's true state; its detections become available at the first step
