@@ -63,6 +63,7 @@ from numpy.typing import ArrayLike
 from railcert.harness.fileio import atomic_write_bytes
 from railcert.harness.frames import OPTICAL_FROM_BODY
 from railcert.sensors.engines.base import Engine
+from railcert.sensors.range import steps
 from railcert.sensors.range.device import device_array
 
 __all__ = [
@@ -229,9 +230,8 @@ def render_depth_map(engine: Engine, pose_world: ArrayLike, *, width_px: int, he
     # optical = (x, y, 1) this is x * a + y * b + c for three world vectors.
     to_world = (pose[:3, :3] @ OPTICAL_FROM_BODY.T).astype(np.float32)
     a, b, c = to_world[:, 0], to_world[:, 1], to_world[:, 2]
-    hook = getattr(engine, "fused_trace", None)
-    fused = hook() if hook is not None else None
-    if fused is not None and fused.hits is not None:
+    fused = steps.fused_hits(engine, None)  # no scene tables, no mirrors: only whether the engine lends its trace
+    if fused is not None:
         range_m, object_id, normal, depth_m = _cast_in_dr(fused, pose, x, y, to_world, time_s, max_distance_m)
         return _depth_map(depth_m, range_m, object_id, normal, K, pose, time_s, max_distance_m)
     # each component contiguous, handed over as (N, 3) in Fortran order (the engines take it without

@@ -144,7 +144,7 @@ from railcert.harness.scene import SceneOptics
 from railcert.sensors import optics
 from railcert.sensors.engines.base import Engine
 from railcert.sensors.range import FrameRequest, steps, streams
-from railcert.sensors.range.device import device_array, device_copies, rotate_components_dr
+from railcert.sensors.range.device import device_array, device_copies, reflectivity_at_dr, rotate_components_dr
 
 from .frame import DepthFrame
 from .kinect_model import (
@@ -507,10 +507,7 @@ def _lit_in_dr(fused, spec: KinectSpec, geo: _Geometry, pattern: SpeckleMap, pos
     ray_x, ray_y, ray_z, column, speckle_at = _device_tables(m, geo, pattern)
     camera = m.Ray3f(dr.opaque(m.Point3f, pose[:3, 3].astype(np.float32).tolist()), rotated(ray_x, ray_y, ray_z))
     t_cam, oid, _normal = fused.hits(camera, time_s)
-    k = scene.n_objects
-    rho = device_array(m.Float, np.concatenate([np.zeros(1, np.float32), scene.reflectivity_by_object]).astype(
-        np.float32))
-    intensity = dr.gather(m.Float, rho, m.UInt32(dr.select((oid >= -1) & (oid < k), oid + 1, 0)))  # a miss: 0
+    intensity = reflectivity_at_dr(dr, m, scene.reflectivity_by_object, oid)  # a miss: 0
     depth_clean = t_cam * ray_x  # inf on a miss
     in_range = (depth_clean >= float(np.float32(spec.min_distance_m))) & (
         depth_clean <= float(np.float32(spec.max_distance_m)))
@@ -542,7 +539,7 @@ def _lit_in_dr(fused, spec: KinectSpec, geo: _Geometry, pattern: SpeckleMap, pos
     candidate = both & has_speckle & (column >= shift) & (intensity > 0.0)
     dr.eval(t_cam, oid, intensity, both, measured, candidate, pixel)
     object_id = oid.numpy()
-    steps.check_object_ids(object_id, k, misses=True, error=DepthSpecError)
+    steps.check_object_ids(object_id, scene.n_objects, misses=True, error=DepthSpecError)
     lit = np.flatnonzero(candidate.numpy())
     measured_np = measured.numpy()
     return (_Camera(None, t_cam.numpy(), object_id, intensity.numpy(), None, None),

@@ -99,7 +99,7 @@ from railcert.harness.scene import SceneOptics
 from railcert.sensors import optics
 from railcert.sensors.engines.base import Engine
 from railcert.sensors.range import FrameRequest, steps, streams
-from railcert.sensors.range.device import device_array, rotate_components_dr
+from railcert.sensors.range.device import device_array, reflectivity_at_dr, rotate_components_dr
 
 from .frame import DepthFrame
 from .tof_model import (
@@ -532,9 +532,7 @@ def _simulate_in_dr(fused, spec: TofSpec, pose: np.ndarray, t: float, scene: Sce
     def minimum(a, b):
         return dr.select((a < b) | dr.isnan(a), a, b)
 
-    k = scene.n_objects
-    rho_table = device_array(m.Float, np.append(scene.reflectivity_by_object, np.float32(0.0)).astype(np.float32))
-    rho = dr.gather(m.Float, rho_table, m.UInt32(dr.select((oid >= 0) & (oid < k), oid, k)))  # a miss: 0
+    rho = reflectivity_at_dr(dr, m, scene.reflectivity_by_object, oid)  # a miss: 0
     d = ray.d
     cos = maximum(-((normal.x * d.x + normal.y * d.y) + normal.z * d.z), m.Float(0.0))
     amp = (rho * cos) / (t_hit * t_hit)
@@ -567,6 +565,6 @@ def _simulate_in_dr(fused, spec: TofSpec, pose: np.ndarray, t: float, scene: Sce
     wraps = m.Int32(dr.select(valid, wraps, 0.0))
     dr.eval(t_hit, oid, amp, valid, reported, sigma, wraps)
     object_id = oid.numpy()
-    steps.check_object_ids(object_id, k, misses=True, error=TofSpecError)
+    steps.check_object_ids(object_id, scene.n_objects, misses=True, error=TofSpecError)
     return (t_hit.numpy(), object_id, amp.numpy(), valid.numpy(), reported.numpy(), sigma.numpy(),
             wraps.numpy().astype(np.int16))

@@ -1,4 +1,4 @@
-"""What the Dr.Jit kernels fused around a ray engine's trace share: aligned numpy inputs, the rays' rotation.
+"""What the Dr.Jit kernels fused around a ray engine's trace share: aligned inputs, rotation, reflectivity.
 
 Dr.Jit maps numpy memory without copying it and compiles its loads as aligned or
 unaligned from the address it is given, so numpy's addresses would make a kernel's
@@ -18,7 +18,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["ALIGN_BYTES", "aligned_empty", "device_array", "device_copies", "rotate_components_dr"]
+__all__ = ["ALIGN_BYTES", "aligned_empty", "device_array", "device_copies", "reflectivity_at_dr",
+           "rotate_components_dr"]
 
 #: Byte alignment of every numpy array handed to the kernels (a whole AVX-512 register).
 ALIGN_BYTES = 64
@@ -56,6 +57,18 @@ def rotate_components_dr(dr: Any, m: Any, rotation: np.ndarray, x: Any, y: Any, 
     r = np.asarray(rotation, dtype=np.float32)
     rows = [[dr.opaque(m.Float, float(r[i, k])) for k in range(3)] for i in range(3)]
     return m.Vector3f(*((x * rows[i][0] + y * rows[i][1]) + z * rows[i][2] for i in range(3)))
+
+
+def reflectivity_at_dr(dr: Any, m: Any, reflectivity_by_object: np.ndarray, object_id: Any) -> Any:
+    """Each lane's reflectivity by its hit's object id (``m.Int32``) inside a kernel; 0 on a miss (-1).
+
+    The gather of the scene's (K,) float32 table (``SceneOptics.reflectivity_by_object``), extended by a 0 that
+    the misses and any id outside ``[0, K)`` read (the sensors check the ids against the table after the
+    kernel, :func:`railcert.sensors.range.steps.check_object_ids`).  Returns an ``m.Float``.
+    """
+    k = len(reflectivity_by_object)
+    table = device_array(m.Float, np.append(np.asarray(reflectivity_by_object, dtype=np.float32), np.float32(0.0)))
+    return dr.gather(m.Float, table, m.UInt32(dr.select((object_id >= 0) & (object_id < k), object_id, k)))
 
 
 #: :func:`device_copies`' arrays: per owner (weakly: they go with it), per array module.

@@ -102,16 +102,21 @@ def cast_rays(engine: Engine, origins: np.ndarray, directions: np.ndarray, times
                 trace)
 
 
-def fused_trace(engine: Engine, scene: SceneOptics) -> Any:
+def fused_trace(engine: Engine, scene: SceneOptics | None) -> Any:
     """The engine's fused trace for a frame made in Dr.Jit kernels around it, or None where the frame cannot be.
 
     The Mitsuba engine's :class:`~railcert.sensors.engines.mitsuba_engine.FusedTrace` (its
     ``fused_trace()``; other engines have none).  Mirrors (several segments per ray) and textured
     reflectivities (looked up at the hit point) take the sensor's numpy path through :func:`cast_rays`,
     and so do object ids outside the scene's tables (that path names the bad id, :func:`check_object_ids`).
+    ``scene`` None: a frame that reads no scene tables and follows no mirrors (the depth map), only the hook.
     """
     hook = getattr(engine, "fused_trace", None)
-    if hook is None or scene.active_mirrors is not None or optics.has_texture(scene.materials):
+    if hook is None:
+        return None
+    if scene is None:
+        return hook()
+    if scene.active_mirrors is not None or optics.has_texture(scene.materials):
         return None
     ids = tuple(engine.object_ids)  # a short tuple of ints: Python's min and max, no numpy call per frame
     if ids and (min(ids) < 0 or max(ids) >= scene.n_objects):
@@ -119,8 +124,8 @@ def fused_trace(engine: Engine, scene: SceneOptics) -> Any:
     return hook()
 
 
-def fused_hits(engine: Engine, scene: SceneOptics) -> Any:
-    """:func:`fused_trace` where it lends ``hits``, for the depth cameras that make their rays in the kernel."""
+def fused_hits(engine: Engine, scene: SceneOptics | None) -> Any:
+    """:func:`fused_trace` where it lends ``hits``, for the depth sensors that make their rays in the kernel."""
     fused = fused_trace(engine, scene)
     return fused if fused is not None and fused.hits is not None else None
 
