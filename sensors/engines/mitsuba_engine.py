@@ -189,6 +189,10 @@ class FusedTrace:
         moving instances (their poses are computed in numpy per frame: not frozen).
     trace_groups : callable or None
         :func:`trace_groups` where ``groups`` is not empty.
+    n_shapes : int
+        The Mitsuba shapes of ``groups``' scenes (one per static instance): a frozen kernel's replay
+        traverses every one of them at each call (its inputs' variables), 25-35 us a shape here
+        (benchmarks/README.md), so a sensor decides by it whether replaying pays.
     hits : callable or None
         ``hits(ray: m.Ray3f, time_s: float, active=None) -> (t, object_id, normal)``: the rays' first hits
         with their normals, exactly :meth:`MitsubaEngine.cast`'s ``t_hit``, ``object_id`` and ``normal``
@@ -206,6 +210,7 @@ class FusedTrace:
     groups: tuple = ()
     trace_groups: Callable[..., tuple[Any, Any]] | None = None
     hits: Callable[..., tuple[Any, Any, Any]] | None = None
+    n_shapes: int = 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -226,6 +231,7 @@ class _SceneGroup:
     normals: Any
     box_min: Any
     box_max: Any
+    n_shapes: int  # the scene's Mitsuba shapes, one per instance
 
 
 #: Scenes of keyed static instances (:attr:`railcert.harness.scene.MeshInstance.geometry_key`) this process
@@ -415,6 +421,7 @@ class MitsubaEngine(RayEngineBase):
             # float32 corners rounded outwards: the box holds every vertex
             box_min=self._dr.opaque(m.Point3f, np.nextafter(lo.astype(np.float32), np.float32(-np.inf)).tolist()),
             box_max=self._dr.opaque(m.Point3f, np.nextafter(hi.astype(np.float32), np.float32(np.inf)).tolist()),
+            n_shapes=len(instances),
         )
 
     def _shared_group(self, instances: list[MeshInstance]) -> _SceneGroup:
@@ -660,9 +667,10 @@ class MitsubaEngine(RayEngineBase):
         """
         if not self.fused or not self.variant.startswith("llvm") or (not self._groups and not self._moving):
             return None
-        return FusedTrace(self._dr, self._m, self._fused_trace, needs_times=bool(self._moving),
-                          groups=() if self._moving else tuple(self._groups),
-                          trace_groups=None if self._moving else trace_groups, hits=self._fused_hits)
+        groups = () if self._moving else tuple(self._groups)
+        return FusedTrace(self._dr, self._m, self._fused_trace, needs_times=bool(self._moving), groups=groups,
+                          trace_groups=None if self._moving else trace_groups, hits=self._fused_hits,
+                          n_shapes=sum(group.n_shapes for group in groups))
 
     def _fused_hits(self, ray, time_s: float, active=None):
         # cast()'s own steps for rays at one time (base.cast -> _cast_scene), without the numpy arrays

@@ -207,7 +207,17 @@ from railcert.sensors.weather import DetectionRule
 from railcert.sensors.weather.power import transmission_sq
 
 from .frame import POINT_DTYPE, LidarFrame, ReturnKind
-from .ibeo_firing import IbeoFiringTable, _Geometry, _geometry, beam_direction, emitter_direction, fire, mirror_normal, reflect
+from .ibeo_firing import (
+    IbeoFiringTable,
+    _Geometry,
+    _geometry,
+    _scan_tables,
+    beam_direction,
+    emitter_direction,
+    fire,
+    mirror_normal,
+    reflect,
+)
 from .ibeo_model import (
     ECHOES,
     MODEL_NAME,
@@ -223,6 +233,7 @@ from .ibeo_model import (
 )
 from .merge import merge_frames
 from .scan import begin_scan, scan_frame
+from .velodyne_fast import simulate_fused
 
 __all__ = ["MODEL_NAME", "IbeoModel", "MODELS", "OPTION_NAMES", "ECHOES", "IbeoSpec", "ibeo_spec", "mirror_normal",
            "reflect", "emitter_direction", "beam_direction", "IbeoFiringTable", "fire", "required_reflectivity",
@@ -336,7 +347,11 @@ def simulate(spec: IbeoSpec, engine: Engine, sensor_pose_fn: Callable[[np.ndarra
 
     The contracts of ``request`` and ``scene`` are those of
     :class:`railcert.sensors.range.FrameRequest`, as for the Velodyne; echoes,
-    detection and noise are in the module docstring.
+    detection and noise are in the module docstring.  A plain frame (the first
+    echo of single-ray beams, no incidence cosine, no range quantisation, clear
+    air, no mirror or texture) on Mitsuba goes through the Velodyne's Dr.Jit
+    kernels fused around the trace (:mod:`railcert.sensors.lidar.velodyne_fast`,
+    issue 15), with this path's bytes; every other frame takes the numpy path below.
 
     Parameters
     ----------
@@ -380,6 +395,10 @@ def simulate(spec: IbeoSpec, engine: Engine, sensor_pose_fn: Callable[[np.ndarra
     geo = _geometry(spec)
     scan = begin_scan(spec, request, sensor_pose_fn, geo, n_units=geo.n_steps, part="part (mirror steps)",
                       total="steps_per_scan", draw_bias=draw_laser_bias, error=LidarSpecError)
+    if geo.n_subrays == 1:  # the common frame, fused around the engine's trace where it can be
+        fused = simulate_fused(spec, _scan_tables(geo), scan, engine, scene=scene, rng=request.rng)
+        if fused is not None:
+            return fused
     start, first, last = scan.start_s, scan.first, scan.last
     rays = _world_rays(geo, first, last, scan.poses, start)
     cast = steps.cast_rays(engine, rays.origins, rays.directions, rays.times, mirrors=_mirrors(spec, scene, rays),

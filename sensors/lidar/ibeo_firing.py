@@ -18,6 +18,7 @@ from railcert.sensors.range import simulation_blocks
 from railcert.sensors.range.firing import ScanTable, firing_order, readonly
 
 from .ibeo_model import IbeoSpec, LidarSpecError, _step_angles_deg
+from .scan import ScanTables, columns_f32
 
 __all__ = ["mirror_normal", "reflect", "emitter_direction", "beam_direction", "IbeoFiringTable", "fire"]
 
@@ -168,6 +169,29 @@ def _geometry(spec: IbeoSpec) -> _Geometry:
         geo.pitch_rad, geo.block_index, geo.firing_order, geo.scanline_position,
     )
     return geo
+
+
+@functools.lru_cache(maxsize=8)
+def _scan_tables(geo: _Geometry) -> ScanTables:
+    """The fused kernels' tables of a scan whose beams are single rays (``n_subrays == 1``; keyed by the
+    cached geometry itself): layers as the units, mirror steps as the sequences; the rays' directions the
+    reflected emitters (``subray_components``, as :func:`railcert.sensors.lidar.ibeo._world_rays` casts
+    them), the points' the beam axes (``direction``, as ``ibeo._records`` reports them), all from the mirror
+    centre, the sensor origin."""
+    if geo.n_subrays != 1:
+        raise ValueError(f"the fused kernels cast one ray per beam; this scan has n_subrays={geo.n_subrays}")
+    order = geo.firing_order
+    tables = ScanTables(
+        n_lasers=geo.n_layers, n_sequences=geo.n_steps, time_offset_s=geo.time_offset_s, has_offsets=False,
+        u_components=tuple(np.ascontiguousarray(c.reshape(geo.n_layers, geo.n_steps)) for c in geo.subray_components),
+        o_components=(), scanline_position=geo.scanline_position, block_index=geo.block_index,
+        block_pose_offset_s=geo.block_pose_offset_s, f_time_offset_s=geo.time_offset_s[order],
+        f_yaw32=geo.yaw_rad[order].astype(np.float32), f_pitch32=geo.pitch_rad[order].astype(np.float32),
+        f_laser_id=geo.layer_id[order].astype(np.uint16), f_direction32=columns_f32(geo.direction[order]),
+        f_origin32=(), f_block_index=geo.block_index[order].astype(np.int32))
+    readonly(tables.f_time_offset_s, tables.f_yaw32, tables.f_pitch32, tables.f_laser_id, tables.f_block_index,
+             *tables.u_components, *tables.f_direction32)
+    return tables
 
 
 @dataclass(frozen=True, eq=False)

@@ -6,7 +6,10 @@ way (:func:`begin_scan`, or :func:`begin_scans` for several frames: the slice
 of their scan units, the weather model, the instance's laser bias and the
 blocks' poses, thesis §6.4.1) and put their
 returns into a :class:`~railcert.sensors.lidar.frame.LidarFrame` the same way
-(:func:`scan_frame`); in between they cast their own rays.
+(:func:`scan_frame`); in between they cast their own rays, on the general
+numpy path or fused around the engine's trace
+(:mod:`railcert.sensors.lidar.velodyne_fast`), which reads both scanners'
+per-spec constants as :class:`ScanTables`.
 """
 
 from __future__ import annotations
@@ -23,7 +26,43 @@ from railcert.sensors.weather import WeatherModel
 
 from .frame import LidarFrame
 
-__all__ = ["ScanStart", "begin_scan", "begin_scans", "scan_frame"]
+__all__ = ["ScanStart", "ScanTables", "begin_scan", "begin_scans", "scan_frame"]
+
+
+@dataclass(frozen=True, eq=False)
+class ScanTables:
+    """A scanning LiDAR's per-ray constants that depend on its spec only (cached per spec, read-only).
+
+    The rays of a scan are ``n_lasers`` units (a Velodyne's lasers, an Ibeo's active layers) that each fire
+    ``n_sequences`` times (firing sequences, mirror steps).  **Scan-line order**: unit ``l``'s rays
+    contiguous, ray ``i = l * n_sequences + s``; **firing order**: sequence-major (sequence ``s`` holds
+    firing positions ``[s L, (s + 1) L)``), simultaneous rays by ascending unit.  The ``f_`` tables are in
+    firing order, the rest in scan-line order.  What the fused kernels read
+    (:mod:`railcert.sensors.lidar.velodyne_fast`); the Velodyne's geometry extends it
+    (``velodyne_firing._Geometry``), the Ibeo's builds one (``ibeo_firing._scan_tables``).
+    """
+
+    n_lasers: int  # L
+    n_sequences: int  # S
+    time_offset_s: np.ndarray  # (N,) float64, N = L S: firing time after the scan start
+    has_offsets: bool  # whether the rays leave from points off the sensor origin
+    u_components: tuple  # 3 x (L, S) float32: the ray directions in the sensor frame
+    o_components: tuple  # 3 x (L, S) float32: the ray origins in the sensor frame (empty without offsets)
+    scanline_position: np.ndarray  # (N,) intp: firing position of scan-line ray i
+    block_index: np.ndarray  # (N,) int32: simulation block (pose) of scan-line ray i
+    block_pose_offset_s: np.ndarray  # (B,) the blocks' pose times after the scan start
+    f_time_offset_s: np.ndarray  # (N,) float64
+    f_yaw32: np.ndarray  # (N,) float32: the points' reported yaw
+    f_pitch32: np.ndarray  # (N,) float32: the points' reported pitch
+    f_laser_id: np.ndarray  # (N,) uint16: the points' laser_id (an Ibeo's physical layer)
+    f_direction32: tuple  # 3 x (N,) float32: the points' direction from their origin (d u + o)
+    f_origin32: tuple  # 3 x (N,) float32 (empty without offsets)
+    f_block_index: np.ndarray  # (N,) int32
+
+
+def columns_f32(xyz: np.ndarray) -> tuple:
+    """The columns of ``xyz (N, 3)`` as three contiguous float32 arrays."""
+    return tuple(np.ascontiguousarray(xyz[:, k], dtype=np.float32) for k in range(3))
 
 
 @dataclass(frozen=True, eq=False)

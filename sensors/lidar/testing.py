@@ -1,4 +1,5 @@
-"""Scene and motion builders for LiDAR tests and benchmarks (analytic geometry with known planes).
+"""Scene and motion builders for LiDAR tests and benchmarks (analytic geometry with known planes), and frame
+comparisons.
 
 Nothing here is used by the sensor model itself.
 """
@@ -14,7 +15,7 @@ from railcert.harness.frames import pose_matrix
 from .frame import LidarFrame
 
 __all__ = ["quad_mesh", "wall_x", "room_planes", "static_pose_fn", "linear_pose_fn", "velocity_motion",
-           "assert_same_frame"]
+           "assert_same_frame", "frames_on_each"]
 
 
 def quad_mesh(corners) -> tuple[np.ndarray, np.ndarray]:
@@ -112,3 +113,17 @@ def assert_same_frame(a: LidarFrame, b: LidarFrame) -> None:
             assert np.array_equal(va, vb), field.name
         else:
             assert va == vb, field.name
+
+
+def frames_on_each(simulate, engines, spec, pose_fn, *, scene, draw_bias, part=None, seed=11, start_s=0.1,
+                   weather=None) -> tuple[LidarFrame, ...]:
+    """One frame request simulated on each of ``engines`` (a tuple of frames, in their order): the same start,
+    slice, weather, noise stream (``seed``) and laser bias (``draw_bias(spec, rng)`` from seed 7, with noise
+    on), to compare two paths of one sensor model (``simulate``: its module's function)."""
+    from railcert.sensors.range import FrameRequest
+
+    bias = draw_bias(spec, np.random.default_rng(7)) if spec.noise else None
+    return tuple(simulate(spec, engine, pose_fn, scene=scene,
+                          request=FrameRequest(start_time_s=start_s, rng=np.random.default_rng(seed), part=part,
+                                               laser_bias_m=bias, weather=weather))
+                 for engine in engines)

@@ -1,14 +1,19 @@
-"""The common Velodyne frame in two Dr.Jit kernels around Mitsuba's trace (issue 15, thesis §6.3.1, §6.4.1).
+"""The common scanning-LiDAR frame in two Dr.Jit kernels around Mitsuba's trace (issue 15, thesis §6.3.1-6.4.1).
 
-:func:`railcert.sensors.lidar.velodyne.simulate` hands a frame here first
+:func:`railcert.sensors.lidar.velodyne.simulate` and
+:func:`railcert.sensors.lidar.ibeo.simulate` hand a frame here first
 (:func:`simulate_fused`); a frame this module cannot simulate returns None and
-takes the general numpy path, which stays the reference.  The fused frame is
-the general path's, byte for byte (``points.tobytes()``, the block indices,
-the counts; ``sensors/lidar/tests/test_velodyne_fast.py``): the same float32
-operations in the same order, on the same per-spec constants
-(:func:`railcert.sensors.lidar.velodyne_firing._geometry`: no transcendental
-function is evaluated here), and the same noise: the counter-based normals of
+takes the sensor's general numpy path, which stays the reference.  The fused
+frame is the general path's, byte for byte (``points.tobytes()``, the block
+indices, the counts; ``sensors/lidar/tests/test_velodyne_fast.py`` and
+``test_ibeo_fast.py``): the same float32 operations in the same order, on the
+same per-spec constants (the scan's :class:`~railcert.sensors.lidar.scan.ScanTables`:
+:func:`railcert.sensors.lidar.velodyne_firing._geometry`, or an Ibeo's
+``ibeo_firing._scan_tables`` with its layers as the lasers and its mirror
+steps as the firing sequences; no transcendental function is evaluated
+here), and the same noise: the counter-based normals of
 :mod:`railcert.sensors.range.streams`, whose numpy and Dr.Jit twins give the same bits.
+(The module keeps the name it had when only the Velodyne used it.)
 
 When it applies
 ---------------
@@ -16,9 +21,10 @@ The engine's :meth:`~railcert.sensors.engines.mitsuba_engine.MitsubaEngine.fused
 hook is there (Mitsuba's ``llvm_ad_rgb`` variant, not switched off by
 ``make_engine("mitsuba", ..., fused=False)``) and the frame is a plain one: no
 weather (``request.weather`` None), no active mirror, no textured material,
-``incidence_cosine`` off, ``return_mode`` "strongest" or "last" (the hard return
-in clear air), and every object id the engine can report inside the scene's
-tables.  Moving sensors (a block pose per ``simulation_interval_s``), the
+``incidence_cosine`` off, each ray's hard return (a Velodyne's ``return_mode``
+"strongest" or "last" in clear air; an Ibeo's first echo of single-ray beams,
+its range not quantised), and every object id the engine can report inside
+the scene's tables.  Moving sensors (a block pose per ``simulation_interval_s``), the
 forward sector (``sector_deg``), time slices (``request.part``), noise on or
 off and moving actors (placed at each ray's firing time by the engine's own
 kernels, as in its ``cast``) are all fused; the campaign's default rig frame
@@ -66,8 +72,9 @@ values gets its own), the spec's constants once per value
 (:func:`_block_poses`); only the poses, the start time and the noise key
 are new each frame.
 
-Replayed, not traced (issue 15).  Without moving actors and without
-``stage_s`` the kernels run under ``dr.freeze`` (:func:`_replayed`): the
+Replayed, not traced (issue 15).  Without moving actors, without
+``stage_s`` and on scenes of at most :data:`MAX_REPLAYED_SHAPES` Mitsuba
+shapes the kernels run under ``dr.freeze`` (:func:`_replayed`): the
 frame's every Dr.Jit value is an input (:class:`_FrameInputs`: the tables,
 the poses, the opaque scalars and the engine's scenes with their lookups,
 :attr:`~railcert.sensors.engines.mitsuba_engine.FusedTrace.groups`), so
@@ -77,8 +84,12 @@ records twice (its first frame, and once more when Mitsuba swaps a scene
 variable after it), then replays; :data:`MAX_RECORDINGS` are kept.
 Measured per sector frame on one Dr.Jit thread: 0.25-0.45 ms less serial
 Python (the replay still traverses the scenes, ~0.23 ms), 2 % of a
-campaign's simulation time (benchmarks/README.md).  Moving actors' poses
-are computed in numpy per frame and so are traced each frame, as before.
+campaign's simulation time (benchmarks/README.md).  A replay traverses
+every shape of the scenes it takes as inputs, 25-35 us each, so on a
+scene of many shapes (a line of trackside trees: 92) it costs more than
+the tracing it saves, and the kernels are traced instead.  Moving actors'
+poses are computed in numpy per frame and so are traced each frame, as
+before.
 
 Batches (issue 15).  :func:`simulate_fused_batch` runs the kernels once for
 K whole frames of one sensor instance (an open-loop case's next frames:
@@ -110,8 +121,8 @@ from railcert.sensors.range import steps, streams
 from railcert.sensors.range.device import aligned_empty, device_array
 
 from .frame import POINT_DTYPE, LidarFrame, ReturnKind
-from .scan import ScanStart, scan_frame
-from .velodyne_firing import _Geometry
+from .ibeo_model import IbeoSpec
+from .scan import ScanStart, ScanTables, scan_frame
 from .velodyne_model import VelodyneSpec
 
 __all__ = ["simulate_fused", "simulate_fused_batch", "fusable"]
@@ -138,11 +149,27 @@ assert POINT_DTYPE.itemsize == 64 and _word("semantic_class") == _W_LASER and PO
 _RETURN_MODES = ("strongest", "last")
 
 
-def fusable(spec: VelodyneSpec, engine: Any, scene: SceneOptics, scan: ScanStart) -> Any:
+def fusable(spec: VelodyneSpec | IbeoSpec, engine: Any, scene: SceneOptics, scan: ScanStart) -> Any:
     """The engine's fused-trace hook when this frame can be simulated fused (module docstring), else None."""
-    if scan.weather is not None or spec.incidence_cosine or spec.return_mode not in _RETURN_MODES:
+    if scan.weather is not None or not _hard_returns(spec):
         return None
     return steps.fused_trace(engine, scene)  # no mirrors, no textures, object ids in the tables
+
+
+def _hard_returns(spec: VelodyneSpec | IbeoSpec) -> bool:
+    """Whether the spec's clear-air frame is what the kernels write: each ray's hard return, eq. 6.1 on the
+    object's reflectivity (no incidence cosine), which is also its intensity, the range unquantised."""
+    if spec.incidence_cosine:
+        return False
+    if isinstance(spec, IbeoSpec):  # one ray per beam: the first echo is its hard return
+        return spec.echo == "first" and spec.subray_grid == (1, 1) and not spec.quantize_range
+    return spec.return_mode in _RETURN_MODES
+
+
+def _min_range_m(spec: VelodyneSpec | IbeoSpec) -> float:
+    # eq. 6.1's minimum range: the Velodyne's data sheet gives one, the Ibeo spec has none
+    # (velodyne_model.detected reads it the same way)
+    return getattr(spec, "min_range_m", 0.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -207,7 +234,7 @@ def _lane_order(n_lasers: int, n_sequences: int) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=4)
-def _lane_time_offset_s(geo: _Geometry) -> np.ndarray:
+def _lane_time_offset_s(geo: ScanTables) -> np.ndarray:
     """Each ray's firing time after the scan start (float64) in kernel 1's lane order for a whole frame: the
     times at which the engine's kernels place moving actors (a read-only array, made once per spec)."""
     offset_s = geo.time_offset_s[_lane_order(geo.n_lasers, geo.n_sequences)]
@@ -215,25 +242,25 @@ def _lane_time_offset_s(geo: _Geometry) -> np.ndarray:
     return offset_s
 
 
-def _tables(geo: _Geometry, m: Any, n_frames: int = 1, *, sliced: bool = False) -> _Tables:
+def _tables(geo: ScanTables, m: Any, n_frames: int = 1, *, sliced: bool = False) -> _Tables:
     """The spec's tables for one frame (a slice's in scan-line order), or tiled for a batch of ``n_frames``
     (:func:`_tiled_tables`)."""
     return _one_frame_tables(geo, m, sliced) if n_frames == 1 else _tiled_tables(geo, m, n_frames)
 
 
 @functools.lru_cache(maxsize=4)
-def _one_frame_tables(geo: _Geometry, m: Any, sliced: bool) -> _Tables:
+def _one_frame_tables(geo: ScanTables, m: Any, sliced: bool) -> _Tables:
     # keyed by the cached geometry object itself (velodyne_firing._geometry, lru_cache per spec)
     return _make_tables(geo, m, 1, sliced)
 
 
 @functools.lru_cache(maxsize=2)
-def _tiled_tables(geo: _Geometry, m: Any, n_frames: int) -> _Tables:
+def _tiled_tables(geo: ScanTables, m: Any, n_frames: int) -> _Tables:
     # two tiled sets (~50 bytes per ray and frame): a case's batches of FRAME_BATCH frames and its last batch
     return _make_tables(geo, m, n_frames, False)
 
 
-def _make_tables(geo: _Geometry, m: Any, n_frames: int, sliced: bool) -> _Tables:
+def _make_tables(geo: ScanTables, m: Any, n_frames: int, sliced: bool) -> _Tables:
     """The spec's tables, each ``n_frames`` times over, frame after frame, with frame ``k``'s scan-line blocks
     and firing positions its own (``+ k B``, ``+ k N``), so a batch's kernels read them lane by lane as one
     frame's (gathering one frame's tables by ``j mod N`` cost kernel 3 ~0.4 ms more per sector frame).
@@ -337,7 +364,7 @@ def _numpy_view_writes_through(dr: Any, m: Any) -> bool:
     return [probe[i] for i in (0, 7, 15)] == [0.0, 7.0, 15.0]  # read by Dr.Jit from its own memory (no kernel)
 
 
-def simulate_fused(spec: VelodyneSpec, geo: _Geometry, scan: ScanStart, engine: Any, *, scene: SceneOptics,
+def simulate_fused(spec: VelodyneSpec, geo: ScanTables, scan: ScanStart, engine: Any, *, scene: SceneOptics,
                    rng: np.random.Generator | None, stage_s: dict[str, float] | None = None) -> LidarFrame | None:
     """The frame of :func:`railcert.sensors.lidar.velodyne.simulate`, fused (module docstring), or None.
 
@@ -371,9 +398,9 @@ def simulate_fused(spec: VelodyneSpec, geo: _Geometry, scan: ScanStart, engine: 
     # eq. 6.2's key (the stream contract of FrameRequest.rng): the rays' normals follow from it in kernel 3
     noise_key = streams.draw_key(rng) if spec.noise else None
     shape = _Shape(dr=dr, m=m, n_rays=n_rays, sliced=n_seq_s != geo.n_sequences, has_offsets=geo.has_offsets,
-                   noise=spec.noise, min_range=spec.min_range_m > 0, trace_groups=hook.trace_groups)
+                   noise=spec.noise, min_range=_min_range_m(spec) > 0, trace_groups=hook.trace_groups)
     inputs = _inputs(dr, m, spec, geo, [scan], scene, hook, [noise_key], sliced=shape.sliced)
-    if hook.trace_groups is not None and stage_s is None:
+    if _replays(hook) and stage_s is None:
         out, block, total = _replayed(dr)(shape, inputs)  # no Python tracing after a case's first frame
     else:
         def trace(ray: Any) -> tuple[Any, Any]:
@@ -394,7 +421,7 @@ def simulate_fused(spec: VelodyneSpec, geo: _Geometry, scan: ScanStart, engine: 
                       n_no_hit=n_rays - n_hit_any, n_below_threshold=n_hit_any - n_returns, mirror_object_id=None)
 
 
-def simulate_fused_batch(spec: VelodyneSpec, geo: _Geometry, scans: Sequence[ScanStart], engine: Any, *,
+def simulate_fused_batch(spec: VelodyneSpec, geo: ScanTables, scans: Sequence[ScanStart], engine: Any, *,
                          scene: SceneOptics, rngs: Sequence[np.random.Generator | None]) -> list[LidarFrame] | None:
     """Several whole rotations (or sectors) of one sensor instance in one launch of the kernels (issue 15).
 
@@ -436,9 +463,12 @@ def simulate_fused_batch(spec: VelodyneSpec, geo: _Geometry, scans: Sequence[Sca
     k_frames = len(scans)
     keys = [streams.draw_key(rng) for rng in rngs] if spec.noise else None
     shape = _Shape(dr=dr, m=m, n_rays=n_rays, sliced=False, has_offsets=geo.has_offsets, noise=spec.noise,
-                   min_range=spec.min_range_m > 0, trace_groups=hook.trace_groups, n_frames=k_frames)
+                   min_range=_min_range_m(spec) > 0, trace_groups=hook.trace_groups, n_frames=k_frames)
     inputs = _inputs(dr, m, spec, geo, scans, scene, hook, keys, sliced=shape.sliced)
-    out, block, ends = _replayed(dr)(shape, inputs)
+    if _replays(hook):
+        out, block, ends = _replayed(dr)(shape, inputs)
+    else:
+        out, block, ends = _frame_kernels(shape, inputs, hook.trace, _StageClock(dr, None))
     ends = ends.numpy()  # waits for the kernels: each frame's running totals at its last lane
     words, blocks = out.numpy(), block.numpy()
     frames, returns_before, hits_before = [], 0, 0
@@ -487,7 +517,7 @@ class _FrameInputs:
     groups: tuple  # the engine's static scenes (FusedTrace.groups)
 
 
-def _inputs(dr: Any, m: Any, spec: VelodyneSpec, geo: _Geometry, scans: Sequence[ScanStart], scene: SceneOptics,
+def _inputs(dr: Any, m: Any, spec: VelodyneSpec, geo: ScanTables, scans: Sequence[ScanStart], scene: SceneOptics,
             hook: Any, noise_keys: Sequence[np.uint64] | None, *, sliced: bool) -> _FrameInputs:
     """The frames' :class:`_FrameInputs` (the per-spec and per-content arrays are made once and reused).
 
@@ -509,8 +539,8 @@ def _inputs(dr: Any, m: Any, spec: VelodyneSpec, geo: _Geometry, scans: Sequence
                  "d_upper_m": c32(spec.max_range_m, "d_upper_m"),
                  "slope": c32((spec.r_upper - spec.r_lower) / (spec.max_range_m - spec.d_lower_m), "slope"),
                  "r_lower": c32(spec.r_lower, "r_lower")}
-    if spec.min_range_m > 0:
-        constants["min_range_m"] = c32(spec.min_range_m, "min_range_m")
+    if _min_range_m(spec) > 0:
+        constants["min_range_m"] = c32(_min_range_m(spec), "min_range_m")
     if spec.noise:
         constants["sigma_ray_m"] = c32(spec.sigma_ray_m, "sigma_ray_m")
     return _FrameInputs(
@@ -521,6 +551,19 @@ def _inputs(dr: Any, m: Any, spec: VelodyneSpec, geo: _Geometry, scans: Sequence
         constants=constants, first=dr.opaque(m.UInt32, scan.first),
         first_ray=dr.opaque(m.UInt32, scan.first * geo.n_lasers), n_seq_s=dr.opaque(m.UInt32, scan.last - scan.first),
         n_seq=dr.opaque(m.UInt32, geo.n_sequences), start_s=start_s, noise_key=noise_key, groups=hook.groups)
+
+
+#: The most Mitsuba shapes in the engine's scenes for which the frame's kernels are replayed (:func:`_replayed`)
+#: rather than traced: a replay traverses every shape of its input scenes (25-35 us each), the tracing it
+#: saves costs ~0.3-0.6 ms.  Measured per HDL-64E frame alone (one Dr.Jit thread, the two alternated in one
+#: process, 2026-12-25, benchmarks/README.md): 14 shapes replayed 0.3 ms faster, 23 shapes 0.2 ms faster, 35
+#: shapes 0.25 ms slower, 57 shapes 0.5 ms slower, 155 shapes 1.9 ms slower (an Ibeo frame: 2.6 ms).
+MAX_REPLAYED_SHAPES = 24
+
+
+def _replays(hook: Any) -> bool:
+    """Whether the frame's kernels are replayed: a static scene (no moving actors) of few shapes."""
+    return hook.trace_groups is not None and hook.n_shapes <= MAX_REPLAYED_SHAPES
 
 
 #: Recordings of the frame's kernels each process keeps (dr.freeze's ``limit``, least recently used out): one

@@ -17,6 +17,7 @@ import numpy as np
 from railcert.sensors.range import simulation_blocks
 from railcert.sensors.range.firing import ScanTable, firing_order, readonly
 
+from .scan import ScanTables, columns_f32
 from .velodyne_model import LidarSpecError, VelodyneSpec
 
 __all__ = ["FiringTable", "fire"]
@@ -27,41 +28,20 @@ __all__ = ["FiringTable", "fire"]
 
 
 @dataclass(frozen=True, eq=False)
-class _Geometry:
-    """Everything about a rotation that depends on the spec only (cached per spec)."""
+class _Geometry(ScanTables):
+    """Everything about a rotation that depends on the spec only (cached per spec): the fused kernels'
+    :class:`~railcert.sensors.lidar.scan.ScanTables` and the general path's own."""
 
-    n_lasers: int
-    n_sequences: int
     laser_id: np.ndarray  # (N,) int16, scan-line order
     sequence_index: np.ndarray  # (N,) int32
-    time_offset_s: np.ndarray  # (N,) float64
     azimuth_rad: np.ndarray  # (N,) float64
     yaw_rad: np.ndarray  # (N,) float64
     pitch_rad: np.ndarray  # (N,) float64
     origin: np.ndarray  # (N, 3) float64
     direction: np.ndarray  # (N, 3) float64
-    has_offsets: bool
-    u_components: tuple  # 3 x (L, S) float32
-    o_components: tuple  # 3 x (L, S) float32 (empty without offsets)
     firing_order: np.ndarray  # (N,) intp: scan-line index of the k-th pulse in firing order
-    scanline_position: np.ndarray  # (N,) intp: firing-order position of scan-line ray i
     sequence_block: np.ndarray  # (S,) int32
-    block_index: np.ndarray  # (N,) int32
     block_start_offset_s: np.ndarray  # (B,)
-    block_pose_offset_s: np.ndarray  # (B,)
-    # The same per-ray constants in firing order, for the output (sequential access).
-    f_time_offset_s: np.ndarray  # (N,) float64
-    f_yaw32: np.ndarray  # (N,) float32
-    f_pitch32: np.ndarray  # (N,) float32
-    f_laser_id: np.ndarray  # (N,) uint16
-    f_direction32: tuple  # 3 x (N,) float32
-    f_origin32: tuple  # 3 x (N,) float32 (empty without offsets)
-    f_block_index: np.ndarray  # (N,) int32
-
-
-def _components(xyz: np.ndarray) -> tuple:
-    """The columns of ``xyz (N, 3)`` as three contiguous float32 arrays."""
-    return tuple(np.ascontiguousarray(xyz[:, k], dtype=np.float32) for k in range(3))
 
 
 @functools.lru_cache(maxsize=4)
@@ -133,8 +113,8 @@ def _geometry(spec: VelodyneSpec) -> _Geometry:
         f_yaw32=yaw.reshape(n)[order].astype(np.float32),
         f_pitch32=np.repeat(cal.vert_correction_rad, n_seq)[order].astype(np.float32),
         f_laser_id=laser_id[order].astype(np.uint16),
-        f_direction32=_components(direction.reshape(n, 3)[order]),
-        f_origin32=_components(origin.reshape(n, 3)[order]) if has_offsets else (),
+        f_direction32=columns_f32(direction.reshape(n, 3)[order]),
+        f_origin32=columns_f32(origin.reshape(n, 3)[order]) if has_offsets else (),
         f_block_index=block_index[order].astype(np.int32),
     )
     readonly(
