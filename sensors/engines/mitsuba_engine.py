@@ -6,16 +6,17 @@ Embree's packet traversal and is the fastest caster railcert has on a CPU.
 
 How it is used, and why:
 
-* Meshes are built with :class:`mitsuba.Mesh` and loaded with
-  ``load_dict(..., optimize=False)``; without it Mitsuba merges meshes and the
-  hit shape no longer says which object was hit.
-* A hit's shape comes back as ``pi.shape``; ``dr.reinterpret_array(UInt32,
-  pi.shape)`` turns it into Dr.Jit's registry index of that shape, mapped to
-  the instance through a table built from ``scene.shapes_dr()`` at
-  construction (registry indices and shape order differ between runs and
-  between engines in one process, so nothing is hard-coded).
+* A scene's static instances are ONE :class:`mitsuba.Mesh`, their vertices
+  and faces one after the other, loaded with ``load_dict(..., optimize=False)``
+  (Mitsuba's own merging would reorder the faces): a hit's ``prim_index`` is
+  its face among all of them, mapped to the instance's object id and to its
+  face within the instance through per-face tables.  One shape, not one per
+  instance, because ``dr.freeze`` traverses every shape of a scene at each
+  replay of a fused sensor kernel (25-35 us a shape: 3 ms a frame on a line
+  of trackside trees); the hits are those of a mesh per instance, bit for bit
+  (Embree builds the same hierarchy over the same triangles).
 * Everything per ray happens in ONE Dr.Jit kernel with the trace: the
-  shape-to-object lookup, the face-normal gather from a table computed once
+  face-to-object lookup, the face-normal gather from a table computed once
   in numpy, orienting it against the ray, masking misses (``prim_index`` and
   ``prim_uv`` hold garbage there) and interleaving the outputs so numpy gets
   C-contiguous (N, 3) arrays without a transpose.  The full ``cast`` then
@@ -189,10 +190,6 @@ class FusedTrace:
         moving instances (their poses are computed in numpy per frame: not frozen).
     trace_groups : callable or None
         :func:`trace_groups` where ``groups`` is not empty.
-    n_shapes : int
-        The Mitsuba shapes of ``groups``' scenes (one per static instance): a frozen kernel's replay
-        traverses every one of them at each call (its inputs' variables), 25-35 us a shape here
-        (benchmarks/README.md), so a sensor decides by it whether replaying pays.
     hits : callable or None
         ``hits(ray: m.Ray3f, time_s: float, active=None) -> (t, object_id, normal)``: the rays' first hits
         with their normals, exactly :meth:`MitsubaEngine.cast`'s ``t_hit``, ``object_id`` and ``normal``
@@ -210,28 +207,27 @@ class FusedTrace:
     groups: tuple = ()
     trace_groups: Callable[..., tuple[Any, Any]] | None = None
     hits: Callable[..., tuple[Any, Any, Any]] | None = None
-    n_shapes: int = 0
 
 
 @dataclass(frozen=True, eq=False)
 class _SceneGroup:
     """One Mitsuba scene of static instances and the tables its traces gather from (Dr.Jit arrays).
 
-    ``object_id``: per Dr.Jit registry index of a shape, ``[instance index, object id]`` flattened
-    (:meth:`MitsubaEngine._shape_table`); ``face_offset``: each instance's first face in ``normals``,
-    the flat (3F,) face normals; ``box_min`` and ``box_max``: the corners of a box holding every vertex
+    The instances are one Mitsuba mesh (:meth:`MitsubaEngine._group`), their faces one after the other, so a
+    hit's ``prim_index`` is its face among all of them.  Per face (F,): ``face_object_id``, its instance's
+    object id, and ``face_first``, its instance's first face; ``normals``: the flat (3F,) face normals;
+    ``box_min`` and ``box_max``: the corners of a box holding every vertex
     (padded), which a later scene's trace culls rays with (:func:`_beyond`), as opaque ``Point3f`` (Dr.Jit
     variables, not a ``BoundingBox3f``: a frozen kernel takes them as inputs, where it would key a
     ``BoundingBox3f`` by its ``id`` and bake its values into the recording).
     """
 
     scene: Any
-    object_id: Any
-    face_offset: Any
+    face_object_id: Any
+    face_first: Any
     normals: Any
     box_min: Any
     box_max: Any
-    n_shapes: int  # the scene's Mitsuba shapes, one per instance
 
 
 #: Scenes of keyed static instances (:attr:`railcert.harness.scene.MeshInstance.geometry_key`) this process
@@ -252,11 +248,9 @@ def clear_shared_scenes() -> None:
     _SHARED_GROUPS.clear()
 
 
-def _object_ids(dr: Any, m: Any, pi: Any, valid: Any, object_id: Any) -> tuple[Any, Any]:
-    """``(2 x registry index, object id)`` of a static trace's hits (``-1`` on a miss;
-    :meth:`MitsubaEngine._shape_table`)."""
-    shape = dr.reinterpret_array(m.UInt32, pi.shape) * 2  # the null shape is 0: a miss
-    return shape, dr.select(valid, dr.gather(m.Int32, object_id, shape + 1, valid), m.Int32(-1))
+def _object_ids(dr: Any, m: Any, pi: Any, valid: Any, group: _SceneGroup) -> Any:
+    """The object id of a static trace's hits in ``group`` (``-1`` on a miss): one gather per hit."""
+    return dr.select(valid, dr.gather(m.Int32, group.face_object_id, pi.prim_index, valid), m.Int32(-1))
 
 
 def _beyond(m: Any, ray: Any, t_now: Any, group: _SceneGroup) -> tuple[Any, Any]:
@@ -281,7 +275,7 @@ def trace_groups(dr: Any, m: Any, groups: tuple, ray: Any) -> tuple[Any, Any]:
     """
     first = groups[0]
     pi = first.scene.ray_intersect_preliminary(ray, coherent=True)
-    _, oid = _object_ids(dr, m, pi, pi.is_valid(), first.object_id)
+    oid = _object_ids(dr, m, pi, pi.is_valid(), first)
     state = (pi.t, oid)
     for group in groups[1:]:
         traced, active = _beyond(m, ray, state[0], group)
@@ -289,7 +283,7 @@ def trace_groups(dr: Any, m: Any, groups: tuple, ray: Any) -> tuple[Any, Any]:
         def nearer_hit(traced, t_now, oid_now, group=group):
             hit = group.scene.ray_intersect_preliminary(traced, coherent=True)
             nearer = hit.is_valid() & (hit.t < t_now)
-            _, oid_hit = _object_ids(dr, m, hit, nearer, group.object_id)
+            oid_hit = _object_ids(dr, m, hit, nearer, group)
             return dr.select(nearer, hit.t, t_now), dr.select(nearer, oid_hit, oid_now)
 
         # symbolic: a packet of rays none of which meets the box jumps over the trace (a masked trace still
@@ -394,7 +388,8 @@ class MitsubaEngine(RayEngineBase):
                 keyed, own = [], self._static  # one scene, as without keys: a second trace would cost more
             self._groups = ([self._shared_group(keyed)] if keyed else []) + ([self._group(own)] if own else [])
             self._moving_scenes = [
-                mi.load_dict({"type": "scene", "m": self._mesh("m", inst)}, optimize=False) for inst in self._moving
+                mi.load_dict({"type": "scene", "m": self._mesh("m", inst.vertices, inst.faces)}, optimize=False)
+                for inst in self._moving
             ]
         m = self._m
         self._dr_moving_normals = [m.Float(face_normals(i.vertices, i.faces).ravel()) for i in self._moving]
@@ -402,26 +397,31 @@ class MitsubaEngine(RayEngineBase):
     def _group(self, instances: list[MeshInstance]) -> _SceneGroup:
         """One scene of static ``instances`` and its lookup tables (the variant is active).
 
-        The lookups happen inside the Dr.Jit kernel that traces the rays: registry index -> instance
-        and object id, instance -> first face, and face normals, as flat device arrays.
+        The instances go in as one Mitsuba mesh, their vertices and faces one after the other: ``dr.freeze``
+        traverses every shape of a scene at each replay of a fused sensor kernel (25-35 us a shape,
+        benchmarks/README.md), and Embree builds the same bounding-volume hierarchy over the same
+        triangles either way (the hits are a mesh per instance's, bit for bit:
+        ``sensors/engines/tests/test_shared_scene.py``).  The lookups happen inside the Dr.Jit kernel
+        that traces the rays: face -> object id, face -> its instance's first face, and face normals, as
+        flat device arrays.
         """
         m = self._m
-        scene_dict = {"type": "scene"}
-        for i, inst in enumerate(instances):
-            scene_dict[f"s{i}"] = self._mesh(f"s{i}", inst)
-        scene = self._mi.load_dict(scene_dict, optimize=False)
-        normals = [face_normals(inst.vertices, inst.faces) for inst in instances]
-        ids = np.array([inst.object_id for inst in instances], dtype=np.int32)
-        lo, hi = self._padded_box(np.concatenate([inst.vertices for inst in instances]))
+        n_vertices = np.cumsum([0] + [len(inst.vertices) for inst in instances])
+        n_faces = np.cumsum([0] + [len(inst.faces) for inst in instances])
+        vertices = np.concatenate([inst.vertices for inst in instances])
+        faces = np.concatenate([inst.faces.astype(np.int64) + n_vertices[i] for i, inst in enumerate(instances)])
+        scene = self._mi.load_dict({"type": "scene", "s0": self._mesh("s0", vertices, faces)}, optimize=False)
+        normals = np.concatenate([face_normals(inst.vertices, inst.faces) for inst in instances])
+        lo, hi = self._padded_box(vertices)
         return _SceneGroup(
             scene=scene,
-            object_id=m.Int32(self._shape_table(scene, ids)),
-            face_offset=m.UInt32(np.cumsum([0] + [len(n) for n in normals])[:-1].astype(np.uint32)),
-            normals=m.Float(np.concatenate(normals).ravel()),
+            face_object_id=m.Int32(np.repeat(np.array([inst.object_id for inst in instances], dtype=np.int32),
+                                             np.diff(n_faces))),
+            face_first=m.UInt32(np.repeat(n_faces[:-1].astype(np.uint32), np.diff(n_faces))),
+            normals=m.Float(normals.ravel()),
             # float32 corners rounded outwards: the box holds every vertex
             box_min=self._dr.opaque(m.Point3f, np.nextafter(lo.astype(np.float32), np.float32(-np.inf)).tolist()),
             box_max=self._dr.opaque(m.Point3f, np.nextafter(hi.astype(np.float32), np.float32(np.inf)).tolist()),
-            n_shapes=len(instances),
         )
 
     def _shared_group(self, instances: list[MeshInstance]) -> _SceneGroup:
@@ -430,39 +430,13 @@ class MitsubaEngine(RayEngineBase):
         key = (self.variant, tuple((inst.geometry_key, inst.object_id) for inst in instances))
         return _SHARED_GROUPS.get_or_build(key, lambda: self._group(instances))
 
-    def _mesh(self, name: str, inst: MeshInstance):
-        mesh = self._m.Mesh(
-            name, len(inst.vertices), len(inst.faces), has_vertex_normals=False, has_vertex_texcoords=False
-        )
+    def _mesh(self, name: str, vertices: np.ndarray, faces: np.ndarray):
+        mesh = self._m.Mesh(name, len(vertices), len(faces), has_vertex_normals=False, has_vertex_texcoords=False)
         params = self._mi.traverse(mesh)
-        params["vertex_positions"] = np.ascontiguousarray(inst.vertices, dtype=np.float32).ravel()
-        params["faces"] = inst.faces.astype(np.uint32).ravel()
+        params["vertex_positions"] = np.ascontiguousarray(vertices, dtype=np.float32).ravel()
+        params["faces"] = faces.astype(np.uint32).ravel()
         params.update()
         return mesh
-
-    def _shape_table(self, scene, ids: np.ndarray) -> np.ndarray:
-        """Lookup table: Dr.Jit registry index of a shape of ``scene`` -> instance index + its object id.
-
-        ``ids`` (n,) are the object ids of the scene's instances ``s0 .. s<n-1>``.
-
-        Returns ndarray of shape (R, 2) int32 flattened to (2R,):
-        ``[instance index, object id]`` per registry index, -1 elsewhere.
-        """
-        shapes = scene.shapes()
-        registry = self._dr.reinterpret_array(self._m.UInt32, scene.shapes_dr()).numpy().astype(np.int64)
-        index = np.array([int(s.id()[1:]) for s in shapes], dtype=np.int32)
-        if sorted(index.tolist()) != list(range(len(ids))):
-            raise EngineError(
-                f"mitsuba scene lost mesh identity: expected shapes s0..s{len(ids) - 1}, "
-                f"got {sorted(s.id() for s in shapes)[:8]}..."
-            )
-        # Index 0 is the null shape (a miss); registry indices of shapes start at 1.
-        if registry.min() < 1:
-            raise EngineError(f"unexpected Dr.Jit registry index {int(registry.min())} for a mitsuba shape")
-        lut = np.full((int(registry.max()) + 1, 2), -1, dtype=np.int32)
-        lut[registry, 0] = index
-        lut[registry, 1] = ids[index]
-        return lut.ravel()
 
     def _ray(self, o: np.ndarray, d: np.ndarray):
         """Ray3f from (N, 3) float32 arrays (as :func:`~railcert.sensors.engines.base.check_rays` gives them).
@@ -487,12 +461,12 @@ class MitsubaEngine(RayEngineBase):
         origin = dr.opaque(m.Point3f, one.tolist()) if one is not None else m.Point3f(*components(o))
         return m.Ray3f(origin, m.Vector3f(*components(d)))
 
-    def _hit(self, scene, ray, coherent, normals, object_id=None, face_offset=None, moving_id=0, active=None):
+    def _hit(self, scene, ray, coherent, normals, group=None, moving_id=0, active=None):
         """Trace ``ray`` through one scene and map ids, gather and orient normals, mask misses (lazy Dr.Jit).
 
         ``normals`` is the flat (3F,) face-normal table of the structure;
-        ``object_id`` and ``face_offset`` map a hit shape to its object id and
-        first face (a static group), else every hit is ``moving_id``, face = prim.
+        ``group`` (a static group) maps a hit face to its object id and its face
+        within its instance, else every hit is ``moving_id``, face = prim.
         ``active`` (``m.Bool``, optional): the lanes to trace, the others a miss.
         Returns the lazy arrays ``(t, valid, object_id, prim, uv, normal)``.
         """
@@ -503,14 +477,13 @@ class MitsubaEngine(RayEngineBase):
         else:
             pi = scene.ray_intersect_preliminary(ray, coherent=coherent, active=active)  # inactive lanes: t = inf
             valid = pi.is_valid() & active
-        prim = pi.prim_index
-        if object_id is None:
+        face = pi.prim_index
+        if group is None:
             oid = dr.select(valid, m.Int32(moving_id), m.Int32(-1))
-            face = prim
-        else:
-            shape, oid = _object_ids(self._dr, self._m, pi, valid, object_id)
-            index = m.UInt32(dr.gather(m.Int32, object_id, shape, valid))
-            face = dr.gather(m.UInt32, face_offset, index, valid) + prim
+            prim = face
+        else:  # the face among the group's, and within its instance
+            oid = _object_ids(self._dr, self._m, pi, valid, group)
+            prim = face - dr.gather(m.UInt32, group.face_first, face, valid)
         f3 = face * 3
         n = m.Vector3f(*(dr.gather(m.Float, normals, f3 + k, valid) for k in range(3)))
         n = dr.select(dr.dot(n, ray.d) > 0, -n, n)  # against the ray
@@ -528,16 +501,14 @@ class MitsubaEngine(RayEngineBase):
         ``active``: only these lanes are traced (:meth:`_hit`).
         """
         dr, first = self._dr, self._groups[0]
-        t, _valid, oid, prim, uv, n = self._hit(first.scene, ray, coherent, first.normals, first.object_id,
-                                                first.face_offset, active=active)
+        t, _valid, oid, prim, uv, n = self._hit(first.scene, ray, coherent, first.normals, first, active=active)
         state = (t, oid, prim, uv, n)
         for group in self._groups[1:]:
             traced, meets = _beyond(self._m, ray, state[0], group)
             active_here = meets if active is None else meets & active
 
             def nearer_hit(traced, *now, group=group):
-                t, valid, oid, prim, uv, n = self._hit(group.scene, traced, coherent, group.normals,
-                                                       group.object_id, group.face_offset)
+                t, valid, oid, prim, uv, n = self._hit(group.scene, traced, coherent, group.normals, group)
                 nearer = valid & (t < now[0])
                 return tuple(dr.select(nearer, new, old) for new, old in zip((t, oid, prim, uv, n), now))
 
@@ -667,10 +638,9 @@ class MitsubaEngine(RayEngineBase):
         """
         if not self.fused or not self.variant.startswith("llvm") or (not self._groups and not self._moving):
             return None
-        groups = () if self._moving else tuple(self._groups)
-        return FusedTrace(self._dr, self._m, self._fused_trace, needs_times=bool(self._moving), groups=groups,
-                          trace_groups=None if self._moving else trace_groups, hits=self._fused_hits,
-                          n_shapes=sum(group.n_shapes for group in groups))
+        return FusedTrace(self._dr, self._m, self._fused_trace, needs_times=bool(self._moving),
+                          groups=() if self._moving else tuple(self._groups),
+                          trace_groups=None if self._moving else trace_groups, hits=self._fused_hits)
 
     def _fused_hits(self, ray, time_s: float, active=None):
         # cast()'s own steps for rays at one time (base.cast -> _cast_scene), without the numpy arrays

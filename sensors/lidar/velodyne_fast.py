@@ -72,9 +72,8 @@ values gets its own), the spec's constants once per value
 (:func:`_block_poses`); only the poses, the start time and the noise key
 are new each frame.
 
-Replayed, not traced (issue 15).  Without moving actors, without
-``stage_s`` and on scenes of at most :data:`MAX_REPLAYED_SHAPES` Mitsuba
-shapes the kernels run under ``dr.freeze`` (:func:`_replayed`): the
+Replayed, not traced (issue 15).  Without moving actors and without
+``stage_s`` the kernels run under ``dr.freeze`` (:func:`_replayed`): the
 frame's every Dr.Jit value is an input (:class:`_FrameInputs`: the tables,
 the poses, the opaque scalars and the engine's scenes with their lookups,
 :attr:`~railcert.sensors.engines.mitsuba_engine.FusedTrace.groups`), so
@@ -85,11 +84,11 @@ variable after it), then replays; :data:`MAX_RECORDINGS` are kept.
 Measured per sector frame on one Dr.Jit thread: 0.25-0.45 ms less serial
 Python (the replay still traverses the scenes, ~0.23 ms), 2 % of a
 campaign's simulation time (benchmarks/README.md).  A replay traverses
-every shape of the scenes it takes as inputs, 25-35 us each, so on a
-scene of many shapes (a line of trackside trees: 92) it costs more than
-the tracing it saves, and the kernels are traced instead.  Moving actors'
-poses are computed in numpy per frame and so are traced each frame, as
-before.
+every Mitsuba shape of the scenes it takes as inputs, 25-35 us each, so the
+engine makes each of its static scenes one mesh of all its instances
+(``MitsubaEngine._group``; a line of trackside trees was 92 shapes, 3 ms per
+replay).  Moving actors' poses are computed in numpy per frame and so are
+traced each frame, as before.
 
 Batches (issue 15).  :func:`simulate_fused_batch` runs the kernels once for
 K whole frames of one sensor instance (an open-loop case's next frames:
@@ -400,7 +399,7 @@ def simulate_fused(spec: VelodyneSpec, geo: ScanTables, scan: ScanStart, engine:
     shape = _Shape(dr=dr, m=m, n_rays=n_rays, sliced=n_seq_s != geo.n_sequences, has_offsets=geo.has_offsets,
                    noise=spec.noise, min_range=_min_range_m(spec) > 0, trace_groups=hook.trace_groups)
     inputs = _inputs(dr, m, spec, geo, [scan], scene, hook, [noise_key], sliced=shape.sliced)
-    if _replays(hook) and stage_s is None:
+    if hook.trace_groups is not None and stage_s is None:
         out, block, total = _replayed(dr)(shape, inputs)  # no Python tracing after a case's first frame
     else:
         def trace(ray: Any) -> tuple[Any, Any]:
@@ -465,10 +464,7 @@ def simulate_fused_batch(spec: VelodyneSpec, geo: ScanTables, scans: Sequence[Sc
     shape = _Shape(dr=dr, m=m, n_rays=n_rays, sliced=False, has_offsets=geo.has_offsets, noise=spec.noise,
                    min_range=_min_range_m(spec) > 0, trace_groups=hook.trace_groups, n_frames=k_frames)
     inputs = _inputs(dr, m, spec, geo, scans, scene, hook, keys, sliced=shape.sliced)
-    if _replays(hook):
-        out, block, ends = _replayed(dr)(shape, inputs)
-    else:
-        out, block, ends = _frame_kernels(shape, inputs, hook.trace, _StageClock(dr, None))
+    out, block, ends = _replayed(dr)(shape, inputs)
     ends = ends.numpy()  # waits for the kernels: each frame's running totals at its last lane
     words, blocks = out.numpy(), block.numpy()
     frames, returns_before, hits_before = [], 0, 0
@@ -551,19 +547,6 @@ def _inputs(dr: Any, m: Any, spec: VelodyneSpec, geo: ScanTables, scans: Sequenc
         constants=constants, first=dr.opaque(m.UInt32, scan.first),
         first_ray=dr.opaque(m.UInt32, scan.first * geo.n_lasers), n_seq_s=dr.opaque(m.UInt32, scan.last - scan.first),
         n_seq=dr.opaque(m.UInt32, geo.n_sequences), start_s=start_s, noise_key=noise_key, groups=hook.groups)
-
-
-#: The most Mitsuba shapes in the engine's scenes for which the frame's kernels are replayed (:func:`_replayed`)
-#: rather than traced: a replay traverses every shape of its input scenes (25-35 us each), the tracing it
-#: saves costs ~0.3-0.6 ms.  Measured per HDL-64E frame alone (one Dr.Jit thread, the two alternated in one
-#: process, 2026-12-25, benchmarks/README.md): 14 shapes replayed 0.3 ms faster, 23 shapes 0.2 ms faster, 35
-#: shapes 0.25 ms slower, 57 shapes 0.5 ms slower, 155 shapes 1.9 ms slower (an Ibeo frame: 2.6 ms).
-MAX_REPLAYED_SHAPES = 24
-
-
-def _replays(hook: Any) -> bool:
-    """Whether the frame's kernels are replayed: a static scene (no moving actors) of few shapes."""
-    return hook.trace_groups is not None and hook.n_shapes <= MAX_REPLAYED_SHAPES
 
 
 #: Recordings of the frame's kernels each process keeps (dr.freeze's ``limit``, least recently used out): one

@@ -120,3 +120,33 @@ def test_a_key_is_a_string_on_a_static_instance():
         MeshInstance(1, vertices, faces, geometry_key=5)
     with pytest.raises(ValueError, match=r"geometry_key='k' must be a str on a static instance, or None"):
         MeshInstance(1, vertices, faces, motion=lambda t: np.tile(np.eye(4), (len(t), 1, 1)), geometry_key="k")
+
+
+@pytest.mark.parametrize("coherent", [True, False])
+def test_a_scene_of_many_instances_is_one_mesh_with_the_hits_of_a_mesh_per_instance(coherent):
+    # dr.freeze traverses every Mitsuba shape at each replay of a fused sensor kernel, so a scene's instances are
+    # one mesh; its hits must be those of the scene of one mesh per instance, bit for bit
+    import drjit as dr
+    import mitsuba as mi
+
+    meshes = _plain(_world())
+    engine = make_engine("mitsuba", meshes, coherent=coherent)
+    assert [len(group.scene.shapes()) for group in engine._groups] == [1]
+    with mitsuba_engine._variant_scope(mi, engine.variant):
+        m = getattr(mi, engine.variant)
+        reference = mi.load_dict({"type": "scene", **{f"s{i}": engine._mesh(f"s{i}", inst.vertices, inst.faces)
+                                                      for i, inst in enumerate(meshes)}}, optimize=False)
+        origins, directions = (a.astype(np.float32) for a in _rays())
+        pi = reference.ray_intersect_preliminary(engine._ray(origins, directions), coherent=coherent)
+        valid = pi.is_valid().numpy()
+        shape = dr.reinterpret_array(m.UInt32, pi.shape).numpy()
+        registry = dr.reinterpret_array(m.UInt32, reference.shapes_dr()).numpy()
+        instance_of = {int(r): int(s.id()[1:]) for r, s in zip(registry, reference.shapes())}
+        t, prim, uv = pi.t.numpy(), pi.prim_index.numpy(), np.stack([c.numpy() for c in pi.prim_uv], axis=1)
+    hits = engine.cast(origins, directions)
+    assert valid.mean() > 0.5 and len({instance_of[int(s)] for s in shape[valid]}) == len(meshes)
+    assert hits.t_hit.tobytes() == t.tobytes()
+    ids = np.array([meshes[instance_of[int(s)]].object_id if ok else -1 for s, ok in zip(shape, valid)])
+    assert np.array_equal(hits.object_id, ids)
+    assert np.array_equal(hits.primitive_id, np.where(valid, prim.astype(np.int32), -1))
+    assert hits.uv[valid].tobytes() == uv[valid].tobytes()

@@ -477,26 +477,3 @@ def test_kernel_1_reorders_whole_scan_line_packets_tile_by_tile(n_lasers, n_sequ
     key = (first % n_sequences) // velodyne_fast._TILE_SEQUENCES * n_lasers + first // n_sequences
     assert np.all(np.diff(key) >= 0)
 
-
-def test_frames_on_scenes_of_many_shapes_are_traced_not_replayed(engines, monkeypatch):
-    # a replay traverses every shape of its scenes: beyond MAX_REPLAYED_SHAPES the kernels are traced instead,
-    # a frame alone and a batch alike, with the same bytes
-    assert engines[0].fused_trace().n_shapes == len(MESHES)
-    spec = velodyne_spec(noise=True)
-    bias = draw_laser_bias(spec, np.random.default_rng(7))
-
-    def request(k):
-        return FrameRequest(start_time_s=0.1 * (k + 1), rng=np.random.default_rng(3 + k), laser_bias_m=bias)
-
-    general = [simulate(spec, engines[1], POSE, scene=SCENE, request=request(k)) for k in range(3)]
-    monkeypatch.setattr(velodyne_fast, "MAX_REPLAYED_SHAPES", len(MESHES) - 1)
-    monkeypatch.setattr(velodyne_fast, "_replayed", lambda dr: pytest.fail("a frame was replayed"))
-    _no_general_path(monkeypatch)
-    batches = []
-    original = velodyne.simulate_fused_batch
-    monkeypatch.setattr(velodyne, "simulate_fused_batch", lambda *a, **k: batches.append(1) or original(*a, **k))
-    assert_same_frame(simulate(spec, engines[0], POSE, scene=SCENE, request=request(0)), general[0])
-    batch = velodyne.simulate_batch(spec, engines[0], POSE, scene=SCENE, requests=[request(k) for k in range(3)])
-    assert batches == [1]
-    for frame, expected in zip(batch, general):
-        assert_same_frame(frame, expected)
