@@ -58,7 +58,7 @@ from .base import (EngineBackend, EngineError, MeshInstance, RayEngineBase, _dis
                    face_normals, ray_times, shared_origin)
 
 __all__ = ["MitsubaEngine", "FusedTrace", "find_libllvm", "configure_libllvm", "mitsuba_status", "MITSUBA_VARIANTS",
-           "MITSUBA", "MAX_SHARED_SCENES", "MAX_OWN_FRACTION", "clear_shared_scenes", "trace_groups"]
+           "MITSUBA", "MAX_SHARED_SCENES", "MAX_OWN_FRACTION", "clear_shared_scenes", "trace_groups", "hits_groups"]
 
 #: Variants this engine runs on, in order of preference (GPU first).
 MITSUBA_VARIANTS: tuple[str, ...] = ("cuda_ad_rgb", "llvm_ad_rgb")
@@ -190,6 +190,9 @@ class FusedTrace:
         moving instances (their poses are computed in numpy per frame: not frozen).
     trace_groups : callable or None
         :func:`trace_groups` where ``groups`` is not empty.
+    hits_groups : callable or None
+        :func:`hits_groups` where ``groups`` is not empty: ``hits`` without moving instances, pure in its
+        arguments (``hits_groups(dr, m, groups, ray, active=None)``), for a kernel frozen with ``dr.freeze``.
     hits : callable or None
         ``hits(ray: m.Ray3f, time_s: float, active=None) -> (t, object_id, normal)``: the rays' first hits
         with their normals, exactly :meth:`MitsubaEngine.cast`'s ``t_hit``, ``object_id`` and ``normal``
@@ -207,6 +210,7 @@ class FusedTrace:
     groups: tuple = ()
     trace_groups: Callable[..., tuple[Any, Any]] | None = None
     hits: Callable[..., tuple[Any, Any, Any]] | None = None
+    hits_groups: Callable[..., tuple[Any, Any, Any]] | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -290,6 +294,71 @@ def trace_groups(dr: Any, m: Any, groups: tuple, ray: Any) -> tuple[Any, Any]:
         # calls Embree per packet: ~0.3 ms per 133k rays)
         state = dr.if_stmt((traced, *state), active, nearer_hit, lambda traced, *now: now, mode="symbolic")
     return state
+
+
+def _scene_hit(dr: Any, m: Any, scene: Any, ray: Any, coherent: bool, normals: Any, group: _SceneGroup | None = None,
+               moving_id: int = 0, active: Any = None) -> tuple:
+    """Trace ``ray`` through one scene and map ids, gather and orient normals, mask misses (lazy Dr.Jit).
+
+    ``normals`` is the flat (3F,) face-normal table of the structure;
+    ``group`` (a static group) maps a hit face to its object id and its face
+    within its instance, else every hit is ``moving_id``, face = prim.
+    ``active`` (``m.Bool``, optional): the lanes to trace, the others a miss.
+    Returns the lazy arrays ``(t, valid, object_id, prim, uv, normal)``.
+    """
+    if active is None:
+        pi = scene.ray_intersect_preliminary(ray, coherent=coherent)
+        valid = pi.is_valid()
+    else:
+        pi = scene.ray_intersect_preliminary(ray, coherent=coherent, active=active)  # inactive lanes: t = inf
+        valid = pi.is_valid() & active
+    face = pi.prim_index
+    if group is None:
+        oid = dr.select(valid, m.Int32(moving_id), m.Int32(-1))
+        prim = face
+    else:  # the face among the group's, and within its instance
+        oid = _object_ids(dr, m, pi, valid, group)
+        prim = face - dr.gather(m.UInt32, group.face_first, face, valid)
+    f3 = face * 3
+    n = m.Vector3f(*(dr.gather(m.Float, normals, f3 + k, valid) for k in range(3)))
+    n = dr.select(dr.dot(n, ray.d) > 0, -n, n)  # against the ray
+    # On a miss prim_index and prim_uv hold garbage: mask them.
+    prim_out = dr.select(valid, m.Int32(prim), m.Int32(-1))
+    uv = dr.select(valid, pi.prim_uv, m.Point2f(0.0))
+    return pi.t, valid, oid, prim_out, uv, n
+
+
+def static_hits(dr: Any, m: Any, groups: tuple, ray: Any, coherent: bool = True, active: Any = None) -> tuple:
+    """The nearest hit of ``ray`` over static scene ``groups``: lazy ``(t, id, prim, uv, normal)``.
+
+    One group: its trace.  Two (the shared static world, then the case's own instances): the second is
+    traced up to the first's hit and wins only where strictly nearer, so an exact tie of distances
+    between the two scenes goes to the static world (in one scene Embree's traversal order decides).
+    ``active``: only these lanes are traced (:func:`_scene_hit`).  Pure in its arguments, as
+    :func:`trace_groups`: a sensor kernel frozen with ``dr.freeze`` passes ``groups`` in as inputs.
+    """
+    first = groups[0]
+    t, _valid, oid, prim, uv, n = _scene_hit(dr, m, first.scene, ray, coherent, first.normals, first, active=active)
+    state = (t, oid, prim, uv, n)
+    for group in groups[1:]:
+        traced, meets = _beyond(m, ray, state[0], group)
+        active_here = meets if active is None else meets & active
+
+        def nearer_hit(traced, *now, group=group):
+            t, valid, oid, prim, uv, n = _scene_hit(dr, m, group.scene, traced, coherent, group.normals, group)
+            nearer = valid & (t < now[0])
+            return tuple(dr.select(nearer, new, old) for new, old in zip((t, oid, prim, uv, n), now))
+
+        # symbolic: a packet of rays none of which meets the box jumps over the trace (see trace_groups)
+        state = dr.if_stmt((traced, *state), active_here, nearer_hit, lambda traced, *now: now, mode="symbolic")
+    return state
+
+
+def hits_groups(dr: Any, m: Any, groups: tuple, ray: Any, active: Any = None) -> tuple[Any, Any, Any]:
+    """:attr:`FusedTrace.hits` over static scene ``groups``, pure in its arguments: lazy ``(t, object id,
+    normal)`` of ``ray`` traced coherently (:func:`static_hits`)."""
+    t, oid, _prim, _uv, n = static_hits(dr, m, groups, ray, True, active)
+    return t, oid, n
 
 
 @contextmanager
@@ -462,59 +531,12 @@ class MitsubaEngine(RayEngineBase):
         return m.Ray3f(origin, m.Vector3f(*components(d)))
 
     def _hit(self, scene, ray, coherent, normals, group=None, moving_id=0, active=None):
-        """Trace ``ray`` through one scene and map ids, gather and orient normals, mask misses (lazy Dr.Jit).
-
-        ``normals`` is the flat (3F,) face-normal table of the structure;
-        ``group`` (a static group) maps a hit face to its object id and its face
-        within its instance, else every hit is ``moving_id``, face = prim.
-        ``active`` (``m.Bool``, optional): the lanes to trace, the others a miss.
-        Returns the lazy arrays ``(t, valid, object_id, prim, uv, normal)``.
-        """
-        dr, m = self._dr, self._m
-        if active is None:
-            pi = scene.ray_intersect_preliminary(ray, coherent=coherent)
-            valid = pi.is_valid()
-        else:
-            pi = scene.ray_intersect_preliminary(ray, coherent=coherent, active=active)  # inactive lanes: t = inf
-            valid = pi.is_valid() & active
-        face = pi.prim_index
-        if group is None:
-            oid = dr.select(valid, m.Int32(moving_id), m.Int32(-1))
-            prim = face
-        else:  # the face among the group's, and within its instance
-            oid = _object_ids(self._dr, self._m, pi, valid, group)
-            prim = face - dr.gather(m.UInt32, group.face_first, face, valid)
-        f3 = face * 3
-        n = m.Vector3f(*(dr.gather(m.Float, normals, f3 + k, valid) for k in range(3)))
-        n = dr.select(dr.dot(n, ray.d) > 0, -n, n)  # against the ray
-        # On a miss prim_index and prim_uv hold garbage: mask them.
-        prim_out = dr.select(valid, m.Int32(prim), m.Int32(-1))
-        uv = dr.select(valid, pi.prim_uv, m.Point2f(0.0))
-        return pi.t, valid, oid, prim_out, uv, n
+        """:func:`_scene_hit` with this engine's Dr.Jit and variant module."""
+        return _scene_hit(self._dr, self._m, scene, ray, coherent, normals, group, moving_id, active)
 
     def _static_hits(self, ray, coherent, active=None):
-        """The nearest static hit of ``ray`` over the engine's scene groups: lazy ``(t, id, prim, uv, normal)``.
-
-        One group: its trace.  Two (the shared static world, then the case's own instances): the second is
-        traced up to the first's hit and wins only where strictly nearer, so an exact tie of distances
-        between the two scenes goes to the static world (in one scene Embree's traversal order decides).
-        ``active``: only these lanes are traced (:meth:`_hit`).
-        """
-        dr, first = self._dr, self._groups[0]
-        t, _valid, oid, prim, uv, n = self._hit(first.scene, ray, coherent, first.normals, first, active=active)
-        state = (t, oid, prim, uv, n)
-        for group in self._groups[1:]:
-            traced, meets = _beyond(self._m, ray, state[0], group)
-            active_here = meets if active is None else meets & active
-
-            def nearer_hit(traced, *now, group=group):
-                t, valid, oid, prim, uv, n = self._hit(group.scene, traced, coherent, group.normals, group)
-                nearer = valid & (t < now[0])
-                return tuple(dr.select(nearer, new, old) for new, old in zip((t, oid, prim, uv, n), now))
-
-            # symbolic: a packet of rays none of which meets the box jumps over the trace (see trace_groups)
-            state = dr.if_stmt((traced, *state), active_here, nearer_hit, lambda traced, *now: now, mode="symbolic")
-        return state
+        """:func:`static_hits` over this engine's scene groups."""
+        return static_hits(self._dr, self._m, tuple(self._groups), ray, coherent, active)
 
     def _flat(self, t, oid, prim, uv, n) -> _StaticResult:
         """Evaluate lazy hits into a :class:`_StaticResult` (one kernel with the trace)."""
@@ -640,7 +662,8 @@ class MitsubaEngine(RayEngineBase):
             return None
         return FusedTrace(self._dr, self._m, self._fused_trace, needs_times=bool(self._moving),
                           groups=() if self._moving else tuple(self._groups),
-                          trace_groups=None if self._moving else trace_groups, hits=self._fused_hits)
+                          trace_groups=None if self._moving else trace_groups, hits=self._fused_hits,
+                          hits_groups=None if self._moving else hits_groups)
 
     def _fused_hits(self, ray, time_s: float, active=None):
         # cast()'s own steps for rays at one time (base.cast -> _cast_scene), without the numpy arrays

@@ -66,9 +66,9 @@ the kernels compile once per spec.
 Set-up per frame (issue 15: the serial Python before kernel 1 runs).  The
 scene's per-object tables (eq. 6.1's reflectivity, the records' object words)
 and the instance's laser bias are made into Dr.Jit arrays once per content
-(:func:`_jit_by_content`: keyed by their bytes, so a scene or bias with other
+(:func:`~railcert.sensors.range.device.device_array_by_content`: keyed by their bytes, so a scene or bias with other
 values gets its own), the spec's constants once per value
-(:func:`_constant`), and the block poses go to Dr.Jit in one float32 cast
+(:func:`~railcert.sensors.range.device.opaque_constant`), and the block poses go to Dr.Jit in one float32 cast
 (:func:`_block_poses`); only the poses, the start time and the noise key
 are new each frame.
 
@@ -114,10 +114,16 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from railcert.harness.memo import BoundedMemo
 from railcert.harness.scene import SceneOptics
 from railcert.sensors.range import steps, streams
-from railcert.sensors.range.device import aligned_empty, device_array
+from railcert.sensors.range.device import (
+    aligned_empty,
+    device_array,
+    device_array_by_content,
+    kept_by_key,
+    opaque_constant,
+    own_device_array,
+)
 
 from .frame import POINT_DTYPE, LidarFrame, ReturnKind
 from .ibeo_model import IbeoSpec
@@ -286,51 +292,6 @@ def _make_tables(geo: ScanTables, m: Any, n_frames: int, sliced: bool) -> _Table
         f_o=tuple(device_array(m.Float, tiled(c)) for c in geo.f_origin32),
         f_block=device_array(m.Int32, tiled(geo.f_block_index)),
     )
-
-
-def _constant(dr: Any, m: Any, value: float, role: str) -> Any:
-    """``value`` rounded to float32 (numpy's ``np.float32(value)``) as an opaque Dr.Jit scalar, made once.
-
-    Opaque, not a literal: a spec's constants do not enter the kernels' code, so a campaign that varies
-    them (a search over ``max_range_m``) reuses the compiled kernels.  Kept by ``role`` (which constant of
-    eq. 6.1 or 6.2 it is: two roles never share a variable, so the kernels' inputs are the same whatever
-    values coincide), the exact value (``float.hex``: ``-0.0`` and ``0.0`` are two constants) and the
-    variant: every frame's kernels read the same opaque variable instead of each frame making its own
-    (a kernel only reads it), and a frame rounds no constant.
-    """
-    # bounded: a search over many constants keeps the most recent
-    return _CONSTANTS.get_or_build((m.Float, role, float(value).hex()),
-                                   lambda: dr.opaque(m.Float, float(np.float32(value))))
-
-
-#: Entries of each per-process cache below (least recently used out); a campaign uses a handful.
-_CACHE_ENTRIES = 256
-#: :func:`_constant`'s opaque scalars by (variant's Float type, role, ``float.hex`` of the value).
-_CONSTANTS = BoundedMemo(_CACHE_ENTRIES)
-#: :func:`_jit_by_content`'s arrays by (array type, dtype, shape, bytes), :func:`_object_words`' by their tables' bytes.
-_BY_CONTENT = BoundedMemo(_CACHE_ENTRIES)
-
-
-def _jit_by_content(array_type: Any, values: np.ndarray) -> Any:
-    """:func:`device_array` of a copy of ``values``, made once per content (a scene's tables, an instance's bias).
-
-    Keyed by the bytes themselves, not by the object that holds them, so an array changed in place or a
-    new scene with other values gets its own Dr.Jit array; the copy is read-only and never the caller's
-    memory (which :func:`device_array` would map without copying).  For the small per-scene and per-instance
-    tables (K objects, L lasers) the key costs a ``tobytes`` of a few hundred bytes instead of the
-    numpy work and the aligned copy of every frame.
-    """
-    values = np.ascontiguousarray(values)
-    return _BY_CONTENT.get_or_build((array_type, values.dtype.str, values.shape, values.tobytes()),
-                                    lambda: _own_device_array(array_type, values))
-
-
-def _own_device_array(array_type: Any, values: np.ndarray) -> Any:
-    """:func:`device_array` of a read-only aligned copy of ``values`` (never the caller's memory)."""
-    own = aligned_empty(values.shape, values.dtype)
-    own[...] = values
-    own.setflags(write=False)
-    return device_array(array_type, own)
 
 
 def _block_poses(dr: Any, m: Any, poses: np.ndarray) -> Any:
@@ -503,7 +464,7 @@ class _FrameInputs:
     reflectivity: Any  # (K,) Float per object
     object_words: Any  # (4 K,) UInt32 per object (_object_words)
     bias: Any  # (L,) Float per laser, or None without noise
-    constants: dict  # eq. 6.1's and 6.2's constants by role (_constant)
+    constants: dict  # eq. 6.1's and 6.2's constants by role (opaque_constant)
     first: Any  # UInt32: the slice's first sequence
     first_ray: Any  # UInt32: its first firing position
     n_seq_s: Any  # UInt32: the slice's sequences
@@ -530,7 +491,7 @@ def _inputs(dr: Any, m: Any, spec: VelodyneSpec, geo: ScanTables, scans: Sequenc
         poses = _block_poses(dr, m, np.concatenate([s.poses for s in scans]))
         start_s = m.Float64(np.array([s.start_s for s in scans], dtype=np.float64))
         noise_key = m.UInt64(np.array(noise_keys, dtype=np.uint64)) if spec.noise else None
-    c32 = functools.partial(_constant, dr, m)
+    c32 = functools.partial(opaque_constant, dr, m)
     constants = {"max_range_m": c32(spec.max_range_m, "max_range_m"), "d_lower_m": c32(spec.d_lower_m, "d_lower_m"),
                  "d_upper_m": c32(spec.max_range_m, "d_upper_m"),
                  "slope": c32((spec.r_upper - spec.r_lower) / (spec.max_range_m - spec.d_lower_m), "slope"),
@@ -541,9 +502,9 @@ def _inputs(dr: Any, m: Any, spec: VelodyneSpec, geo: ScanTables, scans: Sequenc
         constants["sigma_ray_m"] = c32(spec.sigma_ray_m, "sigma_ray_m")
     return _FrameInputs(
         tab=_tables(geo, m, len(scans), sliced=sliced), poses=poses,
-        reflectivity=_jit_by_content(m.Float, np.asarray(scene.reflectivity_by_object, dtype=np.float32)),
+        reflectivity=device_array_by_content(m.Float, np.asarray(scene.reflectivity_by_object, dtype=np.float32)),
         object_words=_object_words(m, scene),
-        bias=_jit_by_content(m.Float, scan.bias.astype(np.float32)) if spec.noise else None,
+        bias=device_array_by_content(m.Float, scan.bias.astype(np.float32)) if spec.noise else None,
         constants=constants, first=dr.opaque(m.UInt32, scan.first),
         first_ray=dr.opaque(m.UInt32, scan.first * geo.n_lasers), n_seq_s=dr.opaque(m.UInt32, scan.last - scan.first),
         n_seq=dr.opaque(m.UInt32, geo.n_sequences), start_s=start_s, noise_key=noise_key, groups=hook.groups)
@@ -664,7 +625,7 @@ def _object_words(m: Any, scene: SceneOptics) -> Any:
     """Per object (K, 4) uint32, as one Dr.Jit array: intensity (the reflectivity's float32 bits), semantic class
     (high half of its word), colour and return kind (``ReturnKind.HARD``), the last word zero.
 
-    Made once per content of the scene's tables (:func:`_jit_by_content`, keyed by the three tables' bytes).
+    Made once per content of the scene's tables (:func:`~railcert.sensors.range.device.device_array_by_content`, keyed by the three tables' bytes).
     """
     reflectivity = np.ascontiguousarray(scene.reflectivity_by_object, dtype=np.float32)
     classes = np.ascontiguousarray(scene.semantic_class_by_object)
@@ -678,9 +639,9 @@ def _object_words(m: Any, scene: SceneOptics) -> Any:
         words[:, 0] = reflectivity.view(np.uint32)
         words[:, 1] = classes.astype(np.uint16).astype(np.uint32) << 16
         words[:, 2] = rgb32[:, 0] | (rgb32[:, 1] << 8) | (rgb32[:, 2] << 16) | (np.uint32(ReturnKind.HARD) << 24)
-        return _own_device_array(m.UInt32, words)
+        return own_device_array(m.UInt32, words)
 
-    return _BY_CONTENT.get_or_build(key, build)
+    return kept_by_key(key, build)
 
 
 def _records(shape: _Shape, inp: _FrameInputs, keep: Any, slot: Any, hit_f: Any) -> tuple[Any, Any]:

@@ -18,8 +18,10 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["ALIGN_BYTES", "aligned_empty", "device_array", "device_copies", "reflectivity_at_dr",
-           "rotate_components_dr"]
+from railcert.harness.memo import BoundedMemo
+
+__all__ = ["ALIGN_BYTES", "aligned_empty", "device_array", "device_copies", "device_array_by_content",
+           "kept_by_key", "opaque_constant", "own_device_array", "reflectivity_at_dr", "rotate_components_dr"]
 
 #: Byte alignment of every numpy array handed to the kernels (a whole AVX-512 register).
 ALIGN_BYTES = 64
@@ -87,3 +89,55 @@ def device_copies(owner: Any, m: Any, build: Callable[[], Any]) -> Any:
     if arrays is None:
         arrays = by_module[m] = build()
     return arrays
+
+
+def opaque_constant(dr: Any, m: Any, value: float, role: str) -> Any:
+    """``value`` rounded to float32 (numpy's ``np.float32(value)``) as an opaque Dr.Jit scalar, made once.
+
+    Opaque, not a literal: a spec's constants do not enter the kernels' code, so a campaign that varies
+    them (a search over ``max_range_m``) reuses the compiled kernels.  Kept by ``role`` (which constant of
+    a sensor's model it is, e.g. eq. 6.1's ``max_range_m``: two roles never share a variable, so the
+    kernels' inputs are the same whatever values coincide), the exact value (``float.hex``: ``-0.0`` and ``0.0`` are two constants) and the
+    variant: every frame's kernels read the same opaque variable instead of each frame making its own
+    (a kernel only reads it), and a frame rounds no constant.
+    """
+    # bounded: a search over many constants keeps the most recent
+    return _CONSTANTS.get_or_build((m.Float, role, float(value).hex()),
+                                   lambda: dr.opaque(m.Float, float(np.float32(value))))
+
+
+#: Entries of each per-process cache below (least recently used out); a campaign uses a handful.
+_CACHE_ENTRIES = 256
+#: :func:`opaque_constant`'s opaque scalars by (variant's Float type, role, ``float.hex`` of the value).
+_CONSTANTS = BoundedMemo(_CACHE_ENTRIES)
+#: :func:`device_array_by_content`'s arrays by (array type, dtype, shape, bytes), and other tables by their bytes
+#: (``velodyne_fast._object_words``).
+_BY_CONTENT = BoundedMemo(_CACHE_ENTRIES)
+
+
+def device_array_by_content(array_type: Any, values: np.ndarray) -> Any:
+    """:func:`device_array` of a copy of ``values``, made once per content (a scene's tables, an instance's bias).
+
+    Keyed by the bytes themselves, not by the object that holds them, so an array changed in place or a
+    new scene with other values gets its own Dr.Jit array; the copy is read-only and never the caller's
+    memory (which :func:`device_array` would map without copying).  For the small per-scene and per-instance
+    tables (K objects, L lasers) the key costs a ``tobytes`` of a few hundred bytes instead of the
+    numpy work and the aligned copy of every frame.
+    """
+    values = np.ascontiguousarray(values)
+    return _BY_CONTENT.get_or_build((array_type, values.dtype.str, values.shape, values.tobytes()),
+                                    lambda: own_device_array(array_type, values))
+
+
+def own_device_array(array_type: Any, values: np.ndarray) -> Any:
+    """:func:`device_array` of a read-only aligned copy of ``values`` (never the caller's memory)."""
+    own = aligned_empty(values.shape, values.dtype)
+    own[...] = values
+    own.setflags(write=False)
+    return device_array(array_type, own)
+
+
+def kept_by_key(key: tuple, build: Callable[[], Any]) -> Any:
+    """``build()``, made once per ``key`` (tables derived from other tables, keyed by those tables' bytes; the
+    same bounded store as :func:`device_array_by_content`)."""
+    return _BY_CONTENT.get_or_build(key, build)

@@ -14,7 +14,7 @@ from railcert.sensors.engines import MeshInstance, make_engine
 from railcert.sensors.engines.testing import box_mesh, grid_mesh
 from railcert.sensors.lidar import draw_laser_bias, simulate, velodyne_fast, velodyne_spec
 from railcert.sensors.lidar.testing import assert_same_frame, linear_pose_fn
-from railcert.sensors.range import FrameRequest, SceneOptics
+from railcert.sensors.range import FrameRequest, SceneOptics, device
 
 MESHES = [
     MeshInstance(0, *grid_mesh(8, 8, 400.0, 400.0)),
@@ -70,12 +70,12 @@ def test_a_cached_table_is_a_copy_of_its_content():
 
     m = mi
     values = np.array([0.25, 0.5, 0.75], dtype=np.float32)
-    first = velodyne_fast._jit_by_content(m.Float, values)
-    assert velodyne_fast._jit_by_content(m.Float, values.copy()) is first  # the same content, the same array
+    first = device.device_array_by_content(m.Float, values)
+    assert device.device_array_by_content(m.Float, values.copy()) is first  # the same content, the same array
     values[1] = 0.125  # changed in place after its array was made
-    assert velodyne_fast._jit_by_content(m.Float, values) is not first
+    assert device.device_array_by_content(m.Float, values) is not first
     assert dr.gather(m.Float, first, m.UInt32(1))[0] == 0.5  # the cached array kept its own copy
-    assert velodyne_fast._jit_by_content(m.Float, values.astype(np.float64)) is not velodyne_fast._jit_by_content(
+    assert device.device_array_by_content(m.Float, values.astype(np.float64)) is not device.device_array_by_content(
         m.Float, values)  # dtype is part of the key
 
 
@@ -84,11 +84,11 @@ def test_constants_are_shared_by_value_and_role_only():
     import drjit as dr  # heavy: opaque scalars
 
     m = mi
-    a = velodyne_fast._constant(dr, m, 120.0, "max_range_m")
-    assert velodyne_fast._constant(dr, m, np.float64(120.0), "max_range_m") is a
-    assert velodyne_fast._constant(dr, m, 120.0, "d_upper_m") is not a
-    assert velodyne_fast._constant(dr, m, -0.0, "slope") is not velodyne_fast._constant(dr, m, 0.0, "slope")
-    assert velodyne_fast._constant(dr, m, 0.1, "sigma_ray_m")[0] == float(np.float32(0.1))
+    a = device.opaque_constant(dr, m, 120.0, "max_range_m")
+    assert device.opaque_constant(dr, m, np.float64(120.0), "max_range_m") is a
+    assert device.opaque_constant(dr, m, 120.0, "d_upper_m") is not a
+    assert device.opaque_constant(dr, m, -0.0, "slope") is not device.opaque_constant(dr, m, 0.0, "slope")
+    assert device.opaque_constant(dr, m, 0.1, "sigma_ray_m")[0] == float(np.float32(0.1))
 
 
 def test_the_block_poses_reach_the_kernel_either_way(engines, monkeypatch):
