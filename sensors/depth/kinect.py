@@ -144,7 +144,13 @@ from railcert.harness.scene import SceneOptics
 from railcert.sensors import optics
 from railcert.sensors.engines.base import Engine
 from railcert.sensors.range import FrameRequest, steps, streams
-from railcert.sensors.range.device import device_array, device_copies, reflectivity_at_dr, rotate_components_dr
+from railcert.sensors.range.device import (
+    device_array,
+    device_copies,
+    reflectivity_at_dr,
+    reflectivity_table,
+    rotate_components_dr,
+)
 
 from .frame import DepthFrame
 from .kinect_model import (
@@ -507,7 +513,7 @@ def _lit_in_dr(fused, spec: KinectSpec, geo: _Geometry, pattern: SpeckleMap, pos
     ray_x, ray_y, ray_z, column, speckle_at = _device_tables(m, geo, pattern)
     camera = m.Ray3f(dr.opaque(m.Point3f, pose[:3, 3].astype(np.float32).tolist()), rotated(ray_x, ray_y, ray_z))
     t_cam, oid, _normal = fused.hits(camera, time_s)
-    intensity = reflectivity_at_dr(dr, m, scene.reflectivity_by_object, oid)  # a miss: 0
+    intensity = reflectivity_at_dr(dr, m, reflectivity_table(dr, m, scene.reflectivity_by_object), oid)  # a miss: 0
     depth_clean = t_cam * ray_x  # inf on a miss
     in_range = (depth_clean >= float(np.float32(spec.min_distance_m))) & (
         depth_clean <= float(np.float32(spec.max_distance_m)))

@@ -90,6 +90,8 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -99,7 +101,14 @@ from railcert.harness.scene import SceneOptics
 from railcert.sensors import optics
 from railcert.sensors.engines.base import Engine
 from railcert.sensors.range import FrameRequest, steps, streams
-from railcert.sensors.range.device import device_array, reflectivity_at_dr, rotate_components_dr
+from railcert.sensors.range.device import (
+    device_array,
+    opaque_constant,
+    pose_rows_dr,
+    reflectivity_at_dr,
+    reflectivity_table,
+    rotate_rows_dr,
+)
 
 from .frame import DepthFrame
 from .tof_model import (
@@ -513,18 +522,107 @@ def _simulate_in_dr(fused, spec: TofSpec, pose: np.ndarray, t: float, scene: Sce
     Each pixel's normal is computed in the kernel (:func:`~railcert.sensors.range.streams.normals_dr`,
     the bits of the numpy path's ``streams.normals``).  Returns ``t_hit``, ``object_id``, ``amplitude``,
     ``valid``, ``range_m``, ``sigma_m`` and ``wraps`` (int16), each of shape (N,).
+
+    Replayed, not traced (issue 15): on a static scene (no moving actors) the kernel runs under
+    ``dr.freeze`` (:func:`_replayed`), every value it reads an input (:class:`_KernelInputs`: the frame's
+    pose and noise key, the spec's constants and ray tables, the scene's reflectivities, the engine's scene
+    groups), as the LiDARs' fused frames do (``railcert.sensors.lidar.velodyne_fast``); with moving actors,
+    whose poses numpy computes per frame, it is traced each frame.
     """
     dr, m = fused.dr, fused.m
-    n = spec.height_px * spec.width_px
-    components = [device_array(m.Float, c) for c in _ray_components(spec.width_px, spec.height_px, spec.fov_h_deg,
-                                                                    spec.fov_v_deg)]
     rotation = pose[:3, :3].astype(np.float32)
-    if np.array_equal(rotation, np.eye(3, dtype=np.float32)):  # _cast_pixels' shortcut
-        direction = m.Vector3f(*components)
+    shape = _KernelShape(dr=dr, m=m, n=spec.height_px * spec.width_px,
+                         rotated=not np.array_equal(rotation, np.eye(3, dtype=np.float32)),  # _cast_pixels' shortcut
+                         noise=spec.noise, noise_model=spec.noise_model, backfolding=spec.backfolding,
+                         threshold_above_zero=bool(np.float32(spec.amplitude_threshold) > 0),
+                         hits_groups=fused.hits_groups)
+    c32 = functools.partial(opaque_constant, dr, m)
+    r_f32 = np.float32(spec.non_ambiguity_range_m)
+    constants = {"scan_distance_m": c32(spec.scan_distance_m, "tof.scan_distance_m"),
+                 "amplitude_threshold": c32(spec.amplitude_threshold, "tof.amplitude_threshold"),
+                 "sigma_m": c32(spec.sigma_m, "tof.sigma_m"),
+                 "reference_amplitude": c32(spec.reference_amplitude, "tof.reference_amplitude"),
+                 "inverse_non_ambiguity_range": c32(np.float32(1) / r_f32, "tof.inverse_non_ambiguity_range"),
+                 "non_ambiguity_range_m": c32(r_f32, "tof.non_ambiguity_range_m"),
+                 "below_non_ambiguity_range_m": c32(np.nextafter(r_f32, 0), "tof.below_non_ambiguity_range_m"),
+                 "half_scan_distance_m": c32(0.5 * float(spec.scan_distance_m), "tof.half_scan_distance_m")}
+    inputs = _KernelInputs(
+        components=_ray_components_dr(m, spec.width_px, spec.height_px, spec.fov_h_deg, spec.fov_v_deg),
+        pose=pose_rows_dr(dr, m, pose[None]), reflectivity=reflectivity_table(dr, m, scene.reflectivity_by_object),
+        constants=constants,
+        noise_key=dr.opaque(m.UInt64, int(streams.draw_key(rng))) if spec.noise else None,
+        groups=fused.groups)
+    if fused.hits_groups is not None:
+        out = _replayed(dr)(shape, inputs)
     else:
-        direction = rotate_components_dr(dr, m, rotation, *components)
-    ray = m.Ray3f(dr.opaque(m.Point3f, pose[:3, 3].astype(np.float32).tolist()), direction)
-    t_hit, oid, normal = fused.hits(ray, t)
+        out = _kernel(shape, inputs, lambda ray: fused.hits(ray, t))
+    t_hit, oid, amp, valid, reported, sigma, wraps = out
+    object_id = oid.numpy()
+    steps.check_object_ids(object_id, scene.n_objects, misses=True, error=TofSpecError)
+    return (t_hit.numpy(), object_id, amp.numpy(), valid.numpy(), reported.numpy(), sigma.numpy(),
+            wraps.numpy().astype(np.int16))
+
+
+class _KernelShape(NamedTuple):
+    """What decides the kernel's code besides its inputs' types (Python values: ``dr.freeze`` keys on them)."""
+
+    dr: Any
+    m: Any
+    n: int  # pixels
+    rotated: bool  # the pose's rotation is not the identity (the numpy path's shortcut)
+    noise: bool
+    noise_model: str
+    backfolding: str
+    threshold_above_zero: bool
+    hits_groups: Any  # FusedTrace.hits_groups, or None with moving actors
+
+
+@dataclass(frozen=True, eq=False)
+class _KernelInputs:
+    """Every Dr.Jit value the kernel reads (a PyTree: a replay reads these, the current frame's)."""
+
+    components: tuple  # 3 x (N,) Float: the pixel rays in the sensor frame
+    pose: Any  # (16,) Float: the pose, row-major (railcert.sensors.range.device.pose_rows_dr)
+    reflectivity: Any  # the scene's ReflectivityTable (railcert.sensors.range.device.reflectivity_table)
+    constants: dict  # the spec's constants by role (opaque_constant)
+    noise_key: Any  # UInt64, or None without noise
+    groups: tuple  # the engine's static scenes (FusedTrace.groups; empty with moving actors)
+
+
+@functools.lru_cache(maxsize=8)
+def _ray_components_dr(m: Any, width_px: int, height_px: int, fov_h_deg: float, fov_v_deg: float) -> tuple:
+    # the pixel rays' components as Dr.Jit arrays, once per camera geometry and variant
+    return tuple(device_array(m.Float, c) for c in _ray_components(width_px, height_px, fov_h_deg, fov_v_deg))
+
+
+#: Recordings of the kernel each process keeps (dr.freeze's ``limit``, least recently used out): one per
+#: case's engine (its scene groups are inputs whose identity keys a recording) and kernel shape.
+MAX_RECORDINGS = 4
+
+
+@functools.cache
+def _replayed(dr: Any) -> Any:
+    """:func:`_kernel` under ``dr.freeze``, the trace from the inputs' groups (``warn_after`` off: every new
+    case's engine records anew by design)."""
+
+    def frame(shape: _KernelShape, inputs: _KernelInputs) -> tuple:
+        return _kernel(shape, inputs, lambda ray: shape.hits_groups(shape.dr, shape.m, inputs.groups, ray))
+
+    return dr.freeze(frame, limit=MAX_RECORDINGS, warn_after=1 << 30)
+
+
+def _kernel(shape: _KernelShape, inp: _KernelInputs, hits: Callable) -> tuple:
+    """The frame's kernel (:func:`_simulate_in_dr`), launched: ``t_hit, oid, amp, valid, reported, sigma, wraps``.
+
+    Reads only ``inp``, the Python values of ``shape`` and what ``hits(ray) -> (t, object id, normal)`` traces
+    (``dr.freeze`` replays it).
+    """
+    dr, m, n, c = shape.dr, shape.m, shape.n, inp.constants
+    x, y, z = inp.components
+    direction = rotate_rows_dr(dr, m, inp.pose, x, y, z) if shape.rotated else m.Vector3f(x, y, z)
+    origin = m.Point3f(*(dr.gather(m.Float, inp.pose, m.UInt32(4 * r + 3)) for r in range(3)))
+    ray = m.Ray3f(origin, direction)
+    t_hit, oid, normal = hits(ray)
 
     def maximum(a, b):  # numpy.maximum: NaN kept, b on equal zeros
         return dr.select((a > b) | dr.isnan(a), a, b)
@@ -532,31 +630,28 @@ def _simulate_in_dr(fused, spec: TofSpec, pose: np.ndarray, t: float, scene: Sce
     def minimum(a, b):
         return dr.select((a < b) | dr.isnan(a), a, b)
 
-    rho = reflectivity_at_dr(dr, m, scene.reflectivity_by_object, oid)  # a miss: 0
+    rho = reflectivity_at_dr(dr, m, inp.reflectivity, oid)  # a miss: 0
     d = ray.d
     cos = maximum(-((normal.x * d.x + normal.y * d.y) + normal.z * d.z), m.Float(0.0))
     amp = (rho * cos) / (t_hit * t_hit)
-    valid = t_hit <= dr.opaque(m.Float, float(np.float32(spec.scan_distance_m)))
-    threshold = np.float32(spec.amplitude_threshold)
-    valid &= (amp >= dr.opaque(m.Float, float(threshold))) if threshold > 0 else (amp > 0.0)
-    if spec.noise:
-        normals = streams.normals_dr(dr, m, dr.opaque(m.UInt64, int(streams.draw_key(rng))), dr.arange(m.UInt32, n))
-        if spec.noise_model == "constant":
-            sigma = dr.full(m.Float, float(np.float32(spec.sigma_m)), n)
+    valid = t_hit <= c["scan_distance_m"]
+    valid &= (amp >= c["amplitude_threshold"]) if shape.threshold_above_zero else (amp > 0.0)
+    if shape.noise:
+        normals = streams.normals_dr(dr, m, inp.noise_key, dr.arange(m.UInt32, n))
+        if shape.noise_model == "constant":
+            sigma = c["sigma_m"] + dr.zeros(m.Float, n)
         else:
-            sigma = dr.opaque(m.Float, float(np.float32(spec.sigma_m))) * dr.sqrt(
-                dr.opaque(m.Float, float(np.float32(spec.reference_amplitude))) / amp)
+            sigma = c["sigma_m"] * dr.sqrt(c["reference_amplitude"] / amp)
         sigma = dr.select(valid, sigma, 0.0)
         noisy = normals * sigma + t_hit
     else:
         noisy, sigma = t_hit, dr.zeros(m.Float, n)
-    if spec.backfolding == "phase":
-        r_f32 = np.float32(spec.non_ambiguity_range_m)
-        wraps = dr.floor(noisy * dr.opaque(m.Float, float(np.float32(1) / r_f32)))
-        folded = noisy - wraps * dr.opaque(m.Float, float(r_f32))
-        reported = minimum(maximum(folded, m.Float(0.0)), dr.opaque(m.Float, float(np.nextafter(r_f32, 0))))
-    elif spec.backfolding == "eq6.3":
-        half = dr.opaque(m.Float, float(np.float32(0.5 * float(spec.scan_distance_m))))
+    if shape.backfolding == "phase":
+        wraps = dr.floor(noisy * c["inverse_non_ambiguity_range"])
+        folded = noisy - wraps * c["non_ambiguity_range_m"]
+        reported = minimum(maximum(folded, m.Float(0.0)), c["below_non_ambiguity_range_m"])
+    elif shape.backfolding == "eq6.3":
+        half = c["half_scan_distance_m"]
         reported = dr.select(noisy < half, noisy, noisy - half)
         wraps = dr.select(reported != noisy, 1.0, 0.0)
     else:
@@ -564,7 +659,4 @@ def _simulate_in_dr(fused, spec: TofSpec, pose: np.ndarray, t: float, scene: Sce
     reported = dr.select(valid, reported, np.nan)
     wraps = m.Int32(dr.select(valid, wraps, 0.0))
     dr.eval(t_hit, oid, amp, valid, reported, sigma, wraps)
-    object_id = oid.numpy()
-    steps.check_object_ids(object_id, scene.n_objects, misses=True, error=TofSpecError)
-    return (t_hit.numpy(), object_id, amp.numpy(), valid.numpy(), reported.numpy(), sigma.numpy(),
-            wraps.numpy().astype(np.int16))
+    return t_hit, oid, amp, valid, reported, sigma, wraps

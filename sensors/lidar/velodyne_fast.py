@@ -69,7 +69,7 @@ and the instance's laser bias are made into Dr.Jit arrays once per content
 (:func:`~railcert.sensors.range.device.device_array_by_content`: keyed by their bytes, so a scene or bias with other
 values gets its own), the spec's constants once per value
 (:func:`~railcert.sensors.range.device.opaque_constant`), and the block poses go to Dr.Jit in one float32 cast
-(:func:`_block_poses`); only the poses, the start time and the noise key
+(:func:`~railcert.sensors.range.device.pose_rows_dr`); only the poses, the start time and the noise key
 are new each frame.
 
 Replayed, not traced (issue 15).  Without moving actors and without
@@ -123,6 +123,7 @@ from railcert.sensors.range.device import (
     kept_by_key,
     opaque_constant,
     own_device_array,
+    pose_rows_dr,
 )
 
 from .frame import POINT_DTYPE, LidarFrame, ReturnKind
@@ -294,36 +295,6 @@ def _make_tables(geo: ScanTables, m: Any, n_frames: int, sliced: bool) -> _Table
     )
 
 
-def _block_poses(dr: Any, m: Any, poses: np.ndarray) -> Any:
-    """The block poses (B, 4, 4) float64 as one Dr.Jit Float array of B rows of 16 (each pose row-major).
-
-    Rounded to float32 as ``velodyne._world_rays`` rounds them (``R_rc`` at ``4 r + c``, ``t_r`` at
-    ``4 r + 3``), in one numpy cast straight into a fresh Dr.Jit buffer (``dr.empty``: Dr.Jit's own
-    64-byte aligned memory, written through its numpy view), so no aligned copy and no address
-    check per frame (:func:`device_array`, whose first ``ctypes`` call of a frame costs more than the rest of
-    this).  Where a numpy view would not write through (:func:`_numpy_view_writes_through`, checked
-    once), the poses take :func:`device_array`.
-    """
-    if not _numpy_view_writes_through(dr, m):
-        out = aligned_empty((len(poses), 16), np.float32)
-        out[...] = poses.reshape(len(poses), 16)
-        return device_array(m.Float, out)
-    out = dr.empty(m.Float, 16 * len(poses))
-    out.numpy()[...] = poses.reshape(-1)
-    return out
-
-
-@functools.lru_cache(maxsize=4)
-def _numpy_view_writes_through(dr: Any, m: Any) -> bool:
-    """Whether numpy's view of a fresh ``dr.empty(m.Float, n)`` is Dr.Jit's memory (a write reaches a gather)."""
-    probe = dr.empty(m.Float, 16)
-    view = probe.numpy()
-    if not view.flags.writeable:
-        return False
-    view[...] = np.arange(16, dtype=np.float32)
-    return [probe[i] for i in (0, 7, 15)] == [0.0, 7.0, 15.0]  # read by Dr.Jit from its own memory (no kernel)
-
-
 def simulate_fused(spec: VelodyneSpec, geo: ScanTables, scan: ScanStart, engine: Any, *, scene: SceneOptics,
                    rng: np.random.Generator | None, stage_s: dict[str, float] | None = None) -> LidarFrame | None:
     """The frame of :func:`railcert.sensors.lidar.velodyne.simulate`, fused (module docstring), or None.
@@ -485,10 +456,10 @@ def _inputs(dr: Any, m: Any, spec: VelodyneSpec, geo: ScanTables, scans: Sequenc
     """
     scan = scans[0]
     if len(scans) == 1:
-        poses, start_s = _block_poses(dr, m, scan.poses), dr.opaque(m.Float64, scan.start_s)
+        poses, start_s = pose_rows_dr(dr, m, scan.poses), dr.opaque(m.Float64, scan.start_s)
         noise_key = dr.opaque(m.UInt64, int(noise_keys[0])) if spec.noise else None
     else:
-        poses = _block_poses(dr, m, np.concatenate([s.poses for s in scans]))
+        poses = pose_rows_dr(dr, m, np.concatenate([s.poses for s in scans]))
         start_s = m.Float64(np.array([s.start_s for s in scans], dtype=np.float64))
         noise_key = m.UInt64(np.array(noise_keys, dtype=np.uint64)) if spec.noise else None
     c32 = functools.partial(opaque_constant, dr, m)
@@ -625,7 +596,8 @@ def _object_words(m: Any, scene: SceneOptics) -> Any:
     """Per object (K, 4) uint32, as one Dr.Jit array: intensity (the reflectivity's float32 bits), semantic class
     (high half of its word), colour and return kind (``ReturnKind.HARD``), the last word zero.
 
-    Made once per content of the scene's tables (:func:`~railcert.sensors.range.device.device_array_by_content`, keyed by the three tables' bytes).
+    Made once per content of the scene's tables (:func:`~railcert.sensors.range.device.kept_by_key`, keyed
+    by the three tables' bytes).
     """
     reflectivity = np.ascontiguousarray(scene.reflectivity_by_object, dtype=np.float32)
     classes = np.ascontiguousarray(scene.semantic_class_by_object)

@@ -11,9 +11,11 @@ are passed in.
 
 from __future__ import annotations
 
+import functools
 import math
 import weakref
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -21,7 +23,8 @@ import numpy as np
 from railcert.harness.memo import BoundedMemo
 
 __all__ = ["ALIGN_BYTES", "aligned_empty", "device_array", "device_copies", "device_array_by_content",
-           "kept_by_key", "opaque_constant", "own_device_array", "reflectivity_at_dr", "rotate_components_dr"]
+           "kept_by_key", "opaque_constant", "own_device_array", "pose_rows_dr", "ReflectivityTable",
+           "reflectivity_at_dr", "reflectivity_table", "rotate_components_dr", "rotate_rows_dr"]
 
 #: Byte alignment of every numpy array handed to the kernels (a whole AVX-512 register).
 ALIGN_BYTES = 64
@@ -52,25 +55,52 @@ def device_array(array_type: Any, values: np.ndarray) -> Any:
 def rotate_components_dr(dr: Any, m: Any, rotation: np.ndarray, x: Any, y: Any, z: Any) -> Any:
     """:func:`railcert.harness.frames.rotate_components_f32` inside a kernel: the same float32 operations in order.
 
-    Row ``i`` of the rotation (float32, opaque: one kernel whatever the pose) gives ``(x r_i0 + y r_i1) + z
-    r_i2``, rounded as numpy rounds it (Dr.Jit's portable target has fast math off: no FMA contraction).
-    Returns an ``m.Vector3f``.
+    ``rotation`` (3, 3) is rounded to float32 and enters the kernel as 9 opaque scalars (one kernel for any
+    pose); ``x``, ``y``, ``z`` are the directions' ``m.Float`` components.  Returns an ``m.Vector3f``.
     """
     r = np.asarray(rotation, dtype=np.float32)
     rows = [[dr.opaque(m.Float, float(r[i, k])) for k in range(3)] for i in range(3)]
+    return _rotated(m, rows, x, y, z)
+
+
+def rotate_rows_dr(dr: Any, m: Any, pose_rows: Any, x: Any, y: Any, z: Any) -> Any:
+    """:func:`rotate_components_dr` by the rotation of one pose of :func:`pose_rows_dr` (``R_rc`` at ``4 r + c``),
+    read inside the kernel: the pose is a kernel input, not a constant of its code."""
+    rows = [[dr.gather(m.Float, pose_rows, m.UInt32(4 * i + k)) for k in range(3)] for i in range(3)]
+    return _rotated(m, rows, x, y, z)
+
+
+def _rotated(m: Any, rows: list, x: Any, y: Any, z: Any) -> Any:
+    # rotate_components_f32's order: (x R_i0 + y R_i1) + z R_i2
     return m.Vector3f(*((x * rows[i][0] + y * rows[i][1]) + z * rows[i][2] for i in range(3)))
 
 
-def reflectivity_at_dr(dr: Any, m: Any, reflectivity_by_object: np.ndarray, object_id: Any) -> Any:
+@dataclass(frozen=True, eq=False)
+class ReflectivityTable:
+    """The scene's (K,) float32 reflectivities and a 0 after them (``values``, (K + 1,) ``m.Float``), and K as an
+    opaque ``m.UInt32`` (``n_objects``): a kernel input, not a constant of its code, so a frozen kernel
+    replayed with another scene's table reads that table's K (:func:`reflectivity_at_dr`)."""
+
+    values: Any
+    n_objects: Any
+
+
+def reflectivity_table(dr: Any, m: Any, reflectivity_by_object: np.ndarray) -> ReflectivityTable:
+    """The :class:`ReflectivityTable` of a scene's reflectivities, made once per content."""
+    values = np.append(np.asarray(reflectivity_by_object, dtype=np.float32), np.float32(0.0))
+    return kept_by_key((m.Float, "reflectivity_table", values.tobytes()), lambda: ReflectivityTable(
+        values=own_device_array(m.Float, values), n_objects=dr.opaque(m.UInt32, len(values) - 1)))
+
+
+def reflectivity_at_dr(dr: Any, m: Any, table: ReflectivityTable, object_id: Any) -> Any:
     """Each lane's reflectivity by its hit's object id (``m.Int32``) inside a kernel; 0 on a miss (-1).
 
-    The gather of the scene's (K,) float32 table (``SceneOptics.reflectivity_by_object``), extended by a 0 that
-    the misses and any id outside ``[0, K)`` read (the sensors check the ids against the table after the
-    kernel, :func:`railcert.sensors.range.steps.check_object_ids`).  Returns an ``m.Float``.
+    The misses and any id outside ``[0, K)`` read the table's last entry, 0 (the sensors check the ids
+    against the table after the kernel, :func:`railcert.sensors.range.steps.check_object_ids`).  Returns an
+    ``m.Float``.
     """
-    k = len(reflectivity_by_object)
-    table = device_array(m.Float, np.append(np.asarray(reflectivity_by_object, dtype=np.float32), np.float32(0.0)))
-    return dr.gather(m.Float, table, m.UInt32(dr.select((object_id >= 0) & (object_id < k), object_id, k)))
+    inside = (object_id >= 0) & (m.UInt32(object_id) < table.n_objects)
+    return dr.gather(m.Float, table.values, dr.select(inside, m.UInt32(object_id), table.n_objects))
 
 
 #: :func:`device_copies`' arrays: per owner (weakly: they go with it), per array module.
@@ -97,9 +127,9 @@ def opaque_constant(dr: Any, m: Any, value: float, role: str) -> Any:
     Opaque, not a literal: a spec's constants do not enter the kernels' code, so a campaign that varies
     them (a search over ``max_range_m``) reuses the compiled kernels.  Kept by ``role`` (which constant of
     a sensor's model it is, e.g. eq. 6.1's ``max_range_m``: two roles never share a variable, so the
-    kernels' inputs are the same whatever values coincide), the exact value (``float.hex``: ``-0.0`` and ``0.0`` are two constants) and the
-    variant: every frame's kernels read the same opaque variable instead of each frame making its own
-    (a kernel only reads it), and a frame rounds no constant.
+    kernels' inputs are the same whatever values coincide), the exact value (``float.hex``: ``-0.0`` and
+    ``0.0`` are two constants) and the variant: every frame's kernels read the same opaque variable
+    instead of each frame making its own (a kernel only reads it), and a frame rounds no constant.
     """
     # bounded: a search over many constants keeps the most recent
     return _CONSTANTS.get_or_build((m.Float, role, float(value).hex()),
@@ -141,3 +171,34 @@ def kept_by_key(key: tuple, build: Callable[[], Any]) -> Any:
     """``build()``, made once per ``key`` (tables derived from other tables, keyed by those tables' bytes; the
     same bounded store as :func:`device_array_by_content`)."""
     return _BY_CONTENT.get_or_build(key, build)
+
+
+def pose_rows_dr(dr: Any, m: Any, poses: np.ndarray) -> Any:
+    """Poses (B, 4, 4) float64 (a LiDAR's block poses, a camera's pose) as one Dr.Jit Float array of B rows of
+    16 (each pose row-major), for a kernel to gather.
+
+    Rounded to float32 as the sensors' numpy paths round them (``velodyne._world_rays``,
+    ``tof._cast_pixels``; ``R_rc`` at ``4 r + c``, ``t_r`` at ``4 r + 3``), in one numpy cast straight into
+    a fresh Dr.Jit buffer (``dr.empty``: Dr.Jit's own 64-byte aligned memory, written through its numpy
+    view), so no aligned copy and no address check per frame (:func:`device_array`, whose first ``ctypes``
+    call of a frame costs more than the rest of this).  Where a numpy view would not write through
+    (:func:`numpy_view_writes_through`, checked once), the poses take :func:`device_array`.
+    """
+    if not numpy_view_writes_through(dr, m):
+        out = aligned_empty((len(poses), 16), np.float32)
+        out[...] = poses.reshape(len(poses), 16)
+        return device_array(m.Float, out)
+    out = dr.empty(m.Float, 16 * len(poses))
+    out.numpy()[...] = poses.reshape(-1)
+    return out
+
+
+@functools.lru_cache(maxsize=4)
+def numpy_view_writes_through(dr: Any, m: Any) -> bool:
+    """Whether numpy's view of a fresh ``dr.empty(m.Float, n)`` is Dr.Jit's memory (a write reaches a gather)."""
+    probe = dr.empty(m.Float, 16)
+    view = probe.numpy()
+    if not view.flags.writeable:
+        return False
+    view[...] = np.arange(16, dtype=np.float32)
+    return [probe[i] for i in (0, 7, 15)] == [0.0, 7.0, 15.0]  # read by Dr.Jit from its own memory (no kernel)

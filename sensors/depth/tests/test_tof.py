@@ -381,6 +381,52 @@ def test_the_mitsuba_frame_made_in_dr_jit_is_the_numpy_path_byte_for_byte(world,
     mitsuba_engine.clear_shared_scenes()
 
 
+def test_replayed_frames_read_the_current_frame_and_engine(monkeypatch):
+    # on a static scene the kernel runs under dr.freeze: each replay must trace the engine it is given (two
+    # cases' engines: the same kept walls, their own box at two places) and read the frame's own pose, noise
+    # key, spec constants and scene table; with a moving box the kernel is traced, neither recorded nor replayed
+    import drjit as dr  # heavy: only this test looks at the recordings
+
+    from railcert.sensors.depth import tof
+    from railcert.sensors.engines import mitsuba_engine
+
+    mitsuba_engine.clear_shared_scenes()
+    wall_v, wall_f = grid_mesh(32, 32, 12.0, 6.0)
+    wall = MeshInstance(0, wall_v @ rotation_rpy(0.0, -math.pi / 2, 0.0).T + [7.0, 0.0, 1.0], wall_f,
+                        geometry_key="test/tof-wall")
+    boxes = {"box at 3 m": MeshInstance(1, *box_mesh([3.0, -1.0, 0.0], [3.4, -0.2, 1.2])),
+             "box at 4 m": MeshInstance(1, *box_mesh([4.0, 0.2, 0.4], [4.4, 1.0, 1.6]))}
+    engines = {name: make_engine("mitsuba", [wall, box]) for name, box in boxes.items()}
+    general = {name: make_engine("mitsuba", [wall, box], fused=False) for name, box in boxes.items()}
+    assert all(len(engine._groups) == 2 for engine in engines.values())
+    replayed = tof._replayed(dr)
+    recorded = []
+    for round_ in range(3):
+        scene = SceneOptics(reflectivity_by_object=[0.8, 0.3 + 0.2 * round_])  # the scene's table is an input too
+        for k, name in enumerate(engines):
+            spec = tof_spec(sigma_m=0.01 * (round_ + 1 + k), max_distance_m=9.0 - 0.5 * round_)
+            pose = pose_matrix(rotation_rpy(0.01 * round_, 0.02 * k, -0.03 * round_), [0.1 * round_, 0.0, 0.8])
+            expected, got = numpy_and_fused_frames(lambda engine: simulate(
+                spec, engine, static(pose), scene=scene,
+                request=FrameRequest(start_time_s=0.1 * round_, rng=np.random.default_rng(10 * round_ + k))),
+                general[name], engines[name], monkeypatch)
+            assert_same_frame(got, expected)
+            assert {0, 1} <= set(np.unique(expected.object_id[expected.valid]).tolist())
+            recorded.append(replayed.n_recordings)
+    assert recorded[0] >= 1, "the frames ran under dr.freeze"
+    assert recorded[-1] == recorded[-3], "the last round replayed both engines' recordings"
+    moving = [wall, MeshInstance(2, *box_mesh([-0.2] * 3, [0.2] * 3), motion=constant_velocity([3.0, 0.0, 0.8],
+                                                                                               [0.0, 1.0, 0.0]))]
+    before = replayed.n_recordings
+    expected, got = numpy_and_fused_frames(lambda engine: simulate(
+        tof_spec(), engine, static(np.eye(4)), scene=SceneOptics(reflectivity_by_object=[0.8, 0.3, 0.5]),
+        request=FrameRequest(start_time_s=0.2, rng=np.random.default_rng(1))),
+        make_engine("mitsuba", moving, fused=False), make_engine("mitsuba", moving), monkeypatch)
+    assert_same_frame(got, expected)
+    assert 2 in expected.object_id and replayed.n_recordings == before
+    mitsuba_engine.clear_shared_scenes()
+
+
 # ---------------------------------------------------------------------------------------------
 # Back-folding: the general phase wrap and eq. 6.3
 # ---------------------------------------------------------------------------------------------

@@ -98,6 +98,6 @@ def test_the_block_poses_reach_the_kernel_either_way(engines, monkeypatch):
     scene = _scene([0.3, 0.9, 0.6])
     fused, general = _pair(engines, spec, scene, bias, start_s=0.45)
     assert_same_frame(fused, general)
-    monkeypatch.setattr(velodyne_fast, "_numpy_view_writes_through", lambda dr, m: False)
+    monkeypatch.setattr(device, "numpy_view_writes_through", lambda dr, m: False)
     fallback, _ = _pair(engines, spec, scene, bias, start_s=0.45)
     assert_same_frame(fallback, general)
