@@ -8,13 +8,14 @@ How it is used, and why:
 
 * A scene's static instances are ONE :class:`mitsuba.Mesh`, their vertices
   and faces one after the other, loaded with ``load_dict(..., optimize=False)``
-  (Mitsuba's own merging would reorder the faces): a hit's ``prim_index`` is
+  (the mesh as built, no optimisation pass of Mitsuba's): a hit's ``prim_index`` is
   its face among all of them, mapped to the instance's object id and to its
   face within the instance through per-face tables.  One shape, not one per
   instance, because ``dr.freeze`` traverses every shape of a scene at each
-  replay of a fused sensor kernel (25-35 us a shape: 3 ms a frame on a line
-  of trackside trees); the hits are those of a mesh per instance, bit for bit
-  (Embree builds the same hierarchy over the same triangles).
+  replay of a fused sensor kernel (25-35 us a shape: about 3 ms a frame on
+  track_trees' 92); the hits are those of a mesh per instance, bit for bit
+  (the same triangles in the same order: checked on random rays and on every
+  range sensor's frames).
 * Everything per ray happens in ONE Dr.Jit kernel with the trace: the
   face-to-object lookup, the face-normal gather from a table computed once
   in numpy, orienting it against the ray, masking misses (``prim_index`` and
@@ -468,9 +469,8 @@ class MitsubaEngine(RayEngineBase):
 
         The instances go in as one Mitsuba mesh, their vertices and faces one after the other: ``dr.freeze``
         traverses every shape of a scene at each replay of a fused sensor kernel (25-35 us a shape,
-        benchmarks/README.md), and Embree builds the same bounding-volume hierarchy over the same
-        triangles either way (the hits are a mesh per instance's, bit for bit:
-        ``sensors/engines/tests/test_shared_scene.py``).  The lookups happen inside the Dr.Jit kernel
+        benchmarks/README.md), and the hits are a mesh per instance's, bit for bit (the same triangles in the
+        same order: ``sensors/engines/tests/test_shared_scene.py``).  The lookups happen inside the Dr.Jit kernel
         that traces the rays: face -> object id, face -> its instance's first face, and face normals, as
         flat device arrays.
         """
