@@ -86,9 +86,9 @@ Python (the replay still traverses the scenes, ~0.23 ms), 2 % of a
 campaign's simulation time (benchmarks/README.md).  A replay traverses
 every Mitsuba shape of the scenes it takes as inputs, 25-35 us each, so the
 engine makes each of its static scenes one mesh of all its instances
-(``MitsubaEngine._group``; a line of trackside trees was 92 shapes, 3 ms per
-replay).  Moving actors' poses are computed in numpy per frame and so are
-traced each frame, as before.
+(``MitsubaEngine._group``; a line of trackside trees was 92 shapes, about 3
+ms per replay).  Moving actors' poses are computed in numpy per frame and so
+are traced each frame, as before.
 
 Batches (issue 15).  :func:`simulate_fused_batch` runs the kernels once for
 K whole frames of one sensor instance (an open-loop case's next frames:
@@ -122,6 +122,7 @@ from railcert.sensors.range.device import (
     device_array_by_content,
     kept_by_key,
     opaque_constant,
+    opaque_index,
     own_device_array,
     pose_rows_dr,
 )
@@ -295,14 +296,15 @@ def _make_tables(geo: ScanTables, m: Any, n_frames: int, sliced: bool) -> _Table
     )
 
 
-def simulate_fused(spec: VelodyneSpec, geo: ScanTables, scan: ScanStart, engine: Any, *, scene: SceneOptics,
+def simulate_fused(spec: VelodyneSpec | IbeoSpec, geo: ScanTables, scan: ScanStart, engine: Any, *, scene: SceneOptics,
                    rng: np.random.Generator | None, stage_s: dict[str, float] | None = None) -> LidarFrame | None:
     """The frame of :func:`railcert.sensors.lidar.velodyne.simulate`, fused (module docstring), or None.
 
     Parameters
     ----------
-    spec : VelodyneSpec
-    geo : the spec's cached firing geometry (``velodyne_firing._geometry(spec)``)
+    spec : VelodyneSpec or IbeoSpec
+    geo : ScanTables
+        The spec's cached tables (``velodyne_firing._geometry(spec)``, ``ibeo_firing._scan_tables(...)``).
     scan : ScanStart
         The checked request (:func:`railcert.sensors.lidar.scan.begin_scan`): slice, bias, block poses.
     engine : railcert.sensors.engines.Engine
@@ -352,7 +354,7 @@ def simulate_fused(spec: VelodyneSpec, geo: ScanTables, scan: ScanStart, engine:
                       n_no_hit=n_rays - n_hit_any, n_below_threshold=n_hit_any - n_returns, mirror_object_id=None)
 
 
-def simulate_fused_batch(spec: VelodyneSpec, geo: ScanTables, scans: Sequence[ScanStart], engine: Any, *,
+def simulate_fused_batch(spec: VelodyneSpec | IbeoSpec, geo: ScanTables, scans: Sequence[ScanStart], engine: Any, *,
                          scene: SceneOptics, rngs: Sequence[np.random.Generator | None]) -> list[LidarFrame] | None:
     """Several whole rotations (or sectors) of one sensor instance in one launch of the kernels (issue 15).
 
@@ -445,8 +447,8 @@ class _FrameInputs:
     groups: tuple  # the engine's static scenes (FusedTrace.groups)
 
 
-def _inputs(dr: Any, m: Any, spec: VelodyneSpec, geo: ScanTables, scans: Sequence[ScanStart], scene: SceneOptics,
-            hook: Any, noise_keys: Sequence[np.uint64] | None, *, sliced: bool) -> _FrameInputs:
+def _inputs(dr: Any, m: Any, spec: VelodyneSpec | IbeoSpec, geo: ScanTables, scans: Sequence[ScanStart],
+            scene: SceneOptics, hook: Any, noise_keys: Sequence[np.uint64] | None, *, sliced: bool) -> _FrameInputs:
     """The frames' :class:`_FrameInputs` (the per-spec and per-content arrays are made once and reused).
 
     ``sliced`` is the kernels' :attr:`_Shape.sliced`: it decides the order of kernel 1's tables (:func:`_tables`).
@@ -476,9 +478,10 @@ def _inputs(dr: Any, m: Any, spec: VelodyneSpec, geo: ScanTables, scans: Sequenc
         reflectivity=device_array_by_content(m.Float, np.asarray(scene.reflectivity_by_object, dtype=np.float32)),
         object_words=_object_words(m, scene),
         bias=device_array_by_content(m.Float, scan.bias.astype(np.float32)) if spec.noise else None,
-        constants=constants, first=dr.opaque(m.UInt32, scan.first),
-        first_ray=dr.opaque(m.UInt32, scan.first * geo.n_lasers), n_seq_s=dr.opaque(m.UInt32, scan.last - scan.first),
-        n_seq=dr.opaque(m.UInt32, geo.n_sequences), start_s=start_s, noise_key=noise_key, groups=hook.groups)
+        constants=constants, first=opaque_index(dr, m, scan.first, "first"),
+        first_ray=opaque_index(dr, m, scan.first * geo.n_lasers, "first_ray"),
+        n_seq_s=opaque_index(dr, m, scan.last - scan.first, "n_seq_s"),
+        n_seq=opaque_index(dr, m, geo.n_sequences, "n_seq"), start_s=start_s, noise_key=noise_key, groups=hook.groups)
 
 
 #: Recordings of the frame's kernels each process keeps (dr.freeze's ``limit``, least recently used out): one

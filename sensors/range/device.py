@@ -23,7 +23,7 @@ import numpy as np
 from railcert.harness.memo import BoundedMemo
 
 __all__ = ["ALIGN_BYTES", "aligned_empty", "device_array", "device_copies", "device_array_by_content",
-           "kept_by_key", "opaque_constant", "own_device_array", "pose_rows_dr", "ReflectivityTable",
+           "kept_by_key", "opaque_constant", "opaque_index", "own_device_array", "pose_rows_dr", "ReflectivityTable",
            "reflectivity_at_dr", "reflectivity_table", "rotate_components_dr", "rotate_rows_dr"]
 
 #: Byte alignment of every numpy array handed to the kernels (a whole AVX-512 register).
@@ -136,9 +136,16 @@ def opaque_constant(dr: Any, m: Any, value: float, role: str) -> Any:
                                    lambda: dr.opaque(m.Float, float(np.float32(value))))
 
 
+def opaque_index(dr: Any, m: Any, value: int, role: str) -> Any:
+    """``value`` as an opaque ``m.UInt32`` scalar, made once per role and value (:func:`opaque_constant`'s
+    twin for the counts and offsets a kernel reads, such as a LiDAR slice's first sequence)."""
+    return _CONSTANTS.get_or_build((m.UInt32, role, int(value)), lambda: dr.opaque(m.UInt32, int(value)))
+
+
 #: Entries of each per-process cache below (least recently used out); a campaign uses a handful.
 _CACHE_ENTRIES = 256
-#: :func:`opaque_constant`'s opaque scalars by (variant's Float type, role, ``float.hex`` of the value).
+#: :func:`opaque_constant`'s opaque scalars by (variant's Float type, role, ``float.hex`` of the value), and
+#: :func:`opaque_index`'s by (UInt32 type, role, value).
 _CONSTANTS = BoundedMemo(_CACHE_ENTRIES)
 #: :func:`device_array_by_content`'s arrays by (array type, dtype, shape, bytes), and other tables by their bytes
 #: (``velodyne_fast._object_words``).

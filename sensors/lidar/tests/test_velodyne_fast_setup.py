@@ -89,6 +89,10 @@ def test_constants_are_shared_by_value_and_role_only():
     assert device.opaque_constant(dr, m, 120.0, "d_upper_m") is not a
     assert device.opaque_constant(dr, m, -0.0, "slope") is not device.opaque_constant(dr, m, 0.0, "slope")
     assert device.opaque_constant(dr, m, 0.1, "sigma_ray_m")[0] == float(np.float32(0.1))
+    first = device.opaque_index(dr, m, 0, "first")
+    assert device.opaque_index(dr, m, np.int64(0), "first") is first and first[0] == 0
+    assert device.opaque_index(dr, m, 0, "first_ray") is not first  # another role, another variable
+    assert device.opaque_index(dr, m, 2082, "n_seq")[0] == 2082
 
 
 def test_the_block_poses_reach_the_kernel_either_way(engines, monkeypatch):
