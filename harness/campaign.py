@@ -284,7 +284,7 @@ def check_case_request(executor: str, cpus_per_case: int | None, memory_gb_per_c
 #: person_on_track.yaml peaks at 0.38 GiB resident with open3d, 0.39 GiB with Mitsuba (interpreter, engine,
 #: world, frames; measured 2026-12-23), 0.53 GiB since its LiDAR frames are simulated 16 at a time (0.29 GiB
 #: one at a time; with the full rotation instead of the rig's sector 0.83 GiB, 2026-12-24;
-#: railcert.sensors.lidar.velodyne.MAX_BATCH_RAYS); 1 GiB leaves room for camera frames and rigs of several
+#: railcert.sensors.lidar.velodyne_fast.MAX_BATCH_RAYS); 1 GiB leaves room for camera frames and rigs of several
 #: sensors.
 CASE_MEMORY_BYTES = 1024 ** 3
 

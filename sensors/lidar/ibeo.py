@@ -193,7 +193,7 @@ are apart.
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -232,12 +232,12 @@ from .ibeo_model import (
     required_reflectivity,
 )
 from .merge import merge_frames
-from .scan import begin_scan, scan_frame
-from .velodyne_fast import simulate_fused
+from .scan import ScanStart, begin_scan, begin_scans, scan_frame
+from .velodyne_fast import simulate_fused, simulate_in_batches
 
 __all__ = ["MODEL_NAME", "IbeoModel", "MODELS", "OPTION_NAMES", "ECHOES", "IbeoSpec", "ibeo_spec", "mirror_normal",
            "reflect", "emitter_direction", "beam_direction", "IbeoFiringTable", "fire", "required_reflectivity",
-           "detected", "draw_laser_bias", "simulate", "slice_bounds", "merge_frames"]
+           "detected", "draw_laser_bias", "simulate", "simulate_batch", "slice_bounds", "merge_frames"]
 
 # Simulation
 # ---------------------------------------------------------------------------------------------
@@ -393,8 +393,40 @@ def simulate(spec: IbeoSpec, engine: Engine, sensor_pose_fn: Callable[[np.ndarra
         mirror with several sub-rays per beam.
     """
     geo = _geometry(spec)
-    scan = begin_scan(spec, request, sensor_pose_fn, geo, n_units=geo.n_steps, part="part (mirror steps)",
-                      total="steps_per_scan", draw_bias=draw_laser_bias, error=LidarSpecError)
+    scan = begin_scan(spec, request, sensor_pose_fn, geo, **_scan_checks(geo))
+    return _simulate_scan(spec, geo, scan, engine, scene=scene, request=request)
+
+
+def simulate_batch(spec: IbeoSpec, engine: Engine, sensor_pose_fn: Callable[[np.ndarray], np.ndarray], *,
+                   scene: SceneOptics, requests: Sequence[FrameRequest]) -> list[LidarFrame]:
+    """:func:`simulate` of each of ``requests`` (scans of one sensor instance), in one launch where it can.
+
+    As :func:`railcert.sensors.lidar.velodyne.simulate_batch`: the plain whole scans of single-ray beams go
+    through the fused kernels together
+    (:func:`railcert.sensors.lidar.velodyne_fast.simulate_in_batches`), the rest one by one; each frame
+    is :func:`simulate`'s, byte for byte.  ``sensor_pose_fn`` is called once, with every scan's block pose
+    times one scan after the other: a pose must depend on its own time only.
+    """
+    geo = _geometry(spec)
+    scans = begin_scans(spec, requests, sensor_pose_fn, geo, **_scan_checks(geo))
+
+    def one_by_one(scan, request):
+        return _simulate_scan(spec, geo, scan, engine, scene=scene, request=request)
+
+    if geo.n_subrays != 1:  # several sub-rays per beam: the numpy path's echoes
+        return [one_by_one(scan, request) for scan, request in zip(scans, requests)]
+    return simulate_in_batches(spec, _scan_tables(geo), scans, requests, engine, scene=scene, one_by_one=one_by_one)
+
+
+def _scan_checks(geo: _Geometry) -> dict[str, Any]:
+    """What :func:`~railcert.sensors.lidar.scan.begin_scan` checks an Ibeo request against, by name."""
+    return {"n_units": geo.n_steps, "part": "part (mirror steps)", "total": "steps_per_scan",
+            "draw_bias": draw_laser_bias, "error": LidarSpecError}
+
+
+def _simulate_scan(spec: IbeoSpec, geo: _Geometry, scan: ScanStart, engine: Engine, *, scene: SceneOptics,
+                   request: FrameRequest) -> LidarFrame:
+    """:func:`simulate` of a begun scan: fused where it can be (velodyne_fast), else the numpy path."""
     if geo.n_subrays == 1:  # the common frame, fused around the engine's trace where it can be
         fused = simulate_fused(spec, _scan_tables(geo), scan, engine, scene=scene, rng=request.rng)
         if fused is not None:

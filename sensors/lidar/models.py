@@ -158,5 +158,6 @@ IBEO_LUX = SensorModel(
     options=LINE_LIDAR_OPTIONS, validators=(one_of_numbers("layers", (2, 4)),),
     rate_hz=ibeo_model.MODELS[ibeo_model.MODEL_NAME].rates_hz,
     lasers=ibeo_model.MODELS[ibeo_model.MODEL_NAME].num_layers,
-    simulate="railcert.sensors.lidar.ibeo:simulate", slice_bounds="railcert.sensors.lidar.ibeo:slice_bounds",
+    simulate="railcert.sensors.lidar.ibeo:simulate", simulate_batch="railcert.sensors.lidar.ibeo:simulate_batch",
+    slice_bounds="railcert.sensors.lidar.ibeo:slice_bounds",
     merge=_MERGE_FRAMES, campaign_detects=True, list_order=20)

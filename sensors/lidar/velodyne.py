@@ -168,7 +168,7 @@ from railcert.sensors.range import FrameRequest, check_slice, even_slices, steps
 from .frame import POINT_DTYPE, LidarFrame, ReturnKind
 from .merge import merge_frames
 from .scan import ScanStart, begin_scan, begin_scans, scan_frame
-from .velodyne_fast import simulate_fused, simulate_fused_batch
+from .velodyne_fast import simulate_fused, simulate_in_batches
 from .velodyne_firing import FiringTable, _Geometry, _geometry, fire
 from .velodyne_model import (
     CALIBRATION_DIR,
@@ -298,15 +298,6 @@ def simulate(spec: VelodyneSpec, engine: Engine, sensor_pose_fn: Callable[[np.nd
                           request=request)
 
 
-#: The most rays one launch of :func:`simulate_batch` simulates: 16 full rotations of the HDL-64E S2 at 10 Hz
-#: (133,312 rays each; the campaign rig's forward sectors, 44,416 rays, go 16 at a time too; at 5 Hz, 8).  The
-#: kernels' buffers grow with it (~140 bytes per ray): a person_on_track worker's peak resident memory rose
-#: from 0.29 to 0.53 GiB with 16 sector frames per launch, a full-rotation rig's from 0.40 to 0.83 GiB (4 per
-#: launch: 0.53 GiB, but 1-3 % slower per frame; 2026-12-24; railcert.harness.campaign.CASE_MEMORY_BYTES).
-#: Larger batches go in launches whose sizes differ by one at most.
-MAX_BATCH_RAYS = 16 * 133_312
-
-
 def simulate_batch(spec: VelodyneSpec, engine: Engine, sensor_pose_fn: Callable[[np.ndarray], np.ndarray], *,
                    scene: SceneOptics, requests: Sequence[FrameRequest]) -> list[LidarFrame]:
     """:func:`simulate` of each of ``requests`` (frames of one sensor instance), in one launch where it can.
@@ -314,10 +305,12 @@ def simulate_batch(spec: VelodyneSpec, engine: Engine, sensor_pose_fn: Callable[
     The frames are :func:`simulate`'s, byte for byte, whatever the batch: plain frames of the whole
     rotation (no ``part``, no weather) on the fused path go through
     :func:`railcert.sensors.lidar.velodyne_fast.simulate_fused_batch` together, at most
-    :data:`MAX_BATCH_RAYS` rays per launch (issue 15: a campaign's open-loop frames, the host work and
-    kernel launches per frame shared); any other frames, or all of them when the batch does not apply, one
-    by one.  ``sensor_pose_fn`` is called once, with every frame's block pose times one frame after the other
-    (:func:`railcert.sensors.lidar.scan.begin_scans`): a pose must depend on its own time only.
+    :data:`~railcert.sensors.lidar.velodyne_fast.MAX_BATCH_RAYS` rays per launch
+    (:func:`~railcert.sensors.lidar.velodyne_fast.simulate_in_batches`; issue 15: a campaign's open-loop
+    frames, the host work and kernel launches per frame shared); any other frames, or all of them when the
+    batch does not apply, one by one.  ``sensor_pose_fn`` is called once, with every frame's block pose
+    times one frame after the other (:func:`railcert.sensors.lidar.scan.begin_scans`): a pose must depend
+    on its own time only.
 
     Parameters
     ----------
@@ -332,19 +325,8 @@ def simulate_batch(spec: VelodyneSpec, engine: Engine, sensor_pose_fn: Callable[
     """
     geo = _geometry(spec)
     scans = begin_scans(spec, requests, sensor_pose_fn, geo, **_scan_checks(geo))
-    whole = [k for k, request in enumerate(requests) if request.part is None and request.weather is None]
-    most = max(1, MAX_BATCH_RAYS // (geo.n_lasers * geo.n_sequences))
-    n_launches = max(1, -(-len(whole) // most))  # (none when every frame has weather: no launch)
-    bounds = [len(whole) * k // n_launches for k in range(n_launches + 1)]  # sizes differ by one at most
-    frames: list[LidarFrame | None] = [None] * len(requests)
-    for first, end in zip(bounds, bounds[1:]):
-        launch = whole[first:end]
-        batch = simulate_fused_batch(spec, geo, [scans[k] for k in launch], engine, scene=scene,
-                                     rngs=[requests[k].rng for k in launch]) if len(launch) > 1 else None
-        for k, frame in zip(launch, batch or ()):
-            frames[k] = frame
-    return [frame if frame is not None else _simulate_scan(spec, geo, scan, engine, scene=scene, request=request)
-            for frame, scan, request in zip(frames, scans, requests)]
+    return simulate_in_batches(spec, geo, scans, requests, engine, scene=scene, one_by_one=lambda scan, request:
+                               _simulate_scan(spec, geo, scan, engine, scene=scene, request=request))
 
 
 def _begin(spec: VelodyneSpec, geo: _Geometry, request: FrameRequest,

@@ -108,7 +108,7 @@ from __future__ import annotations
 
 import functools
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -132,7 +132,7 @@ from .ibeo_model import IbeoSpec
 from .scan import ScanStart, ScanTables, scan_frame
 from .velodyne_model import VelodyneSpec
 
-__all__ = ["simulate_fused", "simulate_fused_batch", "fusable"]
+__all__ = ["simulate_fused", "simulate_fused_batch", "simulate_in_batches", "fusable", "MAX_BATCH_RAYS"]
 
 
 def _word(name: str) -> int:
@@ -411,6 +411,42 @@ def simulate_fused_batch(spec: VelodyneSpec | IbeoSpec, geo: ScanTables, scans: 
                                  mirror_object_id=None))
         returns_before, hits_before = returns_after, hits_after
     return frames
+
+
+#: The most rays one launch of :func:`simulate_fused_batch` simulates (:func:`simulate_in_batches`): 16 full
+#: rotations of the HDL-64E S2 at 10 Hz (133,312 rays each; the campaign rig's forward sectors, 44,416 rays, go
+#: 16 at a time too; at 5 Hz, 8; an Ibeo LUX's 2,720-ray scans 16 at a time as well, the open loop's batch).  The
+#: kernels' buffers grow with it (~140 bytes per ray): a person_on_track worker's peak resident memory rose
+#: from 0.29 to 0.53 GiB with 16 sector frames per launch, a full-rotation rig's from 0.40 to 0.83 GiB (4 per
+#: launch: 0.53 GiB, but 1-3 % slower per frame; 2026-12-24; railcert.harness.campaign.CASE_MEMORY_BYTES).
+#: Larger batches go in launches whose sizes differ by one at most.
+MAX_BATCH_RAYS = 16 * 133_312
+
+
+def simulate_in_batches(spec: VelodyneSpec | IbeoSpec, geo: ScanTables, scans: Sequence[ScanStart],
+                        requests: Sequence[Any], engine: Any, *, scene: SceneOptics,
+                        one_by_one: Callable[[ScanStart, Any], LidarFrame]) -> list[LidarFrame]:
+    """A scanning LiDAR's ``simulate_batch``: each of ``scans`` (begun from ``requests``), in their order.
+
+    The whole scans in clear air (no ``part``, no weather) go through :func:`simulate_fused_batch` together,
+    at most :data:`MAX_BATCH_RAYS` rays per launch, in launches whose sizes differ by one at most; every other
+    frame, and every frame of a launch the batch does not apply to (nothing drawn from its stream), through
+    ``one_by_one(scan, request)``, the sensor's frame of a begun scan.  Each frame is the one frame by frame
+    gives, byte for byte (``sensors/lidar/tests/test_velodyne_fast.py``, ``test_ibeo_fast.py``).
+    """
+    whole = [k for k, request in enumerate(requests) if request.part is None and request.weather is None]
+    most = max(1, MAX_BATCH_RAYS // (geo.n_lasers * geo.n_sequences))
+    n_launches = max(1, -(-len(whole) // most))  # (none when every frame has weather: no launch)
+    bounds = [len(whole) * k // n_launches for k in range(n_launches + 1)]  # sizes differ by one at most
+    frames: list[LidarFrame | None] = [None] * len(requests)
+    for first, end in zip(bounds, bounds[1:]):
+        launch = whole[first:end]
+        batch = simulate_fused_batch(spec, geo, [scans[k] for k in launch], engine, scene=scene,
+                                     rngs=[requests[k].rng for k in launch]) if len(launch) > 1 else None
+        for k, frame in zip(launch, batch or ()):
+            frames[k] = frame
+    return [frame if frame is not None else one_by_one(scan, request)
+            for frame, scan, request in zip(frames, scans, requests)]
 
 
 class _Shape(NamedTuple):

@@ -18,7 +18,7 @@ from railcert.sensors.engines.testing import box_mesh, constant_velocity, grid_m
 from railcert.sensors.lidar import ibeo, velodyne_fast
 from railcert.sensors.lidar.ibeo import draw_laser_bias, ibeo_spec, merge_frames, simulate, slice_bounds
 from railcert.sensors.lidar.testing import assert_same_frame, frames_on_each, linear_pose_fn
-from railcert.sensors.range import SceneOptics
+from railcert.sensors.range import FrameRequest, SceneOptics
 
 #: ground (240 m square), a car at ~12 m, a box at ~80 m (eq. 6.1's ramp: r_min(80 m) = 0.26), a black box
 #: (reflectivity 0), a dark box at ~150 m (below r_min(150 m) = 0.63), a wall beyond the 200 m range
@@ -153,3 +153,40 @@ def test_the_plain_ibeo_frame_is_fusable(engines):
     scan = type("Scan", (), {"weather": None})()
     assert velodyne_fast.fusable(ibeo_spec(noise=True), engines[0], SCENE, scan) is not None
     assert velodyne_fast.fusable(ibeo_spec(noise=True), engines[1], SCENE, scan) is None  # fused=False
+
+
+def _requests(spec, starts, seeds, weather=None):
+    bias = draw_laser_bias(spec, np.random.default_rng(7)) if spec.noise else None
+    return [FrameRequest(start_time_s=t, rng=np.random.default_rng(seed), laser_bias_m=bias, weather=weather)
+            for t, seed in zip(starts, seeds)]
+
+
+@pytest.mark.parametrize("options", [dict(noise=True), dict(noise=True, layers=2), dict(noise=False)],
+                         ids=["four layers", "two layers", "no noise"])
+def test_a_batch_of_ibeo_scans_is_each_scan_byte_for_byte(engines, options, monkeypatch):
+    # an open-loop case's scans in one launch of the fused kernels (ibeo.simulate_batch), each scan simulate()'s
+    spec = ibeo_spec(**options)
+    starts, seeds = [0.08 * k for k in range(5)], list(range(40, 45))
+    expected = [simulate(spec, engines[1], POSE, scene=SCENE, request=r) for r in _requests(spec, starts, seeds)]
+    launches = []
+    original = velodyne_fast.simulate_fused_batch
+    monkeypatch.setattr(velodyne_fast, "simulate_fused_batch", lambda spec, geo, scans, *a, **k: launches.append(
+        len(scans)) or original(spec, geo, scans, *a, **k))
+    _no_general_path(monkeypatch)
+    batch = ibeo.simulate_batch(spec, engines[0], POSE, scene=SCENE, requests=_requests(spec, starts, seeds))
+    assert launches == [5]
+    for frame, general in zip(batch, expected):
+        assert_same_frame(frame, general)
+
+
+def test_ibeo_scans_the_batch_cannot_simulate_go_one_by_one(engines):
+    # a multi-echo footprint (several sub-rays per beam) and scans in fog: frame by frame, simulate()'s bytes
+    for spec, weather in ((ibeo_spec(noise=True, echo="strongest"), None),
+                          (ibeo_spec(noise=True), {"kind": "fog", "visibility_m": 80.0})):
+        starts, seeds = [0.1, 0.2, 0.3], [1, 2, 3]
+        expected = [simulate(spec, engines[1], POSE, scene=SCENE, request=r)
+                    for r in _requests(spec, starts, seeds, weather)]
+        batch = ibeo.simulate_batch(spec, engines[0], POSE, scene=SCENE,
+                                    requests=_requests(spec, starts, seeds, weather))
+        for frame, general in zip(batch, expected):
+            assert_same_frame(frame, general)

@@ -404,22 +404,22 @@ def test_a_batch_launches_at_most_max_batch_rays(engines, monkeypatch):
     # differ by one at most), each frame still the general path's
     spec = velodyne_spec(model="velodyne-vlp16", noise=True)
     n_rays = velodyne._geometry(spec).n_lasers * velodyne._geometry(spec).n_sequences
-    monkeypatch.setattr(velodyne, "MAX_BATCH_RAYS", 2 * n_rays + 1)
+    monkeypatch.setattr(velodyne_fast, "MAX_BATCH_RAYS", 2 * n_rays + 1)
     launches = []
-    original = velodyne.simulate_fused_batch
+    original = velodyne_fast.simulate_fused_batch
 
     def counting(spec, geo, scans, *args, **kwargs):
         launches.append(len(scans))
         return original(spec, geo, scans, *args, **kwargs)
 
-    monkeypatch.setattr(velodyne, "simulate_fused_batch", counting)
+    monkeypatch.setattr(velodyne_fast, "simulate_fused_batch", counting)
     starts, seeds = [0.1 * k for k in range(7)], list(range(30, 37))
     expected = [simulate(spec, engines[1], POSE, scene=SCENE, request=r) for r in _requests(spec, starts, seeds)]
     batch = velodyne.simulate_batch(spec, engines[0], POSE, scene=SCENE, requests=_requests(spec, starts, seeds))
     assert launches == [2, 2, 2]
     for frame, general in zip(batch, expected):
         assert_same_frame(frame, general)
-    monkeypatch.setattr(velodyne, "MAX_BATCH_RAYS", 3 * n_rays)
+    monkeypatch.setattr(velodyne_fast, "MAX_BATCH_RAYS", 3 * n_rays)
     launches.clear()
     batch = velodyne.simulate_batch(spec, engines[0], POSE, scene=SCENE, requests=_requests(spec, starts, seeds))
     assert launches == [2, 2, 3]
