@@ -356,7 +356,7 @@ def _run_closed_loop(setup: _CaseSetup, timings: dict, *, record_dir: str | Path
 
 #: Frames of a LiDAR an open-loop case simulates in one go (:meth:`_OpenLoop._scan_ahead`).  16 sector frames
 #: of the HDL-64E: 1.1 ms less per frame than one by one on one Dr.Jit thread (8: 1.0, 32: 1.0;
-#: benchmarks/README.md); the sensor model bounds the rays of one launch (the Velodynes':
+#: benchmarks/README.md); the sensor model bounds the rays of one launch (the Velodynes' and the Ibeo's:
 #: railcert.sensors.lidar.velodyne_fast.MAX_BATCH_RAYS, 16 full rotations).
 FRAME_BATCH = 16
 
