@@ -55,8 +55,9 @@ def device_array(array_type: Any, values: np.ndarray) -> Any:
 def rotate_components_dr(dr: Any, m: Any, rotation: np.ndarray, x: Any, y: Any, z: Any) -> Any:
     """:func:`railcert.harness.frames.rotate_components_f32` inside a kernel: the same float32 operations in order.
 
-    ``rotation`` (3, 3) is rounded to float32 and enters the kernel as 9 opaque scalars (one kernel for any
-    pose); ``x``, ``y``, ``z`` are the directions' ``m.Float`` components.  Returns an ``m.Vector3f``.
+    Row ``i`` of the rotation (float32, opaque: one kernel whatever the pose) gives ``(x r_i0 + y r_i1) + z
+    r_i2``, rounded as numpy rounds it (Dr.Jit's portable target has fast math off: no FMA contraction).
+    Returns an ``m.Vector3f``.
     """
     r = np.asarray(rotation, dtype=np.float32)
     rows = [[dr.opaque(m.Float, float(r[i, k])) for k in range(3)] for i in range(3)]
