@@ -182,10 +182,12 @@ Performance
 -----------
 Everything is vectorised over beams and sub-rays (no Python loop per ray; the
 only loops run over at most 8 resolution sectors and the 3 rotation rows).
-A default scan is 2,720 rays: on the 2-core CI machine with the shipped
-branch-line world (196k triangles), about 0.9 ms per scan with Mitsuba
-(cast with ids/normals/times ~0.2 ms) and 1 ms with Open3D; multi-echo with
-3 x 5 sub-rays (40,800 rays) about 8-10 ms.  Echo grouping runs only on beams
+A default scan is 2,720 rays: with Mitsuba its plain frame is fused around
+the trace (:func:`simulate`), 0.5-0.9 ms per scan on ``benchmarks/bench_sensors.py``'s
+scene (216k triangles, 1.5-1.65x the raw cast of its rays) and 0.29 ms per
+scan in an open-loop case's batch of 16 (:func:`simulate_batch`), against
+~1.5-1.8 ms on the numpy path (issue 15, benchmarks/README.md); multi-echo
+with 3 x 5 sub-rays (40,800 rays) about 8-10 ms.  Echo grouping runs only on beams
 with a hit in range, and the tangent-plane test only on hit pairs whose ranges
 are apart.
 """
@@ -365,8 +367,10 @@ def simulate(spec: IbeoSpec, engine: Engine, sensor_pose_fn: Callable[[np.ndarra
         take their reflectivity at each (sub-)ray's hit.
     request : FrameRequest
         ``start_time_s``: start of the scan (mirror at the field's first edge),
-        s.  ``rng``: epsilon_ray, ``B = spec.rays_per_scan`` normals, one per
-        beam (not per sub-ray); may be None without noise.  ``laser_bias_m``
+        s.  ``rng``: the scan's noise stream, one key
+        (:func:`railcert.sensors.range.streams.draw_key`); each beam's epsilon_ray
+        (one per beam, not per sub-ray) follows from it and the beam's firing
+        position; may be None without noise.  ``laser_bias_m``
         (4,), m: the per-layer bias (:func:`draw_laser_bias`), or ``rng_bias``.
         ``part``: the mirror steps ``first <= k < last``
         (``IbeoFiringTable.step_index``, in time order; :func:`slice_bounds`).
