@@ -6,7 +6,8 @@ goes through the Velodyne's fused kernels on the scan's own tables (``ibeo_firin
 lasers, mirror steps as firing sequences).  Each frame is simulated on the same Mitsuba scene through the
 fused kernels (the engine's default) and through the general numpy path (``make_engine("mitsuba", ...,
 fused=False)``); ``points.tobytes()`` and every other frame field must be equal.  Frames the kernels cannot
-simulate must take the general path.
+simulate must take the general path, and an open-loop case's batch of scans (``ibeo.simulate_batch``) must give
+each scan's frame.
 """
 
 import numpy as np
