@@ -134,8 +134,10 @@ without mirrors and textures makes steps 1-4 in one Dr.Jit kernel
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -147,9 +149,11 @@ from railcert.sensors.range import FrameRequest, steps, streams
 from railcert.sensors.range.device import (
     device_array,
     device_copies,
+    opaque_constant,
     reflectivity_at_dr,
     reflectivity_table,
-    rotate_components_dr,
+    rotate_by_rows_dr,
+    rotation_rows_dr,
 )
 
 from .frame import DepthFrame
@@ -503,36 +507,116 @@ def _lit_in_dr(fused, spec: KinectSpec, geo: _Geometry, pattern: SpeckleMap, pos
     counter-based noise (``streams.normals_dr``) and the speckle test of :func:`_speckle_candidates`.
     Dr.Jit's portable target has fast math off, so every operation rounds as numpy's.  Returns the
     camera, step 3's images and the speckle candidates (pixels, disparities, projector pixels).
+
+    Replayed, not traced (issue 15): on a static scene (no moving actors) the kernel runs under
+    ``dr.freeze`` (:func:`_replayed`), every value it reads an input (:class:`_LitInputs`), as the ToF
+    camera's does (``railcert.sensors.depth.tof``); with moving actors it is traced each frame.
     """
     dr, m = fused.dr, fused.m
-    n = spec.height_px * spec.width_px
-
-    def rotated(x, y, z):  # _camera's and _lit's rotate_components_f32
-        return rotate_components_dr(dr, m, pose[:3, :3], x, y, z)
-
-    ray_x, ray_y, ray_z, column, speckle_at = _device_tables(m, geo, pattern)
-    camera = m.Ray3f(dr.opaque(m.Point3f, pose[:3, 3].astype(np.float32).tolist()), rotated(ray_x, ray_y, ray_z))
-    t_cam, oid, _normal = fused.hits(camera, time_s)
-    intensity = reflectivity_at_dr(dr, m, reflectivity_table(dr, m, scene.reflectivity_by_object), oid)  # a miss: 0
-    depth_clean = t_cam * ray_x  # inf on a miss
-    in_range = (depth_clean >= float(np.float32(spec.min_distance_m))) & (
-        depth_clean <= float(np.float32(spec.max_distance_m)))
-    # 2. the projector's ray towards the camera's hit point (sensor frame q = t r - C_p, then rotated)
+    c32 = functools.partial(opaque_constant, dr, m)
     projector_s = projector_position_sensor(spec)
     projector_w = (pose[:3, :3] @ projector_s + pose[:3, 3]).astype(np.float32)
-    c_p = [dr.opaque(m.Float, float(np.float32(c))) for c in projector_s]  # opaque: -0.0 stays -0.0
+    constants = {"min_distance_m": c32(spec.min_distance_m, "kinect.min_distance_m"),
+                 "max_distance_m": c32(spec.max_distance_m, "kinect.max_distance_m"),
+                 "occlusion_tolerance_m": c32(spec.occlusion_tolerance_m, "kinect.occlusion_tolerance_m"),
+                 "focal_baseline_px_m": c32(spec.focal_baseline_px_m, "kinect.focal_baseline_px_m"),
+                 "disparity_step_px": c32(spec.disparity_step_px, "kinect.disparity_step_px"),
+                 "sigma_disparity_px": c32(spec.sigma_disparity_px, "kinect.sigma_disparity_px"),
+                 # opaque, each its own: -0.0 stays -0.0
+                 "projector": tuple(c32(c, f"kinect.projector_{axis}") for c, axis in zip(projector_s, "xyz"))}
+    shape = _LitShape(dr=dr, m=m, n=spec.height_px * spec.width_px, noise=noise_key is not None,
+                      hits_groups=fused.hits_groups)
+    inputs = _LitInputs(
+        tables=_device_tables(m, geo, pattern), rotation=rotation_rows_dr(dr, m, pose[:3, :3]),
+        camera=dr.opaque(m.Point3f, pose[:3, 3].astype(np.float32).tolist()),
+        projector=dr.opaque(m.Point3f, projector_w.tolist()),
+        reflectivity=reflectivity_table(dr, m, scene.reflectivity_by_object), constants=constants,
+        noise_key=dr.opaque(m.UInt64, int(noise_key)) if noise_key is not None else None, groups=fused.groups)
+    if fused.hits_groups is not None:
+        out = _replayed(dr)(shape, inputs)
+    else:
+        out = _lit_kernel(shape, inputs, lambda ray, active=None: fused.hits(ray, time_s, active=active))
+    t_cam, oid, intensity, both, measured, candidate, pixel = out
+    object_id = oid.numpy()
+    steps.check_object_ids(object_id, scene.n_objects, misses=True, error=DepthSpecError)
+    lit = np.flatnonzero(candidate.numpy())
+    measured_np = measured.numpy()
+    return (_Camera(None, t_cam.numpy(), object_id, intensity.numpy(), None, None),
+            _Images(both.numpy(), measured_np), lit, np.take(measured_np, lit), np.take(pixel.numpy(), lit))
+
+
+class _LitShape(NamedTuple):
+    """What decides the kernel's code besides its inputs' types (Python values: ``dr.freeze`` keys on them)."""
+
+    dr: Any
+    m: Any
+    n: int  # pixels
+    noise: bool
+    hits_groups: Any  # FusedTrace.hits_groups, or None with moving actors
+
+
+@dataclass(frozen=True, eq=False)
+class _LitInputs:
+    """Every Dr.Jit value the kernel reads (a PyTree: a replay reads these, the current frame's)."""
+
+    tables: tuple  # _device_tables: the camera rays' components and columns, the pattern's mask
+    rotation: tuple  # the pose's rotation, 3 rows of 3 opaque Float (railcert.sensors.range.device.rotation_rows_dr)
+    camera: Any  # Point3f: the camera's centre in the world, opaque
+    projector: Any  # Point3f: the projector's centre in the world, opaque
+    reflectivity: Any  # the scene's ReflectivityTable
+    constants: dict  # the spec's constants by role (opaque_constant)
+    noise_key: Any  # UInt64, or None without noise
+    groups: tuple  # the engine's static scenes (FusedTrace.groups; empty with moving actors)
+
+
+#: Recordings of the kernel each process keeps (dr.freeze's ``limit``): as the ToF camera's.
+MAX_RECORDINGS = 4
+
+
+@functools.cache
+def _replayed(dr: Any) -> Any:
+    """:func:`_lit_kernel` under ``dr.freeze``, the traces from the inputs' groups."""
+
+    def frame(shape: _LitShape, inputs: _LitInputs) -> tuple:
+        def hits(ray, active=None):
+            return shape.hits_groups(shape.dr, shape.m, inputs.groups, ray, active)
+
+        return _lit_kernel(shape, inputs, hits)
+
+    return dr.freeze(frame, limit=MAX_RECORDINGS, warn_after=1 << 30)
+
+
+def _lit_kernel(shape: _LitShape, inp: _LitInputs, hits: Callable) -> tuple:
+    """:func:`_lit_in_dr`'s kernel, launched: ``t_cam, oid, intensity, both, measured, candidate, pixel``.
+
+    Reads only ``inp``, the Python values of ``shape`` and what ``hits(ray, active=None) -> (t, object id,
+    normal)`` traces (``dr.freeze`` replays it).
+    """
+    dr, m, n, c = shape.dr, shape.m, shape.n, inp.constants
+    ray_x, ray_y, ray_z, column, speckle_at = inp.tables
+
+    def rotated(x, y, z):  # _camera's and _lit's rotate_components_f32
+        return rotate_by_rows_dr(m, inp.rotation, x, y, z)
+
+    camera = m.Ray3f(inp.camera, rotated(ray_x, ray_y, ray_z))
+    t_cam, oid, _normal = hits(camera)
+    intensity = reflectivity_at_dr(dr, m, inp.reflectivity, oid)  # a miss: 0
+    depth_clean = t_cam * ray_x  # inf on a miss
+    in_range = (depth_clean >= c["min_distance_m"]) & (depth_clean <= c["max_distance_m"])
+    # 2. the projector's ray towards the camera's hit point (sensor frame q = t r - C_p, then rotated)
+    c_p = c["projector"]
     qx, qy, qz = t_cam * ray_x - c_p[0], t_cam * ray_y - c_p[1], t_cam * ray_z - c_p[2]
     distance = dr.sqrt((qx * qx + qy * qy) + qz * qz)
     inverse = 1.0 / distance
-    projector = m.Ray3f(dr.opaque(m.Point3f, projector_w.tolist()), rotated(qx * inverse, qy * inverse, qz * inverse))
-    t_projector, _oid, _n = fused.hits(projector, time_s, active=in_range)
-    both = in_range & (t_projector >= distance - float(np.float32(spec.occlusion_tolerance_m)))
+    projector = m.Ray3f(inp.projector, rotated(qx * inverse, qy * inverse, qz * inverse))
+    t_projector, _oid, _n = hits(projector, active=in_range)
+    both = in_range & (t_projector >= distance - c["occlusion_tolerance_m"])
     # 3. disparity (+ noise), quantised with eq. 6.4
-    d_true = dr.opaque(m.Float, float(np.float32(spec.focal_baseline_px_m))) / depth_clean
-    step = dr.opaque(m.Float, float(np.float32(spec.disparity_step_px)))
-    if noise_key is not None:  # quantize_disparity: sgn(d) floor(|d| / step + 1/2) step; numpy's sgn(-0) is +0
-        eps = streams.normals_dr(dr, m, dr.opaque(m.UInt64, int(noise_key)), dr.arange(m.UInt32, n))
-        d_meas = d_true + eps * dr.opaque(m.Float, float(np.float32(spec.sigma_disparity_px)))
+    d_true = c["focal_baseline_px_m"] / depth_clean
+    step = c["disparity_step_px"]
+    if shape.noise:  # quantize_disparity: sgn(d) floor(|d| / step + 1/2) step; numpy's sgn(-0) is +0
+        eps = streams.normals_dr(dr, m, inp.noise_key, dr.arange(m.UInt32, n))
+        d_meas = d_true + eps * c["sigma_disparity_px"]
         sign = dr.select(d_meas > 0.0, 1.0, dr.select(d_meas < 0.0, -1.0, dr.select(dr.isnan(d_meas), d_meas, 0.0)))
         d_q = (sign * dr.floor(dr.abs(d_meas) / step + 0.5)) * step
     else:
@@ -544,12 +628,7 @@ def _lit_in_dr(fused, spec: KinectSpec, geo: _Geometry, pattern: SpeckleMap, pos
     has_speckle = dr.gather(m.Bool, speckle_at, m.UInt32(dr.clip(pixel, 0, n - 1)))  # numpy's take(mode="clip")
     candidate = both & has_speckle & (column >= shift) & (intensity > 0.0)
     dr.eval(t_cam, oid, intensity, both, measured, candidate, pixel)
-    object_id = oid.numpy()
-    steps.check_object_ids(object_id, scene.n_objects, misses=True, error=DepthSpecError)
-    lit = np.flatnonzero(candidate.numpy())
-    measured_np = measured.numpy()
-    return (_Camera(None, t_cam.numpy(), object_id, intensity.numpy(), None, None),
-            _Images(both.numpy(), measured_np), lit, np.take(measured_np, lit), np.take(pixel.numpy(), lit))
+    return t_cam, oid, intensity, both, measured, candidate, pixel
 
 
 def _device_tables(m, geo: _Geometry, pattern: SpeckleMap) -> tuple:

@@ -104,10 +104,10 @@ from railcert.sensors.range import FrameRequest, steps, streams
 from railcert.sensors.range.device import (
     device_array,
     opaque_constant,
-    pose_rows_dr,
     reflectivity_at_dr,
     reflectivity_table,
-    rotate_rows_dr,
+    rotate_by_rows_dr,
+    rotation_rows_dr,
 )
 
 from .frame import DepthFrame
@@ -525,9 +525,10 @@ def _simulate_in_dr(fused, spec: TofSpec, pose: np.ndarray, t: float, scene: Sce
 
     Replayed, not traced (issue 15): on a static scene (no moving actors) the kernel runs under
     ``dr.freeze`` (:func:`_replayed`), every value it reads an input (:class:`_KernelInputs`: the frame's
-    pose and noise key, the spec's constants and ray tables, the scene's reflectivities, the engine's scene
-    groups), as the LiDARs' fused frames do (``railcert.sensors.lidar.velodyne_fast``); with moving actors,
-    whose poses numpy computes per frame, it is traced each frame.
+    pose as opaque scalars and its noise key, the spec's constants and ray tables, the scene's
+    reflectivities, the engine's scene groups), as the LiDARs' fused frames do
+    (``railcert.sensors.lidar.velodyne_fast``); with moving actors, whose poses numpy computes per frame,
+    it is traced each frame.
     """
     dr, m = fused.dr, fused.m
     rotation = pose[:3, :3].astype(np.float32)
@@ -548,7 +549,9 @@ def _simulate_in_dr(fused, spec: TofSpec, pose: np.ndarray, t: float, scene: Sce
                  "half_scan_distance_m": c32(0.5 * float(spec.scan_distance_m), "tof.half_scan_distance_m")}
     inputs = _KernelInputs(
         components=_ray_components_dr(m, spec.width_px, spec.height_px, spec.fov_h_deg, spec.fov_v_deg),
-        pose=pose_rows_dr(dr, m, pose[None]), reflectivity=reflectivity_table(dr, m, scene.reflectivity_by_object),
+        rotation=rotation_rows_dr(dr, m, rotation),
+        origin=dr.opaque(m.Point3f, pose[:3, 3].astype(np.float32).tolist()),
+        reflectivity=reflectivity_table(dr, m, scene.reflectivity_by_object),
         constants=constants,
         noise_key=dr.opaque(m.UInt64, int(streams.draw_key(rng))) if spec.noise else None,
         groups=fused.groups)
@@ -582,7 +585,8 @@ class _KernelInputs:
     """Every Dr.Jit value the kernel reads (a PyTree: a replay reads these, the current frame's)."""
 
     components: tuple  # 3 x (N,) Float: the pixel rays in the sensor frame
-    pose: Any  # (16,) Float: the pose, row-major (railcert.sensors.range.device.pose_rows_dr)
+    rotation: tuple  # the pose's rotation, 3 rows of 3 opaque Float (railcert.sensors.range.device.rotation_rows_dr)
+    origin: Any  # Point3f: the pose's translation, opaque
     reflectivity: Any  # the scene's ReflectivityTable (railcert.sensors.range.device.reflectivity_table)
     constants: dict  # the spec's constants by role (opaque_constant)
     noise_key: Any  # UInt64, or None without noise
@@ -619,9 +623,8 @@ def _kernel(shape: _KernelShape, inp: _KernelInputs, hits: Callable) -> tuple:
     """
     dr, m, n, c = shape.dr, shape.m, shape.n, inp.constants
     x, y, z = inp.components
-    direction = rotate_rows_dr(dr, m, inp.pose, x, y, z) if shape.rotated else m.Vector3f(x, y, z)
-    origin = m.Point3f(*(dr.gather(m.Float, inp.pose, m.UInt32(4 * r + 3)) for r in range(3)))
-    ray = m.Ray3f(origin, direction)
+    direction = rotate_by_rows_dr(m, inp.rotation, x, y, z) if shape.rotated else m.Vector3f(x, y, z)
+    ray = m.Ray3f(inp.origin, direction)
     t_hit, oid, normal = hits(ray)
 
     def maximum(a, b):  # numpy.maximum: NaN kept, b on equal zeros

@@ -24,7 +24,7 @@ from railcert.harness.memo import BoundedMemo
 
 __all__ = ["ALIGN_BYTES", "aligned_empty", "device_array", "device_copies", "device_array_by_content",
            "kept_by_key", "opaque_constant", "opaque_index", "own_device_array", "pose_rows_dr", "ReflectivityTable",
-           "reflectivity_at_dr", "reflectivity_table", "rotate_components_dr", "rotate_rows_dr"]
+           "reflectivity_at_dr", "reflectivity_table", "rotate_by_rows_dr", "rotate_components_dr", "rotation_rows_dr"]
 
 #: Byte alignment of every numpy array handed to the kernels (a whole AVX-512 register).
 ALIGN_BYTES = 64
@@ -59,20 +59,18 @@ def rotate_components_dr(dr: Any, m: Any, rotation: np.ndarray, x: Any, y: Any, 
     r_i2``, rounded as numpy rounds it (Dr.Jit's portable target has fast math off: no FMA contraction).
     Returns an ``m.Vector3f``.
     """
+    return rotate_by_rows_dr(m, rotation_rows_dr(dr, m, rotation), x, y, z)
+
+
+def rotation_rows_dr(dr: Any, m: Any, rotation: np.ndarray) -> tuple:
+    """The rotation (3, 3) rounded to float32 as 3 rows of 3 opaque ``m.Float`` scalars (a frame's input to a
+    kernel: each a scalar the kernel loads once, where a gather from one array would load it per lane)."""
     r = np.asarray(rotation, dtype=np.float32)
-    rows = [[dr.opaque(m.Float, float(r[i, k])) for k in range(3)] for i in range(3)]
-    return _rotated(m, rows, x, y, z)
+    return tuple(tuple(dr.opaque(m.Float, float(r[i, k])) for k in range(3)) for i in range(3))
 
 
-def rotate_rows_dr(dr: Any, m: Any, pose_rows: Any, x: Any, y: Any, z: Any) -> Any:
-    """:func:`rotate_components_dr` by the rotation of one pose of :func:`pose_rows_dr` (``R_rc`` at ``4 r + c``),
-    read inside the kernel: the pose is a kernel input, not a constant of its code."""
-    rows = [[dr.gather(m.Float, pose_rows, m.UInt32(4 * i + k)) for k in range(3)] for i in range(3)]
-    return _rotated(m, rows, x, y, z)
-
-
-def _rotated(m: Any, rows: list, x: Any, y: Any, z: Any) -> Any:
-    # rotate_components_f32's order: (x R_i0 + y R_i1) + z R_i2
+def rotate_by_rows_dr(m: Any, rows: tuple, x: Any, y: Any, z: Any) -> Any:
+    """:func:`rotate_components_dr` by :func:`rotation_rows_dr`'s rows: ``(x R_i0 + y R_i1) + z R_i2``."""
     return m.Vector3f(*((x * rows[i][0] + y * rows[i][1]) + z * rows[i][2] for i in range(3)))
 
 
@@ -182,11 +180,11 @@ def kept_by_key(key: tuple, build: Callable[[], Any]) -> Any:
 
 
 def pose_rows_dr(dr: Any, m: Any, poses: np.ndarray) -> Any:
-    """Poses (B, 4, 4) float64 (a LiDAR's block poses, a camera's pose) as one Dr.Jit Float array of B rows of
-    16 (each pose row-major), for a kernel to gather.
+    """Poses (B, 4, 4) float64 (a LiDAR's block poses) as one Dr.Jit Float array of B rows of 16 (each pose
+    row-major), for a kernel to gather per lane (one pose for all lanes: :func:`rotation_rows_dr`).
 
-    Rounded to float32 as the sensors' numpy paths round them (``velodyne._world_rays``,
-    ``tof._cast_pixels``; ``R_rc`` at ``4 r + c``, ``t_r`` at ``4 r + 3``), in one numpy cast straight into
+    Rounded to float32 as the sensors' numpy paths round them (``velodyne._world_rays``; ``R_rc`` at
+    ``4 r + c``, ``t_r`` at ``4 r + 3``), in one numpy cast straight into
     a fresh Dr.Jit buffer (``dr.empty``: Dr.Jit's own 64-byte aligned memory, written through its numpy
     view), so no aligned copy and no address check per frame (:func:`device_array`, whose first ``ctypes``
     call of a frame costs more than the rest of this).  Where a numpy view would not write through

@@ -485,6 +485,44 @@ def test_the_mitsuba_frame_made_in_dr_jit_is_the_numpy_path_byte_for_byte(world,
     mitsuba_engine.clear_shared_scenes()
 
 
+def test_replayed_kinect_frames_read_the_current_frame_and_engine(monkeypatch, speckles):
+    # on a static scene the kernel runs under dr.freeze: each replay must trace the engine it is given (two
+    # cases' engines: the same kept wall, their own box at two places) and read the frame's own pose, noise key,
+    # spec constants and scene table (the numpy path's frame each time)
+    import drjit as dr  # heavy: only this test looks at the recordings
+
+    from railcert.sensors.depth import kinect
+    from railcert.sensors.engines import mitsuba_engine
+    from railcert.sensors.engines.testing import grid_mesh
+
+    mitsuba_engine.clear_shared_scenes()
+    wall_v, wall_f = grid_mesh(32, 32, 5.0, 3.0)
+    wall = MeshInstance(0, wall_v @ rotation_rpy(0.0, -math.pi / 2, 0.0).T + [3.5, 0.0, 0.0], wall_f,
+                        geometry_key="test/kinect-replay-wall")
+    box_v, box_f = box_mesh([1.5, -0.3, -0.4], [1.8, 0.1, 0.3])
+    boxes = {"box left": MeshInstance(1, box_v, box_f), "box right": MeshInstance(1, box_v + [0.2, 0.6, 0.1], box_f)}
+    engines = {name: make_engine("mitsuba", [wall, box]) for name, box in boxes.items()}
+    general = {name: make_engine("mitsuba", [wall, box], fused=False) for name, box in boxes.items()}
+    assert all(len(engine._groups) == 2 for engine in engines.values())
+    replayed = kinect._replayed(dr)
+    recorded = []
+    for round_ in range(3):
+        scene = SceneOptics(reflectivity_by_object=[0.6, 0.3 + 0.2 * round_])
+        for k, name in enumerate(engines):
+            spec = kinect_spec(sigma_disparity_px=0.05 * (round_ + 1 + k), max_distance_m=4.0 - 0.1 * round_)
+            pose = pose_matrix(rotation_rpy(0.01 * round_, 0.02 * k, -0.03 * round_), [0.05 * round_, 0.0, 0.1])
+            expected, got = numpy_and_fused_frames(lambda engine: simulate(
+                spec, engine, static_pose_fn(pose), scene=scene,
+                request=FrameRequest(start_time_s=0.1 * round_, rng=np.random.default_rng(10 * round_ + k),
+                                     speckle_map=speckles)), general[name], engines[name], monkeypatch)
+            assert_same_frame(got, expected)
+            assert {0, 1} <= set(np.unique(expected.object_id[expected.valid]).tolist())
+            recorded.append(replayed.n_recordings)
+    assert recorded[0] >= 1, "the frames ran under dr.freeze"
+    assert recorded[-1] == recorded[-3], "the last round replayed both engines' recordings"
+    mitsuba_engine.clear_shared_scenes()
+
+
 @pytest.mark.parametrize("density, window_px", [(0.12, 9), (0.5, 9), (0.9, 11), (0.7, 15)])
 def test_the_window_rule_in_dr_jit_is_the_numpy_function_bit_for_bit(density, window_px):
     # issue 15: speckle._window_on_pairs_dr sums each speckle's window as numpy.add.reduceat does (the first
