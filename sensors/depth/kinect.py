@@ -149,6 +149,7 @@ from railcert.sensors.range import FrameRequest, steps, streams
 from railcert.sensors.range.device import (
     device_array,
     device_copies,
+    frozen_kernel,
     opaque_constant,
     reflectivity_at_dr,
     reflectivity_table,
@@ -569,13 +570,10 @@ class _LitInputs:
     groups: tuple  # the engine's static scenes (FusedTrace.groups; empty with moving actors)
 
 
-#: Recordings of the kernel each process keeps (dr.freeze's ``limit``): as the ToF camera's.
-MAX_RECORDINGS = 4
-
-
 @functools.cache
 def _replayed(dr: Any) -> Any:
-    """:func:`_lit_kernel` under ``dr.freeze``, the traces from the inputs' groups."""
+    """:func:`_lit_kernel` under ``dr.freeze`` (:func:`~railcert.sensors.range.device.frozen_kernel`), the traces
+    from the inputs' groups."""
 
     def frame(shape: _LitShape, inputs: _LitInputs) -> tuple:
         def hits(ray, active=None):
@@ -583,7 +581,7 @@ def _replayed(dr: Any) -> Any:
 
         return _lit_kernel(shape, inputs, hits)
 
-    return dr.freeze(frame, limit=MAX_RECORDINGS, warn_after=1 << 30)
+    return frozen_kernel(dr, frame)
 
 
 def _lit_kernel(shape: _LitShape, inp: _LitInputs, hits: Callable) -> tuple:

@@ -103,6 +103,7 @@ from railcert.sensors.engines.base import Engine
 from railcert.sensors.range import FrameRequest, steps, streams
 from railcert.sensors.range.device import (
     device_array,
+    frozen_kernel,
     opaque_constant,
     reflectivity_at_dr,
     reflectivity_table,
@@ -599,20 +600,15 @@ def _ray_components_dr(m: Any, width_px: int, height_px: int, fov_h_deg: float, 
     return tuple(device_array(m.Float, c) for c in _ray_components(width_px, height_px, fov_h_deg, fov_v_deg))
 
 
-#: Recordings of the kernel each process keeps (dr.freeze's ``limit``, least recently used out): one per
-#: case's engine (its scene groups are inputs whose identity keys a recording) and kernel shape.
-MAX_RECORDINGS = 4
-
-
 @functools.cache
 def _replayed(dr: Any) -> Any:
-    """:func:`_kernel` under ``dr.freeze``, the trace from the inputs' groups (``warn_after`` off: every new
-    case's engine records anew by design)."""
+    """:func:`_kernel` under ``dr.freeze`` (:func:`~railcert.sensors.range.device.frozen_kernel`), the trace from
+    the inputs' groups."""
 
     def frame(shape: _KernelShape, inputs: _KernelInputs) -> tuple:
         return _kernel(shape, inputs, lambda ray: shape.hits_groups(shape.dr, shape.m, inputs.groups, ray))
 
-    return dr.freeze(frame, limit=MAX_RECORDINGS, warn_after=1 << 30)
+    return frozen_kernel(dr, frame)
 
 
 def _kernel(shape: _KernelShape, inp: _KernelInputs, hits: Callable) -> tuple:

@@ -80,7 +80,7 @@ the poses, the opaque scalars and the engine's scenes with their lookups,
 later frames launch the recorded kernels without running this module's
 Python again.  A scene is keyed by its identity: each case's engine
 records twice (its first frame, and once more when Mitsuba swaps a scene
-variable after it), then replays; :data:`MAX_RECORDINGS` are kept.
+variable after it), then replays; :data:`~railcert.sensors.range.device.MAX_RECORDINGS` are kept.
 Measured per sector frame on one Dr.Jit thread: 0.25-0.45 ms less serial
 Python (the replay still traverses the scenes, ~0.23 ms), 2 % of a
 campaign's simulation time (benchmarks/README.md).  A replay traverses
@@ -120,6 +120,7 @@ from railcert.sensors.range.device import (
     aligned_empty,
     device_array,
     device_array_by_content,
+    frozen_kernel,
     kept_by_key,
     opaque_constant,
     opaque_index,
@@ -520,17 +521,12 @@ def _inputs(dr: Any, m: Any, spec: VelodyneSpec | IbeoSpec, geo: ScanTables, sca
         n_seq=opaque_index(dr, m, geo.n_sequences, "n_seq"), start_s=start_s, noise_key=noise_key, groups=hook.groups)
 
 
-#: Recordings of the frame's kernels each process keeps (dr.freeze's ``limit``, least recently used out): one
-#: per case's engine (its own scene is an input whose identity keys a recording) and frame shape.
-MAX_RECORDINGS = 4
-
-
 @functools.cache
 def _replayed(dr: Any) -> Any:
     """:func:`_frame_kernels` under ``dr.freeze`` (module docstring, "Replayed, not traced"): a case's first
     frames trace and record the kernels, the next ones replay them.  The static trace comes from the inputs'
     groups (:func:`railcert.sensors.engines.mitsuba_engine.trace_groups`), so a replay traces the current
-    engine's scenes; ``warn_after`` off, since every new case's engine records anew by design."""
+    engine's scenes (:func:`~railcert.sensors.range.device.frozen_kernel`)."""
 
     def frame(shape: _Shape, inputs: _FrameInputs) -> tuple[Any, Any, Any]:
         def trace(ray: Any) -> tuple[Any, Any]:
@@ -538,7 +534,7 @@ def _replayed(dr: Any) -> Any:
 
         return _frame_kernels(shape, inputs, trace, _StageClock(shape.dr, None))
 
-    return dr.freeze(frame, limit=MAX_RECORDINGS, warn_after=1 << 30)
+    return frozen_kernel(dr, frame)
 
 
 def _frame_kernels(shape: _Shape, inp: _FrameInputs, trace: Any, clock: "_StageClock") -> tuple[Any, Any, Any]:

@@ -22,9 +22,10 @@ import numpy as np
 
 from railcert.harness.memo import BoundedMemo
 
-__all__ = ["ALIGN_BYTES", "aligned_empty", "device_array", "device_copies", "device_array_by_content",
-           "kept_by_key", "opaque_constant", "opaque_index", "own_device_array", "pose_rows_dr", "ReflectivityTable",
-           "reflectivity_at_dr", "reflectivity_table", "rotate_by_rows_dr", "rotate_components_dr", "rotation_rows_dr"]
+__all__ = ["ALIGN_BYTES", "MAX_RECORDINGS", "aligned_empty", "frozen_kernel", "device_array", "device_copies",
+           "device_array_by_content", "kept_by_key", "opaque_constant", "opaque_index", "own_device_array",
+           "pose_rows_dr", "ReflectivityTable", "reflectivity_at_dr", "reflectivity_table", "rotate_by_rows_dr",
+           "rotate_components_dr", "rotation_rows_dr"]
 
 #: Byte alignment of every numpy array handed to the kernels (a whole AVX-512 register).
 ALIGN_BYTES = 64
@@ -139,6 +140,18 @@ def opaque_index(dr: Any, m: Any, value: int, role: str) -> Any:
     """``value`` as an opaque ``m.UInt32`` scalar, made once per role and value (:func:`opaque_constant`'s
     twin for the counts and offsets a kernel reads, such as a LiDAR slice's first sequence)."""
     return _CONSTANTS.get_or_build((m.UInt32, role, int(value)), lambda: dr.opaque(m.UInt32, int(value)))
+
+
+#: Recordings a frozen sensor kernel keeps per process (``dr.freeze``'s ``limit``, least recently used out): one
+#: per case's engine (its scene groups are inputs whose identity keys a recording) and kernel shape.
+MAX_RECORDINGS = 4
+
+
+def frozen_kernel(dr: Any, frame: Callable) -> Any:
+    """``frame`` under ``dr.freeze`` as every fused sensor kernel is replayed (the LiDARs', the ToF camera's, the
+    Kinect's): at most :data:`MAX_RECORDINGS` recordings, ``warn_after`` off (every new case's engine records
+    anew by design).  ``frame`` must read only its arguments (a PyTree of the frame's Dr.Jit values)."""
+    return dr.freeze(frame, limit=MAX_RECORDINGS, warn_after=1 << 30)
 
 
 #: Entries of each per-process cache below (least recently used out); a campaign uses a handful.
