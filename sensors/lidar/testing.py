@@ -11,6 +11,7 @@ import dataclasses
 import numpy as np
 
 from railcert.harness.frames import pose_matrix
+from railcert.sensors.range import FrameRequest
 
 from .frame import LidarFrame
 
@@ -120,8 +121,6 @@ def frames_on_each(simulate, engines, spec, pose_fn, *, scene, draw_bias, part=N
     """One frame request simulated on each of ``engines`` (a tuple of frames, in their order): the same start,
     slice, weather, noise stream (``seed``) and laser bias (``draw_bias(spec, rng)`` from seed 7, with noise
     on), to compare two paths of one sensor model (``simulate``: its module's function)."""
-    from railcert.sensors.range import FrameRequest
-
     bias = draw_bias(spec, np.random.default_rng(7)) if spec.noise else None
     return tuple(simulate(spec, engine, pose_fn, scene=scene,
                           request=FrameRequest(start_time_s=start_s, rng=np.random.default_rng(seed), part=part,
