@@ -12,7 +12,12 @@ imports are not counted):
   sum(case_s)) / cases`` (start-up, scheduling, the run's own files);
 * runs ``--tasks`` no-op cases (a task that returns a real case record, which
   the driver stores as in a run) through each executor: ``wall_ms`` and
-  ``driver_cpu_ms`` per case, the executor's and the driver's own cost.
+  ``driver_cpu_ms`` per case, the executor's and the driver's own cost
+  (``driver_thread_s_per_task`` in the JSON: of it the driver's main thread;
+  Ray's own threads run in the driver's process too).
+
+The cases run on the engine ``--engine`` names (default: railcert's default
+engine, as ``railcert run``).
 
 The projection for a night of ``--night`` cases on N nodes of ``--node-cores``
 cores each, for Ray: ``wall(N) = startup_s + fixed_s + max(night * (case_s +
@@ -38,6 +43,8 @@ does.  Run: ``python benchmarks/bench_ray.py --cases 12``.
 
 from __future__ import annotations
 
+import portable  # noqa: F401  (before numpy, which pyarrow imports: the portable target the workers pin too)
+
 import argparse
 import json
 import os
@@ -57,6 +64,7 @@ from railcert.harness.caserun import CaseResult, store_case
 from railcert.harness.executor import Task
 from railcert.harness.executors import open_executor
 from railcert.harness.history.reuse import source_state
+from railcert.sensors.engines import default_engine_name
 
 NODES = (1, 4, 16, 64)
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -67,9 +75,9 @@ def _driver_cpu_s() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def _measure(scenario: str, out: pathlib.Path, slots: int, limit: int, **options: object) -> dict:
+def _measure(scenario: str, out: pathlib.Path, slots: int, limit: int, engine: str, **options: object) -> dict:
     cpu, start = _driver_cpu_s(), time.perf_counter()
-    summary = run_campaign(scenario, out_dir=out, engine="open3d", write_report=False, progress=None,
+    summary = run_campaign(scenario, out_dir=out, engine=engine, write_report=False, progress=None,
                            workers=slots, repeats=1, limit=limit, **options)
     wall, driver = time.perf_counter() - start, _driver_cpu_s() - cpu
     case_sum = sum(row["total_s"] for row in pq.read_table(out / "timings.parquet").to_pylist())
@@ -88,16 +96,17 @@ def _echo(record: dict) -> CaseResult:
 
 def _driver_overhead(out: pathlib.Path, record: dict, slots: int, tasks: int, **options: object) -> dict:
     """Wall and driver CPU per task of ``tasks`` no-op cases that return ``record``, each stored by the driver."""
-    cpu, start = _driver_cpu_s(), time.perf_counter()
+    cpu, thread, start = _driver_cpu_s(), time.thread_time(), time.perf_counter()
     with open_executor(options.pop("executor", "process"), _echo, workers=slots, initializer=None, initargs=(),
                        on_retry=None, address=options.pop("address", None)) as pool:
         for outcome in pool.map([Task(f"t{n}", (record,)) for n in range(tasks)]):
             store_case(out, outcome.key, outcome.value)
     return {"tasks": tasks, "wall_s_per_task": (time.perf_counter() - start) / tasks,
-            "driver_cpu_s_per_task": (_driver_cpu_s() - cpu) / tasks}
+            "driver_cpu_s_per_task": (_driver_cpu_s() - cpu) / tasks,
+            "driver_thread_s_per_task": (time.thread_time() - thread) / tasks}
 
 
-def _identity_check(scenario: str, work: pathlib.Path, address: str, cpus: int, cases: int) -> dict:
+def _identity_check(scenario: str, work: pathlib.Path, address: str, cpus: int, cases: int, engine: str) -> dict:
     """Run the first ``cases`` cases both ways; what differs between the two run directories."""
     walls, sources = {}, {}
     # the process pool first: ray.init puts Ray's thirdparty_files on this process's sys.path, which changes
@@ -105,7 +114,7 @@ def _identity_check(scenario: str, work: pathlib.Path, address: str, cpus: int, 
     for name, options in (("process", {}), ("ray", {"executor": "ray", "address": address})):
         sources[name] = source_state()  # what each run's input keys hash: the checkout as the run starts
         start = time.perf_counter()
-        run_campaign(scenario, out_dir=work / name, engine="open3d", write_report=False, progress=None,
+        run_campaign(scenario, out_dir=work / name, engine=engine, write_report=False, progress=None,
                      workers=cpus, repeats=1, limit=cases, **options)
         walls[name] = time.perf_counter() - start
     differ = [table for table in ("results.parquet", "cases.parquet")
@@ -139,11 +148,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--limit", type=int, default=8, help="the first N cases of the first repeat (default 8)")
     parser.add_argument("--cpus", type=int, default=2, help="CPUs of the local Ray head, and process workers")
     parser.add_argument("--tasks", type=int, default=400, help="no-op cases of the driver-overhead runs")
+    parser.add_argument("--engine", default=None,
+                        help="the cases' ray engine (default: the campaign's own default, railcert's default engine)")
     parser.add_argument("--night", type=int, default=100_000, help="cases of the projected night")
     parser.add_argument("--node-cores", type=int, default=32, help="cores per node of the projected cluster")
     parser.add_argument("--cases", type=int, default=None, metavar="N",
                         help="instead: the identity check, the first N cases run both ways, files compared")
     args = parser.parse_args(argv)
+    engine = args.engine or default_engine_name()
 
     work = pathlib.Path(tempfile.mkdtemp(prefix="ray", dir="/tmp"))  # short: Ray's AF_UNIX sockets live under it
     ray_cli = str(pathlib.Path(sys.executable).with_name("ray"))
@@ -156,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
     startup_s = time.perf_counter() - started
     if args.cases is not None:
         try:
-            check = _identity_check(args.scenario, work, address, args.cpus, args.cases)
+            check = _identity_check(args.scenario, work, address, args.cpus, args.cases, engine)
         finally:
             subprocess.run([ray_cli, "stop"], capture_output=True, env=env)
             shutil.rmtree(work, ignore_errors=True)
@@ -166,13 +178,13 @@ def main(argv: list[str] | None = None) -> int:
                  + (")" if check["input_keys_compared"] else " but their input keys: the checkout changed)")
                  if check["identical"]
                  else "DIFFER: " + ", ".join(check["differ"])))
-        print(json.dumps({**check, "startup_s": startup_s, "cpus": args.cpus}))
+        print(json.dumps({**check, "startup_s": startup_s, "cpus": args.cpus, "engine": engine}))
         return 0 if check["identical"] else 1
     try:
-        _measure(args.scenario, work / "warm-up", 1, 1)
-        figures = {"ray": _per_case(_measure(args.scenario, work / "ray", args.cpus, args.limit, executor="ray",
-                                             address=address), args.cpus),
-                   "process": _per_case(_measure(args.scenario, work / "process", args.cpus, args.limit),
+        _measure(args.scenario, work / "warm-up", 1, 1, engine)
+        figures = {"ray": _per_case(_measure(args.scenario, work / "ray", args.cpus, args.limit, engine,
+                                             executor="ray", address=address), args.cpus),
+                   "process": _per_case(_measure(args.scenario, work / "process", args.cpus, args.limit, engine),
                                         args.cpus)}
         record = read_case_record(next((work / "ray" / "cases").glob("*.json")))
         bare = {"process": _driver_overhead(work / "bare-process", record, args.cpus, args.tasks),
@@ -192,14 +204,15 @@ def main(argv: list[str] | None = None) -> int:
               f"{row['case_s']:.2f} s, slot held {row['slot_s']:.2f} s beyond it per case")
     for name, row in bare.items():
         print(f"{name:8s} {row['tasks']} no-op cases: {row['wall_s_per_task'] * 1000:.1f} ms wall and "
-              f"{row['driver_cpu_s_per_task'] * 1000:.1f} ms driver CPU per case")
+              f"{row['driver_cpu_s_per_task'] * 1000:.1f} ms driver CPU per case (its main thread "
+              f"{row['driver_thread_s_per_task'] * 1000:.1f} ms)")
     print(f"ray/process: case cost x{figures['ray']['case_s'] / figures['process']['case_s']:.2f}, no-op wall x"
           f"{bare['ray']['wall_s_per_task'] / bare['process']['wall_s_per_task']:.2f}, driver CPU x"
           f"{bare['ray']['driver_cpu_s_per_task'] / bare['process']['driver_cpu_s_per_task']:.2f}; cluster start "
           f"{startup_s:.1f} s, fixed {fixed_s:.1f} s")
     for nodes, wall in projection.items():
         print(f"projected {args.night} cases on {nodes} x {args.node_cores} cores: {wall / 3600:.2f} h")
-    print(json.dumps({"executors": figures, "bare": bare, "startup_s": startup_s, "fixed_s": fixed_s,
+    print(json.dumps({"engine": engine, "executors": figures, "bare": bare, "startup_s": startup_s, "fixed_s": fixed_s,
                       "node_cores": args.node_cores, "night": args.night, "projected_wall_s": projection}))
     return 0
 
