@@ -28,7 +28,10 @@ line, exit 2) a cluster no alive node of which can hold a case's resources
 (:func:`check_fits`: Ray would keep its tasks pending for ever) and a node whose
 workers, prepared by the initializer, report another :func:`worker_identity`
 (railcert version, commit and diff, Python, determinism key) than the driver
-prepared the same way (:func:`check_same_identity`; one probe task per node).
+prepared the same way (:func:`check_same_identity`; one probe task per node),
+and a driver that imported numpy before railcert (a script importing numpy,
+pyarrow or pandas first: numpy's AVX-512 kernels run in it on an AVX-512
+host, so its key could never be the workers'; ``numpy_pinned=False``).
 
 The workers get the driver's ``PYTHONPATH`` (plug-ins on it are found as in
 the driver; Ray itself adds the driver's working directory),
@@ -49,7 +52,7 @@ import warnings
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Iterator, Mapping
 
-from railcert.harness.determinism import determinism_key
+from railcert.harness.determinism import determinism_key, numpy_dispatch
 from railcert.harness.history.reuse import source_state
 from railcert.harness.executor import (MAX_START_FAILURES, ExecutorSettingError, Outcome, Task, WorkerStartError,
                                        call_contained)
@@ -203,10 +206,25 @@ def check_same_identity(driver: Mapping[str, Any], worker: Mapping[str, Any], *,
 
 def _driver_identity(initializer: Callable[..., Any] | None, initargs: tuple) -> dict[str, str | None]:
     """:func:`worker_identity` of the driver after the workers' initializer (it pins the portable target here
-    as there; the driver runs no case)."""
+    as there; the driver runs no case).
+
+    Raises
+    ------
+    ExecutorSettingError
+        numpy was imported in the driver before railcert (a script that imports numpy, pyarrow or pandas
+        first), so it runs its AVX-512 kernels here and no pin can switch them off any more: the driver's
+        key could never be its workers', and the message says so instead of blaming the nodes.
+    """
     status, identity, text = ray_task(worker_identity, initializer, initargs, ())
     if status != "done":
         raise WorkerStartError(f"the driver cannot prepare itself as a worker would:\n{text.rstrip()}")
+    if initializer is not None and not numpy_dispatch()["pinned"]:
+        raise ExecutorSettingError(
+            "numpy_pinned=False: this process imported numpy before railcert, so numpy runs its AVX-512 kernels "
+            "here and the driver's determinism key is not its workers' (railcert.harness.determinism); no case "
+            "was sent; import railcert before numpy (and pyarrow, pandas) in the script that starts the run, or "
+            f"set NPY_DISABLE_CPU_FEATURES='{os.environ.get('NPY_DISABLE_CPU_FEATURES', '')}' before Python "
+            "starts, or run it with `railcert run`")
     return identity
 
 

@@ -213,6 +213,34 @@ def test_check_same_identity_names_both_values_of_each_field_that_differs():
     assert "\n" not in str(raised.value)
 
 
+def test_a_driver_that_imported_numpy_before_railcert_is_refused_with_that_cause(monkeypatch):
+    # numpy picks its kernels when imported; a script that imports it (or pyarrow, pandas) before railcert runs
+    # AVX-512 kernels in the driver on an AVX-512 host, and no pin switches them off: the driver's key can never
+    # be its workers', which is the driver's doing, not the nodes'
+    monkeypatch.setattr(ray_executor, "numpy_dispatch", lambda: {"pinned": False})
+    with pytest.raises(ExecutorSettingError) as raised:
+        ray_executor._driver_identity(_init_worker, (1,))
+    message = str(raised.value)
+    assert message.startswith("numpy_pinned=False: this process imported numpy before railcert, so numpy runs its "
+                              "AVX-512 kernels here and the driver's determinism key is not its workers' ")
+    assert "import railcert before numpy (and pyarrow, pandas)" in message and "NPY_DISABLE_CPU_FEATURES='" in message
+    monkeypatch.undo()
+    assert ray_executor._driver_identity(_init_worker, (1,))["determinism_key"]  # pinned here: no refusal
+
+
+def test_a_real_script_that_imports_numpy_first_is_refused_on_an_avx512_host():
+    from railcert.harness.determinism import host_isa
+
+    if not host_isa()["avx512f"]:
+        pytest.skip("an AVX2 host: numpy runs its AVX2 kernels whatever the import order")
+    script = ("import numpy\nfrom railcert.harness import ray_executor\nfrom railcert.harness.caserun import "
+              "init_worker\ntry:\n    ray_executor._driver_identity(init_worker, (1,))\nexcept Exception as exc:\n"
+              "    print(exc)\n")
+    env = {key: value for key, value in os.environ.items() if key != "NPY_DISABLE_CPU_FEATURES"}
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=300)
+    assert run.stdout.startswith("numpy_pinned=False: this process imported numpy before railcert"), run.stderr
+
+
 def _run(scenario, out, **options):
     summary = run_campaign(str(scenario), out_dir=out, engine="open3d", progress=None, write_report=False,
                            **options)
