@@ -78,7 +78,7 @@ from railcert.sensors.rig import calibration_files_of
 __all__ = ["EXIT_OK", "EXIT_FAILED", "EXIT_INVALID", "EXIT_CRASHED", "CampaignSummary", "run_campaign",
            "select_cases", "RunDirectoryError", "RunWriteError", "prepare_run", "finish_run", "run_one",
            "replay_command", "default_case_timeout_s", "check_case_timeout_s", "read_case_record", "CRASH_CASE",
-           "CRASH_INFRASTRUCTURE", "write_case_record", "CASE_MEMORY_BYTES"]
+           "CRASH_INFRASTRUCTURE", "write_case_record", "CASE_MEMORY_BYTES", "case_resources"]
 
 EXIT_OK, EXIT_FAILED, EXIT_INVALID, EXIT_CRASHED = (outcomes.EXIT_OK, outcomes.EXIT_FAILED, outcomes.EXIT_INVALID,
                                                     outcomes.EXIT_CRASHED)
@@ -289,10 +289,10 @@ def check_case_request(executor: str, cpus_per_case: int | None, memory_gb_per_c
 CASE_MEMORY_BYTES = 1024 ** 3
 
 
-def _case_resources(engine: str, threads: int, memory_gb: float | None = None) -> Resources:
-    """The resources one case of ``engine`` takes: its Dr.Jit threads, ``memory_gb`` GiB (None:
-    :data:`CASE_MEMORY_BYTES`), and a GPU where Mitsuba runs on one here (the driver's choice of variant is the
-    workers' too)."""
+def case_resources(engine: str, threads: int, memory_gb: float | None = None) -> Resources:
+    """The resources one case of ``engine`` takes (and one slice of a scan, :mod:`railcert.harness.scan_slices`):
+    its Dr.Jit threads, ``memory_gb`` GiB (None: :data:`CASE_MEMORY_BYTES`), and a GPU where Mitsuba runs on one
+    here (the driver's choice of variant is the workers' too)."""
     gpus = 0.0
     if engine == "mitsuba":
         gpus = 1.0 if (mitsuba_status()[0] or "").startswith("cuda") else 0.0
@@ -378,7 +378,7 @@ def _run_cases(spec, out: Path, cases, *, max_cases: int, engine: str, detector:
     by_id = {case.case_id: case for case in todo}
     tasks = _case_tasks(spec, todo, max_cases=max_cases, engine=engine, detector=detector, record=record,
                         case_timeout_s=case_timeout_s,
-                        resources=_case_resources(engine, threads, executor.memory_gb_per_case))
+                        resources=case_resources(engine, threads, executor.memory_gb_per_case))
 
     def retrying(case_id: str, exitcode: int | None) -> None:
         died = describe_exit(exitcode) if exitcode is not None else "lost"

@@ -62,7 +62,7 @@ from railcert.sensors.rig import sensor_model_of
 
 __all__ = ["ScanError", "build_case_world", "scan_case", "scan_case_batch", "merge_scan_slices", "frame_noise_stream",
            "lidar_materials", "scene_optics", "DeliveredScan", "scan_case_delivered", "describe_failure",
-           "annotate_scan_outputs", "FAILURES_METADATA_KEY"]
+           "annotate_scan_outputs", "FAILURES_METADATA_KEY", "check_sliced_scan", "delivered_slices"]
 
 PoseFn = Callable[[np.ndarray], np.ndarray]
 #: The family whose sensor instance projects one fixed speckle pattern (``sensor/<name>/speckle``), thesis §6.3.4.
@@ -418,6 +418,78 @@ def _acts_on(failure, start_s: float, completed_s: float) -> bool:
     return failure.active_at(completed_s)
 
 
+def _frame_failures(world: World, sensor_name: str,
+                    time_s: float) -> tuple[FailurePlan, float, Callable[[float], float], dict[str, Any]]:
+    """The sensor's failure plan, its frame period, its frames' completion time (of a start time), and the
+    :class:`DeliveredScan` fields of the frame starting at ``time_s`` that do not depend on its content (the
+    failures that act on it)."""
+    plan = FailurePlan.for_sensor(world.spec, sensor_name)
+    lidar = _range_model(world.spec.sensor(sensor_name)).frame_kind == POINT_CLOUD
+    period = 1.0 / float(plan.model_spec.rate_hz)
+
+    def completion(start: float) -> float:
+        return start + period if lidar else start
+
+    start = float(time_s)
+    completed = completion(start)
+    applied = tuple(describe_failure(f) for f in plan.failures if _acts_on(f, start, completed))
+    inactive = tuple(describe_failure(f) for f in plan.failures if not _acts_on(f, start, completed))
+    return plan, period, completion, dict(sensor=sensor_name, time_s=start, completed_at_s=completed,
+                                          applied=applied, inactive=inactive)
+
+
+def _clean_only(sensor_name: str, applied: tuple[str, ...]) -> ScanError:
+    return ScanError(f"sensor {sensor_name!r}: failures ({'; '.join(applied)}) act on whole frames; a time slice "
+                     "or a sequence of frames is scanned clean only (failures=False, railcert scan --no-failures)")
+
+
+def check_sliced_scan(world: World, sensor_name: str, n_slices: int, *, time_s: float = 0.0, n_frames: int = 1,
+                      failures: bool = True) -> None:
+    """Refuse, before any slice is simulated, what :func:`scan_case_delivered` would refuse for each slice of
+    ``n_slices`` (``time_slice=(k, n_slices)``): a slice count the scan cannot be split into (the sensor's own
+    ``slice_bounds`` message, naming the allowed range), or with ``failures`` a failure that acts on the frame
+    (failures act on whole frames).
+
+    Raises
+    ------
+    RailcertError
+        :class:`ScanError`, or the sensor's own error for the slice count.
+    """
+    sensor = world.spec.sensor(sensor_name)
+    descriptor = _range_model(sensor)
+    if isinstance(n_slices, bool) or not isinstance(n_slices, int) or n_slices < 1:
+        raise ScanError(f"n_slices={n_slices!r}: must be an int >= 1")
+    model = _world_lookups(world)["specs"].get(sensor_name) or descriptor.spec_for(sensor)
+    if descriptor.frame_kind == POINT_CLOUD:
+        descriptor.slice_bounds(model, n_slices)
+    else:
+        descriptor.slice_bounds(n_frames, n_slices)
+    applied = _frame_failures(world, sensor_name, time_s)[3]["applied"]
+    if failures and applied:
+        raise _clean_only(sensor_name, applied)
+
+
+def delivered_slices(parts: Iterable[DeliveredScan]) -> DeliveredScan:
+    """The :class:`DeliveredScan` of a whole scan interval from those of its slices (:func:`scan_case_delivered`
+    with ``time_slice=(k, n)`` for every k, any order): the slices' frames merged (:func:`merge_scan_slices`),
+    which is exactly the single pass, and the slices' common fields, which are the single pass's.
+
+    Raises
+    ------
+    ScanError
+        The parts are not slices of one scan (their sensor, start, failures or delivery differ).
+    """
+    parts = list(parts)
+    if not parts:
+        raise ScanError("delivered_slices: no slices")
+    first = parts[0]
+    common = [dataclasses.replace(part, frame=None) for part in parts]
+    if any(other != common[0] for other in common[1:]):
+        raise ScanError("delivered_slices: the slices are not of one scan (sensor, start time, failures or delivery "
+                        "differ)")
+    return dataclasses.replace(first, frame=merge_scan_slices(part.frame for part in parts))
+
+
 def scan_case_delivered(spec: ScenarioSpec, case: Case, sensor_name: str, *, time_s: float = 0.0,
                         failures: bool = True, engine: Engine | None = None, engine_name: str | None = None,
                         world: World | None = None, time_slice: tuple[int, int] | None = None,
@@ -452,25 +524,14 @@ def scan_case_delivered(spec: ScenarioSpec, case: Case, sensor_name: str, *, tim
     """
     if world is None:
         world = build_case_world(spec, case)
-    plan = FailurePlan.for_sensor(world.spec, sensor_name)
-    lidar = _range_model(world.spec.sensor(sensor_name)).frame_kind == POINT_CLOUD
-    period = 1.0 / float(plan.model_spec.rate_hz)
-
-    def completion(start: float) -> float:
-        return start + period if lidar else start
-
-    start = float(time_s)
-    completed = completion(start)
-    applied = tuple(describe_failure(f) for f in plan.failures if _acts_on(f, start, completed))
-    inactive = tuple(describe_failure(f) for f in plan.failures if not _acts_on(f, start, completed))
-    common = dict(sensor=sensor_name, time_s=start, completed_at_s=completed, applied=applied, inactive=inactive)
+    plan, period, completion, common = _frame_failures(world, sensor_name, time_s)
+    start, completed, applied = common["time_s"], common["completed_at_s"], common["applied"]
     if not failures or not applied:
         frame = scan_case(spec, case, sensor_name, time_s=start, engine=engine, engine_name=engine_name, world=world,
                           time_slice=time_slice, n_frames=n_frames)
         return DeliveredScan(frame=frame, failures=failures, delivered_at_s=completed, **common)
     if time_slice is not None or n_frames != 1:
-        raise ScanError(f"sensor {sensor_name!r}: failures ({'; '.join(applied)}) act on whole frames; a time slice "
-                        "or a sequence of frames is scanned clean only (failures=False, railcert scan --no-failures)")
+        raise _clean_only(sensor_name, applied)
     if engine is None:
         engine = make_engine(engine_name, world.to_mesh_instances())
 

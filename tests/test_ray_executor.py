@@ -213,6 +213,15 @@ def test_check_same_identity_names_both_values_of_each_field_that_differs():
     assert "\n" not in str(raised.value)
 
 
+def test_a_scan_in_slices_on_the_cluster_is_the_single_pass(cluster, scenario, tmp_path):
+    # issue 15: a single huge frame split by time slices across Ray tasks (thesis §6.5.2), merged byte for byte
+    one, split = tmp_path / "one.parquet", tmp_path / "split.parquet"
+    assert main(["scan", str(scenario), "--case", "first", "--sensor", "roof_lidar", "--out", str(one)]) == 0
+    assert main(["scan", str(scenario), "--case", "first", "--sensor", "roof_lidar", "--slices", "4", "--executor",
+                 "ray", "--address", cluster, "--out", str(split)]) == 0
+    assert split.read_bytes() == one.read_bytes() and len(one.read_bytes()) > 10_000
+
+
 def test_a_driver_that_imported_numpy_before_railcert_is_refused_with_that_cause(monkeypatch):
     # numpy picks its kernels when imported; a script that imports it (or pyarrow, pandas) before railcert runs
     # AVX-512 kernels in the driver on an AVX-512 host, and no pin switches them off: the driver's key can never

@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from railcert.harness.cli.case import UsageError, case_arguments, load_case
-from railcert.harness.defaults import ENGINE_NAMES
+from railcert.harness.defaults import DEFAULT_EXECUTOR, ENGINE_NAMES
 from railcert.harness.outcomes import EXIT_OK
 
 
@@ -25,6 +25,9 @@ per pixel), .npz (every image: range, clean range, validity, ids, amplitude),
 examples:
   railcert scan scenarios/person_on_track.yaml --case first --sensor roof_lidar --out scan.parquet
   railcert scan scenarios/person_on_track.yaml --case 1054 --sensor roof_lidar --time-s 1.0 --engine open3d --out scan.pcd
+  railcert scan scenarios/person_on_track.yaml --case first --sensor roof_lidar --slices 8 --out scan.parquet
+  railcert scan scenarios/person_on_track.yaml --case first --sensor roof_lidar --slices 64 --executor ray \
+      --address auto --out scan.parquet
 """
 
 
@@ -50,6 +53,16 @@ def register(commands: argparse._SubParsersAction) -> None:
                       help="time slicing (thesis §6.5.2): only the K-th of N equal parts of the scan interval "
                            "(1 <= K <= N; a LiDAR's rotation, or a depth camera's --frames); the parts merge into "
                            "exactly the single pass (railcert.harness.scan.merge_scan_slices)")
+    scan.add_argument("--slices", type=int, default=None, metavar="N",
+                      help="the whole scan interval in N time slices run as tasks on --executor (a huge frame on "
+                           "many cores or machines), merged into exactly the single pass")
+    scan.add_argument("--executor", default=None, metavar="NAME",
+                      help="with --slices: where the slices run: process (the local process pool, the default), "
+                           "ray (Ray tasks; see --address), or a registered executor")
+    scan.add_argument("--workers", type=int, default=None, metavar="W",
+                      help="with --slices: slices at once (default: all cores; with --executor ray the cluster's CPUs)")
+    scan.add_argument("--address", default=None, metavar="ADDR",
+                      help="with --slices --executor ray: the cluster, as railcert run --address")
     scan.add_argument("--no-failures", action="store_true",
                       help="the clean frame: ignore world.failures (default: the frame the detector receives)")
     scan.add_argument("--frames", type=int, default=1, metavar="M",
@@ -65,6 +78,7 @@ def _scan(args) -> int:
         annotate_scan_outputs, build_case_world, scan_case_delivered)
     from railcert.sensors.rig import is_lidar, lidar_spec_for  # lazy: only this command loads it
 
+    _check_slices_options(args)
     root, suffix = os.path.splitext(args.out)
     suffix = suffix.lower()
     spec, case = load_case(args)
@@ -86,9 +100,18 @@ def _scan(args) -> int:
         if not 1 <= k <= n:
             raise UsageError(f"--slice={k}/{n}: K must lie in [1, N = {n}]")
         part = (k - 1, n)
-    scanned = scan_case_delivered(spec, case, args.sensor, time_s=args.time_s, engine_name=args.engine,
-                                  world=world, time_slice=part, n_frames=args.frames,
-                                  failures=not args.no_failures)
+    if args.slices is not None:
+        from railcert.harness.scan_slices import scan_in_slices  # lazy: only a sliced scan loads the executors
+
+        scanned = scan_in_slices(args.file, case.case_id, args.sensor, args.slices, time_s=args.time_s,
+                                 n_frames=args.frames, failures=not args.no_failures, engine_name=args.engine,
+                                 executor=args.executor or DEFAULT_EXECUTOR, workers=args.workers,
+                                 address=args.address, max_cases=args.max_cases, scenario_root=args.scenario_root,
+                                 max_texture_mpixel=args.max_texture_mpixel, world=world)
+    else:
+        scanned = scan_case_delivered(spec, case, args.sensor, time_s=args.time_s, engine_name=args.engine,
+                                      world=world, time_slice=part, n_frames=args.frames,
+                                      failures=not args.no_failures)
     print(scanned.note(), file=sys.stderr)
     if not scanned.delivered:
         print(f"{args.out}: not written: the detector receives no frame (case {case.case_id}, "
@@ -107,11 +130,31 @@ def _scan(args) -> int:
         written, count, rays = _write_depth(frame, args, root, suffix), int(frame.valid.sum()), frame.valid.size
     annotate_scan_outputs(written, scanned)
     sliced = "" if args.slice is None else f", slice {args.slice[0]}/{args.slice[1]}"
+    if args.slices is not None:
+        sliced = f", in {args.slices} slices on the {args.executor or DEFAULT_EXECUTOR} executor"
     sector = getattr(lidar_spec_for(world.spec.sensor(args.sensor)), "sector_deg", None) if lidar else None
     fired = "" if sector is None else f" in the forward sector {sector[0]:g}° to {sector[1]:g}° (option sector_deg)"
     print(f"{', '.join(map(str, written))}: {count} points from {rays} rays{fired} "
           f"(case {case.case_id}, sensor {args.sensor}, t = {args.time_s:g} s{sliced})")
     return EXIT_OK
+
+
+def _check_slices_options(args) -> None:
+    """``--executor``, ``--workers`` and ``--address`` belong to ``--slices``, which ``--slice`` excludes."""
+    if args.slices is None:
+        given = [f"--{name}={value}" for name, value in (("executor", args.executor), ("workers", args.workers),
+                                                        ("address", args.address)) if value is not None]
+        if given:
+            raise UsageError(f"{given[0]}: only with --slices N (the scan's slices run as tasks there); add "
+                             "--slices N, or drop it")
+        return
+    if args.slice is not None:
+        raise UsageError(f"--slice={args.slice[0]}/{args.slice[1]} with --slices={args.slices}: --slice scans one "
+                         "slice here, --slices all of them on an executor; give one of the two")
+    if args.slices < 1:
+        raise UsageError(f"--slices={args.slices}: must be at least 1")
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers={args.workers}: must be at least 1")
 
 
 def _slice_argument(text: str) -> tuple[int, int]:
