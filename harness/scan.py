@@ -230,9 +230,7 @@ def scan_case(spec: ScenarioSpec, case: Case, sensor_name: str, *, time_s: float
     descriptor, model, engine, pose, world = sensor.descriptor, sensor.model, sensor.engine, sensor.pose, sensor.world
     lookups = sensor.lookups
     lidar = descriptor.frame_kind == POINT_CLOUD
-    if isinstance(n_frames, bool) or not isinstance(n_frames, int) or n_frames < 1 or (lidar and n_frames != 1):
-        raise ScanError(f"n_frames={n_frames!r}: must be an int >= 1 for a depth camera and 1 for a LiDAR "
-                        f"(sensor {sensor_name!r} is a {sensor.spec.model})")
+    _check_n_frames(n_frames, lidar, sensor_name, sensor.spec.model)
     request = sensor.request(time_s)
     if lidar:
         request = dataclasses.replace(request, part=_slice_of(time_slice, lambda n: descriptor.slice_bounds(model, n)))
@@ -244,6 +242,12 @@ def scan_case(spec: ScenarioSpec, case: Case, sensor_name: str, *, time_s: float
     return simulate_frames(descriptor.simulate, model, engine, pose, scene=lookups["scene"], request=request,
                            n_frames=n_frames, frames=frames,
                            rng_for_frame=lambda k, t: case.rng(frame_noise_stream(sensor_name, t)))
+
+
+def _check_n_frames(n_frames: Any, lidar: bool, sensor_name: str, model: str) -> None:
+    if isinstance(n_frames, bool) or not isinstance(n_frames, int) or n_frames < 1 or (lidar and n_frames != 1):
+        raise ScanError(f"n_frames={n_frames!r}: must be an int >= 1 for a depth camera and 1 for a LiDAR "
+                        f"(sensor {sensor_name!r} is a {model})")
 
 
 def scan_case_batch(spec: ScenarioSpec, case: Case, sensor_name: str, *, times_s: Sequence[float],
@@ -446,9 +450,9 @@ def _clean_only(sensor_name: str, applied: tuple[str, ...]) -> ScanError:
 def check_sliced_scan(world: World, sensor_name: str, n_slices: int, *, time_s: float = 0.0, n_frames: int = 1,
                       failures: bool = True) -> None:
     """Refuse, before any slice is simulated, what :func:`scan_case_delivered` would refuse for each slice of
-    ``n_slices`` (``time_slice=(k, n_slices)``): a slice count the scan cannot be split into (the sensor's own
-    ``slice_bounds`` message, naming the allowed range), or with ``failures`` a failure that acts on the frame
-    (failures act on whole frames).
+    ``n_slices`` (``time_slice=(k, n_slices)``): ``n_frames`` other than 1 for a LiDAR, a slice count the scan
+    cannot be split into (the sensor's own ``slice_bounds`` message, naming the allowed range), or with
+    ``failures`` a failure that acts on the frame (failures act on whole frames).
 
     Raises
     ------
@@ -457,6 +461,7 @@ def check_sliced_scan(world: World, sensor_name: str, n_slices: int, *, time_s: 
     """
     sensor = world.spec.sensor(sensor_name)
     descriptor = _range_model(sensor)
+    _check_n_frames(n_frames, descriptor.frame_kind == POINT_CLOUD, sensor_name, sensor.model)
     if isinstance(n_slices, bool) or not isinstance(n_slices, int) or n_slices < 1:
         raise ScanError(f"n_slices={n_slices!r}: must be an int >= 1")
     model = _world_lookups(world)["specs"].get(sensor_name) or descriptor.spec_for(sensor)

@@ -87,6 +87,9 @@ def test_what_a_slice_would_refuse_is_refused_before_any_slice_runs(scenario):
         scan_in_slices(path, "first", "roof_lidar", 0)
     with pytest.raises(ScanError, match=r"sensor_name='roof_lidr': no such sensor in .*; did you mean 'roof_lidar'\?"):
         scan_in_slices(path, "first", "roof_lidr", 2)
+    with pytest.raises(ScanError, match=r"n_frames=2: must be an int >= 1 for a depth camera and 1 for a LiDAR "
+                                        r"\(sensor 'roof_lidar' is a velodyne-hdl64e-s2\)"):
+        scan_in_slices(path, "first", "roof_lidar", 2, n_frames=2)
     with pytest.raises(RailcertError) as too_many:  # the sensor's own slice_bounds message
         scan_in_slices(path, "first", "roof_lidar", 100_000)
     assert str(too_many.value) == "n_slices must be an int in [1, 694] (the firing sequences), got 100000"
