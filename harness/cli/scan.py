@@ -26,8 +26,10 @@ examples:
   railcert scan scenarios/person_on_track.yaml --case first --sensor roof_lidar --out scan.parquet
   railcert scan scenarios/person_on_track.yaml --case 1054 --sensor roof_lidar --time-s 1.0 --engine open3d --out scan.pcd
   railcert scan scenarios/person_on_track.yaml --case first --sensor roof_lidar --slices 8 --out scan.parquet
-  railcert scan scenarios/person_on_track.yaml --case first --sensor roof_lidar --slices 64 --executor ray \
-      --address auto --out scan.parquet
+
+With --slices N the N slices run as tasks of --executor (process: this
+machine's pool; ray --address auto: the running Ray cluster) and are merged
+into exactly the single pass's file.
 """
 
 
