@@ -279,6 +279,15 @@ def scan_case_batch(spec: ScenarioSpec, case: Case, sensor_name: str, *, times_s
             for request in requests]
 
 
+def _sensor_spec(lookups: dict[str, Any], sensor_name: str, descriptor: SensorModel, sensor: SensorSpec) -> Any:
+    """The sensor's model spec (``descriptor.spec_for``), built and validated once per world and sensor: a
+    frame's fixed cost (issue 15)."""
+    model = lookups["specs"].get(sensor_name)
+    if model is None:
+        model = lookups["specs"][sensor_name] = descriptor.spec_for(sensor)
+    return model
+
+
 @dataclass(frozen=True, eq=False)
 class _Scanned:
     """What :func:`scan_case` and :func:`scan_case_batch` scan: a case's sensor with its model, engine and pose."""
@@ -301,9 +310,7 @@ class _Scanned:
         sensor = world.spec.sensor(sensor_name)
         descriptor = _range_model(sensor)  # the sensor-model registry: simulate, slice_bounds
         lookups = _world_lookups(world)
-        model = lookups["specs"].get(sensor_name)
-        if model is None:  # built and validated once per world and sensor: a frame's fixed cost (issue 15)
-            model = lookups["specs"][sensor_name] = descriptor.spec_for(sensor)
+        model = _sensor_spec(lookups, sensor_name, descriptor, sensor)
         if engine is None:
             engine = make_engine(engine_name, world.to_mesh_instances())
 
@@ -464,7 +471,7 @@ def check_sliced_scan(world: World, sensor_name: str, n_slices: int, *, time_s: 
     _check_n_frames(n_frames, descriptor.frame_kind == POINT_CLOUD, sensor_name, sensor.model)
     if isinstance(n_slices, bool) or not isinstance(n_slices, int) or n_slices < 1:
         raise ScanError(f"n_slices={n_slices!r}: must be an int >= 1")
-    model = _world_lookups(world)["specs"].get(sensor_name) or descriptor.spec_for(sensor)
+    model = _sensor_spec(_world_lookups(world), sensor_name, descriptor, sensor)
     if descriptor.frame_kind == POINT_CLOUD:
         descriptor.slice_bounds(model, n_slices)
     else:

@@ -28,12 +28,12 @@ from railcert.harness.caserun import init_worker
 from railcert.harness.errors import RailcertError
 from railcert.harness.executor import Task, cores_per_worker
 from railcert.harness.executors import DEFAULT_EXECUTOR, open_executor
-from railcert.harness.expand import expand, find_case
+from railcert.harness.expand import Case, expand, find_case
 from railcert.harness.memo import BoundedMemo
 from railcert.harness.outcomes import EXIT_CRASHED
 from railcert.harness.scan import (DeliveredScan, ScanError, build_case_world, check_sliced_scan, delivered_slices,
                                    scan_case_delivered)
-from railcert.harness.scenario import DEFAULT_MAX_CASES, load_scenario
+from railcert.harness.scenario import DEFAULT_MAX_CASES, ScenarioSpec, load_scenario
 from railcert.harness.scenario.schema import suggest
 from railcert.harness.world.world import World
 from railcert.sensors.engines import default_engine_name, make_engine
@@ -77,7 +77,7 @@ def scan_in_slices(path: str | os.PathLike, case_id: str, sensor_name: str, n_sl
                    executor: str = DEFAULT_EXECUTOR, workers: int | None = None, address: str | None = None,
                    timeout_s: float | None = None, max_cases: int = DEFAULT_MAX_CASES,
                    scenario_root: str | os.PathLike | None = None, max_texture_mpixel: float | None = None,
-                   world: World | None = None) -> DeliveredScan:
+                   prepared: tuple[ScenarioSpec, Case, World] | None = None) -> DeliveredScan:
     """The scan of ``sensor_name`` in case ``case_id`` of the scenario at ``path`` (module docstring), as
     :func:`railcert.harness.scan.scan_case_delivered` gives it in one pass, in ``n_slices`` tasks on ``executor``.
 
@@ -96,9 +96,9 @@ def scan_in_slices(path: str | os.PathLike, case_id: str, sensor_name: str, n_sl
     timeout_s : float, optional
         Each slice's limit (None: none).
     max_cases, scenario_root, max_texture_mpixel : as :func:`railcert.harness.scenario.load_scenario`
-    world : World, optional
-        The case's world where the caller has built it already (the driver's checks read it; each worker
-        builds its own).
+    prepared : (ScenarioSpec, Case, World), optional
+        The scenario loaded from ``path`` with these options, the case ``case_id`` selects and its world, where
+        the caller has them already (the driver's checks read them; each worker loads and builds its own).
 
     Returns
     -------
@@ -115,9 +115,12 @@ def scan_in_slices(path: str | os.PathLike, case_id: str, sensor_name: str, n_sl
     """
     path = str(path)
     loader = (max_cases, None if scenario_root is None else str(scenario_root), max_texture_mpixel)
-    spec = load_scenario(path, max_cases=max_cases, scenario_root=scenario_root, max_texture_mpixel=max_texture_mpixel)
-    case = find_case(expand(spec), case_id)
-    world = world if world is not None else build_case_world(spec, case)
+    if prepared is None:
+        spec = load_scenario(path, max_cases=max_cases, scenario_root=scenario_root,
+                             max_texture_mpixel=max_texture_mpixel)
+        case = find_case(expand(spec), case_id)
+        prepared = spec, case, build_case_world(spec, case)
+    _, case, world = prepared
     names = [sensor.name for sensor in world.spec.sensors]
     if sensor_name not in names:
         raise ScanError(f"sensor_name={sensor_name!r}: no such sensor in {path}{suggest(sensor_name, names)} "

@@ -109,7 +109,7 @@ def _scan(args) -> int:
                                  n_frames=args.frames, failures=not args.no_failures, engine_name=args.engine,
                                  executor=args.executor or DEFAULT_EXECUTOR, workers=args.workers,
                                  address=args.address, max_cases=args.max_cases, scenario_root=args.scenario_root,
-                                 max_texture_mpixel=args.max_texture_mpixel, world=world)
+                                 max_texture_mpixel=args.max_texture_mpixel, prepared=(spec, case, world))
     else:
         scanned = scan_case_delivered(spec, case, args.sensor, time_s=args.time_s, engine_name=args.engine,
                                       world=world, time_slice=part, n_frames=args.frames,
