@@ -269,7 +269,7 @@ SENSOR_PATTERNS = tuple(
 
 #: Columns of timings.parquet besides ``case_id``: wall-clock seconds per stage (not reproducible).
 TIMING_COLUMNS: tuple[Column, ...] = tuple(_c(name, _F64, "s", text, (TIMINGS,)) for name, text in (
-    ("total_s", "Wall-clock time of the case in its worker"),
+    ("total_s", "Wall-clock time of the case in its worker, to its verdict (its figures after it: figures_s)"),
     ("world_s", "Building the world, the engine and the detector"),
     ("simulate_s", "Simulating LiDAR frames"),
     ("detect_s", "Running the detector"),
@@ -277,6 +277,7 @@ TIMING_COLUMNS: tuple[Column, ...] = tuple(_c(name, _F64, "s", text, (TIMINGS,))
     ("camera_s", "Rendering camera frames and detecting the track"),
     ("loop_s", "The closed loop (FMU, CANopen, policy)"),
     ("record_s", "Recording a closed-loop case to MCAP and ASC"),
+    ("figures_s", "Drawing a failed case's bird's-eye figures in its worker, after total_s"),
 ))
 #: Fixed columns of cases.parquet (the parameters follow).
 CASE_COLUMNS: tuple[Column, ...] = (
