@@ -53,6 +53,10 @@ world:
     - {{name: car, kind: car, at: {{s_m: 60, lateral_m: -6.0}}}}
     - {{name: deer, kind: animal, at: {{s_m: 35, lateral_m: 0.5}}}}
 """
+#: Frames of each sensor before the timed ones: a fused frame's kernels are traced and recorded on an engine's
+#: first two frames (``velodyne_fast``, "Replayed, not traced"), a one-off per case that its later frames, the
+#: ones a campaign has most of, do not pay.
+_WARM_UP_FRAMES = 2
 BLENSOR_S = {"velodyne-hdl64e-s2": 8.462, "ibeo-lux": 4.943, "tof-sr4000": 5.290, "depthmap": 11.721}
 
 
@@ -112,8 +116,10 @@ def main(argv=None) -> int:
         else:
             def frame(e, name=name):
                 return scan_case(spec, case, name, world=world, engine=e)
-        frame(recorder)  # warm-up, and the rays to time the raw cast on
+        frame(recorder)  # the rays to time the raw cast on (the recorder has no fused trace: the general path)
         rays = recorder.rays
+        for _ in range(_WARM_UP_FRAMES):
+            frame(engine)
         simulate, raw = [], []
         for _ in range(args.repeat):
             start = time.perf_counter()
