@@ -9,7 +9,9 @@ the rays the frame cast, captured from it) and their ratio; the depth map is
 Velodyne 8.462 s, Ibeo 4.943 s, ToF 5.290 s, depth map 11.721 s.
 
 The last line is one JSON list of ``{"sensor", "model", "rays", "simulate_s",
-"raw_cast_s", "ratio", "blensor_s"}`` (medians of ``--repeat`` runs), plus
+"raw_cast_s", "ratio", "blensor_s", "runs"}`` (medians of ``runs`` runs, frame and raw cast
+alternated: ``--repeat`` or more, until the sensor's frames have taken ``--min-time-s``, so that a frame of
+a fraction of a millisecond, the Ibeo's, is not the median of a handful of samples), plus
 ``simulate_min_s``, ``raw_cast_min_s`` and ``ratio_min`` (the fastest runs:
 on a shared machine other processes only ever add time, so the minima are the
 steadier comparison between two versions of the code).
@@ -57,6 +59,8 @@ world:
 #: first two frames (``velodyne_fast``, "Replayed, not traced"), a one-off per case that its later frames, the
 #: ones a campaign has most of, do not pay.
 _WARM_UP_FRAMES = 2
+#: The most timed runs of one sensor (``--min-time-s`` on a very fast frame).
+_MAX_RUNS = 5000
 BLENSOR_S = {"velodyne-hdl64e-s2": 8.462, "ibeo-lux": 4.943, "tof-sr4000": 5.290, "depthmap": 11.721}
 
 
@@ -87,8 +91,12 @@ def _median(values):
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--engine", choices=("mitsuba", "open3d"), default=None)
-    parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument("--repeat", type=int, default=5, help="timed runs per sensor, at least")
+    parser.add_argument("--min-time-s", type=float, default=0.5,
+                        help="and runs until the sensor's timed frames add up to this many seconds")
     args = parser.parse_args(argv)
+    if args.repeat < 1 or not args.min_time_s >= 0:
+        parser.error(f"--repeat={args.repeat} must be 1 or more and --min-time-s={args.min_time_s} 0 or more")
 
     from railcert import expand, load_scenario
     from railcert.harness.scan import build_case_world, scan_case
@@ -120,11 +128,12 @@ def main(argv=None) -> int:
         rays = recorder.rays
         for _ in range(_WARM_UP_FRAMES):
             frame(engine)
-        simulate, raw = [], []
-        for _ in range(args.repeat):
+        simulate, raw, simulated_s = [], [], 0.0
+        while len(simulate) < args.repeat or (simulated_s < args.min_time_s and len(simulate) < _MAX_RUNS):
             start = time.perf_counter()
             frame(engine)
             simulate.append(time.perf_counter() - start)
+            simulated_s += simulate[-1]
             start = time.perf_counter()
             for origins, directions in rays:
                 engine.cast_raw(origins, directions)
@@ -133,13 +142,13 @@ def main(argv=None) -> int:
         result = {"sensor": name, "model": model, "rays": n_rays, "simulate_s": _median(simulate),
                   "raw_cast_s": _median(raw), "ratio": _median(simulate) / _median(raw),
                   "simulate_min_s": min(simulate), "raw_cast_min_s": min(raw), "ratio_min": min(simulate) / min(raw),
-                  "blensor_s": BLENSOR_S.get(model)}
+                  "blensor_s": BLENSOR_S.get(model), "runs": len(simulate)}
         results.append(result)
         blensor = f", BlenSor {result['blensor_s']} s" if result["blensor_s"] else ""
         print(f"{name} ({model}): {n_rays} rays, frame {result['simulate_s'] * 1e3:.1f} ms, raw cast "
               f"{result['raw_cast_s'] * 1e3:.1f} ms, ratio {result['ratio']:.2f} (fastest runs: "
               f"{result['simulate_min_s'] * 1e3:.1f} / {result['raw_cast_min_s'] * 1e3:.1f} ms, "
-              f"{result['ratio_min']:.2f}){blensor}")
+              f"{result['ratio_min']:.2f}; {len(simulate)} runs){blensor}")
     print(json.dumps(results))
     return 0
 
