@@ -95,9 +95,10 @@ def main(argv=None) -> int:
     parser.add_argument("--min-time-s", type=float, default=0.5,
                         help="and runs until the sensor's timed frames add up to this many seconds")
     args = parser.parse_args(argv)
-    if args.repeat < 1 or not 0 <= args.min_time_s < float("inf"):
-        parser.error(f"--repeat={args.repeat} must be 1 or more and --min-time-s={args.min_time_s} a finite number "
-                     "of seconds, 0 or more")
+    if args.repeat < 1:
+        parser.error(f"--repeat={args.repeat}: must be 1 or more")
+    if not 0 <= args.min_time_s < float("inf"):
+        parser.error(f"--min-time-s={args.min_time_s}: must be a finite number of seconds, 0 or more")
 
     from railcert import expand, load_scenario
     from railcert.harness.scan import build_case_world, scan_case
