@@ -231,10 +231,10 @@ def scan_case(spec: ScenarioSpec, case: Case, sensor_name: str, *, time_s: float
     lookups = sensor.lookups
     lidar = descriptor.frame_kind == POINT_CLOUD
     _check_n_frames(n_frames, lidar, sensor_name, sensor.spec.model)
-    request = sensor.request(time_s)
     if lidar:
-        request = dataclasses.replace(request, part=_slice_of(time_slice, lambda n: descriptor.slice_bounds(model, n)))
+        request = sensor.request(time_s, part=_slice_of(time_slice, lambda n: descriptor.slice_bounds(model, n)))
         return descriptor.simulate(model, engine, pose, scene=lookups["scene"], request=request)
+    request = sensor.request(time_s)
     if n_frames == 1 and time_slice is None:
         return descriptor.simulate(model, engine, pose, scene=lookups["scene"], request=request)
     # a depth camera is sliced by the frames of its sequence: slice_bounds(n_frames, n_slices)
@@ -321,22 +321,24 @@ class _Scanned:
             pose = pose_wrapper(pose)
         return cls(world, case, sensor_name, sensor, descriptor, model, engine, pose, lookups)
 
-    def request(self, time_s: float) -> FrameRequest:
-        """The frame's request: its noise stream and, for a LiDAR, the weather and the instance's bias; for a
-        structured-light camera the instance's pattern."""
+    def request(self, time_s: float, part: tuple[int, int] | None = None) -> FrameRequest:
+        """The frame's request: its noise stream and slice ``part`` (a LiDAR's scan units); for a LiDAR also the
+        weather and the instance's bias, for a structured-light camera the instance's pattern.  Made in one
+        construction (a frame's serial set-up, issue 15: each ``dataclasses.replace`` is another)."""
         world, case, name, model = self.world, self.case, self.name, self.model
-        request = FrameRequest(start_time_s=time_s, rng=case.rng(frame_noise_stream(name, time_s)))
+        rng = case.rng(frame_noise_stream(name, time_s))
         if self.descriptor.frame_kind == POINT_CLOUD:
             # world.weather acts on every LiDAR return (railcert.sensors.weather): extinction, fog backscatter,
             # drops, flakes
-            return dataclasses.replace(
-                request, weather=world.spec.weather if world.spec.weather.kind != "clear" else None,
+            return FrameRequest(
+                start_time_s=time_s, rng=rng, part=part,
+                weather=world.spec.weather if world.spec.weather.kind != "clear" else None,
                 laser_bias_m=_instance_draw(self.lookups, case, name, "bias", model) if model.noise else None)
         if self.descriptor.family == STRUCTURED_LIGHT_FAMILY:
             # the projected pattern belongs to the sensor instance: one map for all its frames
-            return dataclasses.replace(request, speckle_map=_instance_draw(self.lookups, case, name, "speckle",
-                                                                           model))
-        return request
+            return FrameRequest(start_time_s=time_s, rng=rng, part=part,
+                                speckle_map=_instance_draw(self.lookups, case, name, "speckle", model))
+        return FrameRequest(start_time_s=time_s, rng=rng, part=part)
 
 
 def merge_scan_slices(parts: Iterable[LidarFrame | DepthSequence]) -> LidarFrame | DepthSequence:

@@ -70,7 +70,8 @@ and the instance's laser bias are made into Dr.Jit arrays once per content
 values gets its own), the spec's constants once per value
 (:func:`~railcert.sensors.range.device.opaque_constant`), and the block poses go to Dr.Jit in one float32 cast
 (:func:`~railcert.sensors.range.device.pose_rows_dr`); only the poses, the start time and the noise key
-are new each frame.
+are new each frame.  The shared part comes from one lookup keyed by all it is made of
+(:func:`_shared_inputs`), not a lookup per table and constant.
 
 Replayed, not traced (issue 15).  Without moving actors and without
 ``stage_s`` the kernels run under ``dr.freeze`` (:func:`_replayed`): the
@@ -501,24 +502,50 @@ def _inputs(dr: Any, m: Any, spec: VelodyneSpec | IbeoSpec, geo: ScanTables, sca
         poses = pose_rows_dr(dr, m, np.concatenate([s.poses for s in scans]))
         start_s = m.Float64(np.array([s.start_s for s in scans], dtype=np.float64))
         noise_key = m.UInt64(np.array(noise_keys, dtype=np.uint64)) if spec.noise else None
-    c32 = functools.partial(opaque_constant, dr, m)
-    constants = {"max_range_m": c32(spec.max_range_m, "max_range_m"), "d_lower_m": c32(spec.d_lower_m, "d_lower_m"),
-                 "d_upper_m": c32(spec.max_range_m, "d_upper_m"),
-                 "slope": c32((spec.r_upper - spec.r_lower) / (spec.max_range_m - spec.d_lower_m), "slope"),
-                 "r_lower": c32(spec.r_lower, "r_lower")}
-    if _min_range_m(spec) > 0:
-        constants["min_range_m"] = c32(_min_range_m(spec), "min_range_m")
-    if spec.noise:
-        constants["sigma_ray_m"] = c32(spec.sigma_ray_m, "sigma_ray_m")
-    return _FrameInputs(
-        tab=_tables(geo, m, len(scans), sliced=sliced), poses=poses,
-        reflectivity=device_array_by_content(m.Float, np.asarray(scene.reflectivity_by_object, dtype=np.float32)),
-        object_words=_object_words(m, scene),
-        bias=device_array_by_content(m.Float, scan.bias.astype(np.float32)) if spec.noise else None,
-        constants=constants, first=opaque_index(dr, m, scan.first, "first"),
-        first_ray=opaque_index(dr, m, scan.first * geo.n_lasers, "first_ray"),
-        n_seq_s=opaque_index(dr, m, scan.last - scan.first, "n_seq_s"),
-        n_seq=opaque_index(dr, m, geo.n_sequences, "n_seq"), start_s=start_s, noise_key=noise_key, groups=hook.groups)
+    return _FrameInputs(tab=_tables(geo, m, len(scans), sliced=sliced), poses=poses, start_s=start_s,
+                        noise_key=noise_key, groups=hook.groups, **_shared_inputs(dr, m, spec, geo, scan, scene))
+
+
+def _shared_inputs(dr: Any, m: Any, spec: VelodyneSpec | IbeoSpec, geo: ScanTables, scan: ScanStart,
+                   scene: SceneOptics) -> dict[str, Any]:
+    """The small :class:`_FrameInputs` that frames of one sensor instance share (the scene's and the bias's
+    arrays, the constants, the slice's indices), made once per content.
+
+    One lookup, keyed by what they are made from (the spec's constants by ``float.hex`` and the tables'
+    bytes, as :func:`~railcert.sensors.range.device.opaque_constant` and
+    :func:`~railcert.sensors.range.device.device_array_by_content` key them), instead of a dozen per frame
+    (issue 15: a frame alone's serial set-up).  The values are those lookups' own, so a frame's kernel
+    inputs are the same variables either way.  The key holds no large object (the spec's tables, kept in
+    their own bounded caches, enter by their two counts only).
+    """
+    reflectivity = np.asarray(scene.reflectivity_by_object, dtype=np.float32)
+    classes, rgb = scene.semantic_class_by_object, scene.rgb_by_object
+    bias = scan.bias.astype(np.float32) if spec.noise else None
+    constants = (spec.max_range_m, spec.d_lower_m, spec.r_upper, spec.r_lower, _min_range_m(spec),
+                 spec.sigma_ray_m if spec.noise else 0.0)
+    key = ("velodyne_fast inputs", m, geo.n_lasers, geo.n_sequences, scan.first, scan.last, spec.noise,
+           tuple(float(c).hex() for c in constants), reflectivity.tobytes(), classes.dtype.str, classes.tobytes(),
+           rgb.dtype.str, rgb.shape, rgb.tobytes(), None if bias is None else bias.tobytes())
+
+    def build() -> dict[str, Any]:
+        c32 = functools.partial(opaque_constant, dr, m)
+        constants = {"max_range_m": c32(spec.max_range_m, "max_range_m"),
+                     "d_lower_m": c32(spec.d_lower_m, "d_lower_m"), "d_upper_m": c32(spec.max_range_m, "d_upper_m"),
+                     "slope": c32((spec.r_upper - spec.r_lower) / (spec.max_range_m - spec.d_lower_m), "slope"),
+                     "r_lower": c32(spec.r_lower, "r_lower")}
+        if _min_range_m(spec) > 0:
+            constants["min_range_m"] = c32(_min_range_m(spec), "min_range_m")
+        if spec.noise:
+            constants["sigma_ray_m"] = c32(spec.sigma_ray_m, "sigma_ray_m")
+        return dict(
+            reflectivity=device_array_by_content(m.Float, reflectivity), object_words=_object_words(m, scene),
+            bias=device_array_by_content(m.Float, bias) if spec.noise else None,
+            constants=constants, first=opaque_index(dr, m, scan.first, "first"),
+            first_ray=opaque_index(dr, m, scan.first * geo.n_lasers, "first_ray"),
+            n_seq_s=opaque_index(dr, m, scan.last - scan.first, "n_seq_s"),
+            n_seq=opaque_index(dr, m, geo.n_sequences, "n_seq"))
+
+    return kept_by_key(key, build)
 
 
 @functools.cache
