@@ -95,6 +95,28 @@ def test_the_ramp_of_eq_6_1_decides_the_far_box(engines):
     assert fused.points["distance_m"][ids == 2].min() > 50.0
 
 
+def test_a_scene_table_or_a_bias_changed_in_place_reaches_the_next_frames_kernels(engines, monkeypatch):
+    # a frame's shared kernel inputs are kept by their content (velodyne_fast._shared_inputs), not by the
+    # objects that hold it: the same scene and bias arrays, changed between two frames, give the second frame
+    # the new values
+    spec = velodyne_spec(noise=True)
+    scene = SceneOptics(reflectivity_by_object=REFLECTIVITY.copy(), object_table=[{"object_id": 1, "name": "car"}])
+    bias = draw_laser_bias(spec, np.random.default_rng(7))
+
+    def frame(engine):
+        return simulate(spec, engine, POSE, scene=scene,
+                        request=FrameRequest(start_time_s=0.1, rng=np.random.default_rng(11), laser_bias_m=bias))
+
+    with monkeypatch.context() as fused_only:
+        _no_general_path(fused_only)
+        before = frame(engines[0])
+        scene.reflectivity_by_object[2] = 0.0  # the far box turns black: eq. 6.1 drops its returns
+        bias += 0.05
+        after = frame(engines[0])
+    assert np.any(before.points["object_id"] == 2) and not np.any(after.points["object_id"] == 2)
+    assert_same_frame(after, frame(engines[1]))  # the new bias in the noisy ranges too
+
+
 @pytest.mark.parametrize("n_slices", [2, 3, 7])
 def test_fused_slices_are_the_general_slices_and_merge_to_the_rotation(engines, n_slices):
     spec = velodyne_spec(noise=True)
