@@ -5,7 +5,7 @@ description: >
   (fixtures/blender/level_crossing.blend, made by fixtures/blender/make_scenes.py):
   the road across the track with its two crossing posts, and a car (4 m/s) or a
   person (1 m/s) crossing it, keyframed in Blender and sampled at every LiDAR
-  firing time; 2 crossings x 2 train speeds. The crossing traffic is scored like
+  simulation block (1 ms, the sensor's pose time); 2 crossings x 2 train speeds. The crossing traffic is scored like
   the scenario's own objects (its classes: vehicle, person).
 extends: common/branch_line.yaml
 requirements:

@@ -11,9 +11,10 @@ from railcert.harness.outcomes import EXIT_OK
 
 
 _SCAN_EPILOG = """\
-Simulates one frame (one rotation) of a sensor in one case: the world at the
-firing time of every laser pulse, the sensor on the moving train, detection
-rule and noise, exact ground truth per point. The format follows the file
+Simulates one frame (one rotation) of a sensor in one case: the sensor on the
+moving train and the world at one instant per simulation interval (1 ms by
+default), each point stamped with its pulse's firing time, detection rule and
+noise, exact ground truth per point. The format follows the file
 name: .parquet (every column, metadata with poses and the object table), .pcd
 (clean points in OUT.pcd and noisy ones in OUT_noisy.pcd, as BlenSor writes
 them), .ply, or .evd (BlenSor's binary records). Coordinates are in the sensor

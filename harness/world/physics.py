@@ -3,8 +3,8 @@
 "Blender also offers a physics engine ... objects could be simulated falling onto the track" (thesis §6.4.2):
 a rock or a tree falling onto the track, a barrier knocked over.  :func:`physics_pose` bakes the fall once in
 the Blender worker (:mod:`railcert.harness.blender.physics_requests`, Bullet) and returns a
-:class:`~railcert.harness.world.keyframes.KeyframedPose` that every sensor samples at its firing times like
-any other motion.
+:class:`~railcert.harness.world.keyframes.KeyframedPose` that every sensor samples like any other motion
+(a LiDAR at its blocks' pose times).
 
 Set-up
 ------
@@ -20,7 +20,7 @@ Sampling
 --------
 Between baked frames the translation is linear and the rotation spherical-linear; before the release and
 after the bake the pose is held (:class:`~railcert.harness.world.keyframes.KeyframedPose`).  At the default
-100 Hz a body falling at 10 m/s moves 10 cm between frames, so a LiDAR firing time sees the path to within
+100 Hz a body falling at 10 m/s moves 10 cm between frames, so a LiDAR block sees the path to within
 the chord of one step.
 
 Convergence

@@ -94,8 +94,9 @@ period, a simplification we drop).  Firing step ``k`` happens at mirror angle
 sector by sector), at ``t_k = (alpha_k - alpha_0) / (2 pi rate_hz)`` after
 the scan start; the active layers fire simultaneously at each step (an
 assumption: the data sheet does not give the layers' firing offsets).  Every
-step has its own time; the engine gets per-ray times so moving objects are
-placed at each pulse's firing time.  Scan-line order for the engine is one
+step has its own time (the points' ``timestamp_s``); moving objects are placed
+at the step's block pose time, as the sensor is (one snapshot of the world per
+simulation interval, below).  Scan-line order for the engine is one
 layer's sweep contiguous (sub-beams of a beam adjacent); the returns are put
 back in firing order (chronological, simultaneous pulses by ascending layer).
 
@@ -436,7 +437,7 @@ def _simulate_scan(spec: IbeoSpec, geo: _Geometry, scan: ScanStart, engine: Engi
         if fused is not None:
             return fused
     start, first, last = scan.start_s, scan.first, scan.last
-    rays = _world_rays(geo, first, last, scan.poses, start)
+    rays = _world_rays(geo, first, last, scan)
     cast = steps.cast_rays(engine, rays.origins, rays.directions, rays.times, mirrors=_mirrors(spec, scene, rays),
                            max_bounces=request.max_mirror_bounces)
     beams = _beam_echoes(spec, scene, rays, cast, scan.weather)
@@ -472,7 +473,7 @@ def _mirrors(spec: IbeoSpec, scene: SceneOptics, rays: _Rays) -> np.ndarray | No
     return mirrors
 
 
-def _world_rays(geo: _Geometry, first: int, last: int, poses: np.ndarray, start: float) -> _Rays:
+def _world_rays(geo: _Geometry, first: int, last: int, scan: ScanStart) -> _Rays:
     """World rays, scan-line order (layer, step, sub-ray): each step's block pose applied to its directions.
 
     railcert.harness.frames.transform_directions with each step's block pose,
@@ -481,7 +482,7 @@ def _world_rays(geo: _Geometry, first: int, last: int, poses: np.ndarray, start:
     """
     n_l, n_k, n_s = geo.n_layers, geo.n_steps, geo.n_subrays
     n_ks = last - first
-    step_pose = poses[geo.step_block[first:last]]  # (Ks, 4, 4)
+    step_pose = scan.poses[geo.step_block[first:last]]  # (Ks, 4, 4)
     rot = step_pose[:, :3, :3].astype(np.float32)[None, :, None]  # (1, Ks, 1, 3, 3)
     sx, sy, sz = (c[:, first:last] for c in geo.subray_components)
     directions = np.empty((n_l, n_ks, n_s, 3), dtype=np.float32)
@@ -492,8 +493,8 @@ def _world_rays(geo: _Geometry, first: int, last: int, poses: np.ndarray, start:
     sliced = (first, last) != (0, n_k)
     # full scan-line index (layer * n_k + step) of each of the slice's beams
     full_index = (np.arange(n_l)[:, None] * n_k + np.arange(first, last)[None, :]).reshape(-1)
-    time_offset = geo.time_offset_s[full_index] if sliced else geo.time_offset_s
-    times = np.repeat(start + time_offset, n_s) if n_s > 1 else start + time_offset
+    times = scan.object_times_s(geo.block_index[full_index] if sliced else geo.block_index)
+    times = np.repeat(times, n_s) if n_s > 1 else times
     n_cast = n_beams * n_s
     return _Rays(first, last, n_beams, n_s, full_index if sliced else None, directions.reshape(n_cast, 3),
                  origins.reshape(n_cast, 3), times)

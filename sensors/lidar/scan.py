@@ -97,6 +97,30 @@ class ScanStart:
     pose_times_s: np.ndarray
     poses: np.ndarray
 
+    def object_times_s(self, ray_block: np.ndarray) -> np.ndarray:
+        """The times the engine places moving objects at: each ray's block pose time.
+
+        A block is one snapshot of the world (thesis §6.4.1): the sensor at its pose and every moving
+        object at the same instant, as the thesis's simulation steps (Blender's frame updates) move the
+        whole scene, so the engine poses an object once per block instead of once per firing time (issue 15:
+        a person crossing ahead had cost 5x a static frame).  An object moving at ``v`` then sits at most
+        ``v (interval / 2 + sequence duration)`` from where it is at a pulse's firing time with
+        ``pose_sample="midpoint"`` (0.8 mm at 1.5 m/s and the default 1 ms interval; ``"start"``: ``v
+        (interval + sequence duration)``), the bound the sensor's own pose has; ``simulation_interval_s =
+        0`` (a block per firing sequence or mirror step) brings it to ``v`` times about one sequence.
+
+        Parameters
+        ----------
+        ray_block : ndarray of shape (N,), int
+            Each ray's block, in the order the rays are cast.
+
+        Returns
+        -------
+        ndarray of shape (N,), float64
+            ``pose_times_s[ray_block]``: the very times the sensor's pose function got.
+        """
+        return self.pose_times_s[ray_block]
+
 
 def begin_scan(spec: Any, request: FrameRequest, sensor_pose_fn: Callable[[np.ndarray], np.ndarray], geo: Any, *,
                n_units: int, part: str, total: str, draw_bias: Callable[[Any, np.random.Generator], np.ndarray],

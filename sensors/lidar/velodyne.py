@@ -91,9 +91,12 @@ error is ``v * (interval / 2 + sequence duration)``) or at its start
 + sequence duration)``; §6.4.1 quotes 0.138 m for 13.8 m/s and 10 ms).  A
 firing sequence lasts at most 22.6 us (HDL-64E S2), 17.3 us (HDL-32E) or
 34.6 us (VLP-16).  ``simulation_interval_s = 0`` makes every firing sequence
-its own block.  Moving objects are placed at each pulse's own firing time: the
-engine receives per-ray times.  Point coordinates are in the sensor frame of
-the firing's block pose.
+its own block.  A block is one snapshot of the world: moving objects are placed
+at the block's pose time, as the sensor is (the engine receives each ray's
+block pose time, :meth:`railcert.sensors.lidar.scan.ScanStart.object_times_s`;
+an object moving at ``v`` is within ``v * (interval / 2 + sequence duration)``
+of its place at a pulse's firing time).  Point coordinates are in the sensor
+frame of the firing's block pose; their ``timestamp_s`` is the firing time.
 
 Returns and their fields
 ------------------------
@@ -350,9 +353,9 @@ def _simulate_scan(spec: VelodyneSpec, geo: _Geometry, scan: ScanStart, engine: 
     start, first, last = scan.start_s, scan.first, scan.last
     part = _Part(first, last, geo.n_sequences, geo.n_lasers)
     origins, directions, order = _world_rays(geo, part, scan.poses)
-    time_offset = (geo.time_offset_s.reshape(part.n_lasers, part.n_seq)[:, first:last].reshape(part.n_rays)
-                   if part.sliced else geo.time_offset_s)
-    cast = steps.cast_rays(engine, origins, directions, start + time_offset, mirrors=scene.active_mirrors,
+    ray_block = (geo.block_index.reshape(part.n_lasers, part.n_seq)[:, first:last].reshape(part.n_rays)
+                 if part.sliced else geo.block_index)
+    cast = steps.cast_rays(engine, origins, directions, scan.object_times_s(ray_block), mirrors=scene.active_mirrors,
                            max_bounces=request.max_mirror_bounces)
     t_f = np.take(cast.path_m, order)  # everything below runs in true firing order
     obj_f = np.take(cast.hits.object_id, order)

@@ -26,7 +26,7 @@ weather (``request.weather`` None), no active mirror, no textured material,
 its range not quantised), and every object id the engine can report inside
 the scene's tables.  Moving sensors (a block pose per ``simulation_interval_s``), the
 forward sector (``sector_deg``), time slices (``request.part``), noise on or
-off and moving actors (placed at each ray's firing time by the engine's own
+off and moving actors (placed at each ray's block pose time by the engine's own
 kernels, as in its ``cast``) are all fused; the campaign's default rig frame
 (``railcert.harness.scan.scan_case``) is one.
 
@@ -243,12 +243,12 @@ def _lane_order(n_lasers: int, n_sequences: int) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=4)
-def _lane_time_offset_s(geo: ScanTables) -> np.ndarray:
-    """Each ray's firing time after the scan start (float64) in kernel 1's lane order for a whole frame: the
-    times at which the engine's kernels place moving actors (a read-only array, made once per spec)."""
-    offset_s = geo.time_offset_s[_lane_order(geo.n_lasers, geo.n_sequences)]
-    offset_s.setflags(write=False)
-    return offset_s
+def _lane_block_index(geo: ScanTables) -> np.ndarray:
+    """Each ray's block in kernel 1's lane order for a whole frame: whose pose time the engine's kernels place
+    moving actors at (:meth:`~railcert.sensors.lidar.scan.ScanStart.object_times_s`; read-only, once per spec)."""
+    ray_block = geo.block_index[_lane_order(geo.n_lasers, geo.n_sequences)]
+    ray_block.setflags(write=False)
+    return ray_block
 
 
 def _tables(geo: ScanTables, m: Any, n_frames: int = 1, *, sliced: bool = False) -> _Tables:
@@ -341,10 +341,10 @@ def simulate_fused(spec: VelodyneSpec | IbeoSpec, geo: ScanTables, scan: ScanSta
         def trace(ray: Any) -> tuple[Any, Any]:
             if not hook.needs_times:
                 return hook.trace(ray)
-            # moving actors at each ray's firing time, as the general path's cast (numpy per frame: traced)
-            offset_s = geo.time_offset_s.reshape(geo.n_lasers, geo.n_sequences)[:, scan.first:scan.last].reshape(
-                n_rays) if shape.sliced else _lane_time_offset_s(geo)
-            return hook.trace(ray, scan.start_s + offset_s)
+            # moving actors at each ray's block pose time, as the general path's cast (numpy per frame: traced)
+            ray_block = geo.block_index.reshape(geo.n_lasers, geo.n_sequences)[:, scan.first:scan.last].reshape(
+                n_rays) if shape.sliced else _lane_block_index(geo)
+            return hook.trace(ray, scan.object_times_s(ray_block))
 
         out, block, total = _frame_kernels(shape, inputs, trace, clock)
     total = int(total.numpy()[0])  # waits for the kernels

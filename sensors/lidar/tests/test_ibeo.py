@@ -414,7 +414,7 @@ class _Recorder:
         return self.engine.cast(origins, directions, time, **kw)
 
 
-def test_moving_sensor_one_pose_per_interval_and_per_ray_times(wall_engine):
+def test_moving_sensor_one_pose_per_interval_and_the_objects_at_its_time(wall_engine):
     spec = ibeo_spec(echo="last")  # 15 sub-rays per beam
     velocity = np.array([20.0, 0.0, 0.0])
     start_pose = np.eye(4)
@@ -431,12 +431,13 @@ def test_moving_sensor_one_pose_per_interval_and_per_ray_times(wall_engine):
     np.testing.assert_allclose(frame.xyz_world()[:, 0], WALL_M, atol=1e-3)
     # the wall hit obliquely (up to 60 deg) is one echo: all 15 sub-rays, the whole reflectivity
     np.testing.assert_allclose(frame.points["intensity"], 0.5, rtol=1e-5)
-    # the engine got one time per sub-ray: the firing time of its beam, in scan-line order
+    # the engine got one time per sub-ray, in scan-line order: its beam's block pose time (moving objects are
+    # placed where they are when the sensor is at that block's pose), the very times the pose function got
     (origins, directions, times), = recorder.calls
     table = fire(spec, start_time_s=1.0)
-    np.testing.assert_array_equal(times, np.repeat(table.time_s, 15))
-    assert len(directions) == 15 * spec.rays_per_scan
     block = np.repeat(table.block_index, 15)
+    np.testing.assert_array_equal(times, frame.header.pose_time_s[block])
+    assert len(directions) == 15 * spec.rays_per_scan
     np.testing.assert_allclose(origins[:, 0], 20.0 * frame.header.pose_time_s[block] - 20.0, atol=1e-5)
     np.testing.assert_allclose(frame.points["timestamp_s"], table.time_s[table.firing_order], rtol=0, atol=1e-12)
 

@@ -1,4 +1,5 @@
-"""Motion during the rotation (thesis §6.4.1): sensor pose per simulation interval, objects at the firing time."""
+"""Motion during the rotation (thesis §6.4.1): one snapshot of the world per simulation interval, the sensor's
+pose and the moving objects at the same time."""
 
 import numpy as np
 import pytest
@@ -69,14 +70,30 @@ def test_one_pose_per_rotation_is_the_thesis_coarse_case(wall_engine):
     np.testing.assert_allclose(moving.points["x_m"], WALL_M - SPEED_M_S * 0.05, atol=1e-4)
 
 
-def test_moving_object_is_placed_at_each_firing_time():
-    # the wall drives toward a static sensor at 50 km/h: x_wall(t) = 30 - v t
+@pytest.mark.parametrize("pose_sample", ["midpoint", "start"])
+def test_a_moving_object_is_where_it_is_at_its_blocks_pose_time(pose_sample):
+    # the wall drives toward a static sensor at 50 km/h: x_wall(t) = 30 - v t, each block one snapshot
     motion = velocity_motion([-SPEED_M_S, 0.0, 0.0])
     engine = make_engine("open3d", [MeshInstance(0, *wall_x(WALL_M, 60.0, -30.0, 30.0), motion=motion)])
-    spec = velodyne_spec(noise=False)
+    spec = velodyne_spec(noise=False, pose_sample=pose_sample)
     frame = _scan(spec, engine, static_pose_fn(np.eye(4)))
-    t = frame.points["timestamp_s"]
-    np.testing.assert_allclose(frame.points["x_m"], WALL_M - SPEED_M_S * t, atol=2e-4)
-    # a block-time model would be visibly wrong: firings sit up to 0.5 ms from their block's pose time
     t_block = frame.header.pose_time_s[frame.block_index]
-    assert np.abs(SPEED_M_S * (t - t_block)).max() > 5e-3
+    np.testing.assert_allclose(frame.points["x_m"], WALL_M - SPEED_M_S * t_block, atol=2e-4)
+    # against the wall at each pulse's firing time: within the sensor pose's own bound, and the step is there
+    t = frame.points["timestamp_s"]
+    half = 0.5 if pose_sample == "midpoint" else 1.0
+    bound = SPEED_M_S * (spec.simulation_interval_s * half + max(spec.laser_firing_offset_s))
+    off = np.abs(frame.points["x_m"] - (WALL_M - SPEED_M_S * t))
+    assert off.max() <= bound + 2e-4 and off.max() > 0.8 * bound
+
+
+def test_a_block_per_firing_sequence_places_a_moving_object_within_one_sequence_of_each_pulse():
+    motion = velocity_motion([-SPEED_M_S, 0.0, 0.0])
+    engine = make_engine("open3d", [MeshInstance(0, *wall_x(WALL_M, 60.0, -30.0, 30.0), motion=motion)])
+    spec = velodyne_spec(noise=False, simulation_interval_s=0.0)
+    frame = _scan(spec, engine, static_pose_fn(np.eye(4)))
+    t, t_block = frame.points["timestamp_s"], frame.header.pose_time_s[frame.block_index]
+    # a block per sequence, its pose time halfway to the next sequence: every pulse within 30 us of it (the
+    # 1 ms default puts pulses up to 0.52 ms from theirs, the test above)
+    assert np.abs(t - t_block).max() < 30e-6
+    np.testing.assert_allclose(frame.points["x_m"], WALL_M - SPEED_M_S * t, atol=SPEED_M_S * 30e-6 + 2e-4)
