@@ -6,7 +6,8 @@ once standing and once crossing towards the track at ``--lateral-mps`` (1.5: a b
 through ``scan_case`` on the engine a campaign builds, at 0.1 s steps, alternated, ``--repeat`` of each after
 two of each untimed.  A moving actor is posed once per simulation block, at the block's pose time
 (:meth:`railcert.sensors.lidar.scan.ScanStart.object_times_s`, issue 15; until 2026-12-25 at every distinct
-firing time), and its frames are traced, not replayed (:mod:`railcert.sensors.lidar.velodyne_fast`).
+firing time), its poses a table in the fused kernels' inputs, so its frames replay the recorded kernels as a
+standing person's do (:mod:`railcert.sensors.lidar.velodyne_fast`; until 2026-12-25 they were traced anew).
 
 Printed: each frame's median and fastest time, ``ratio = crossing_s / standing_s``, the returns on the person
 in the first frame of each; the last line is one JSON object ``{"engine", "standing_s", "crossing_s",

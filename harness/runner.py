@@ -43,7 +43,7 @@ from railcert.harness.evaluate import (CaseScore, ObjectTruth, checked_detection
 from railcert.harness.expand import Case, ResolvedCase, ballast_rng, resolve_case
 # the result columns are declared, with types and units, in the schema module; these names are the public spelling
 from railcert.harness.results_schema import CONDITION_COLUMNS, LOOP_COLUMNS, TRACK_COLUMNS
-from railcert.harness.scan import scan_case, scan_case_batch
+from railcert.harness.scan import scan_case_batch
 from railcert.harness.scenario import ScenarioSpec
 from railcert.harness.scenario.model import DEFAULT_MIN_VISIBLE_POINTS
 from railcert.harness.scenario.mounts import ERROR_KEYS as MOUNT_ERROR_KEYS, mount_error
@@ -457,13 +457,10 @@ class _OpenLoop:
 
         An open-loop case's frames do not depend on what the detector finds, and each has its own noise
         stream, so simulating up to :data:`FRAME_BATCH` of them in one :func:`scan_case_batch` gives each
-        frame's bytes (issue 15: the fused LiDAR frames share one launch); the others wait in ``ahead``.
-        Cases with moving actors simulate frame by frame (their frames are traced one by one anyway).
+        frame's bytes (issue 15: the fused LiDAR frames share one launch, moving actors posed at every frame's
+        blocks); the others wait in ``ahead``.
         """
         setup = self.setup
-        if self.moving:
-            return scan_case(setup.spec, setup.case, event.sensor, time_s=event.start_s, engine=setup.engine,
-                             world=setup.world, pose_wrapper=pose_wrapper)
         exposures = self.exposures[event.sensor]
         batch = [event]
         for later in exposures[exposures.index(event) + 1:]:

@@ -31,17 +31,19 @@ world:
     - {sensor: roof_lidar, mode: frozen, start_s: 2.05, duration_s: 0.4}
     - {sensor: roof_lidar, mode: dropped_frames, probability: 0.3, start_s: 2.8}
   objects:
-    - {name: person, kind: person, height_m: 1.7, posture: standing, at: {s_m: 60, lateral_m: 0.0}}
+    - {name: person, kind: person, height_m: 1.7, posture: standing, at: {s_m: 60, lateral_m: 0.0}MOTION}
 expect:
   - {requirement: REQ-1, rule: detected_before_braking_point}
 """
 
 
-def test_frames_simulated_ahead_give_the_frame_by_frame_results(tmp_path, monkeypatch):
+@pytest.mark.parametrize("motion", ["", ", motion: {lateral_mps: 0.4}"], ids=["standing", "crossing"])
+def test_frames_simulated_ahead_give_the_frame_by_frame_results(tmp_path, monkeypatch, motion):
+    # a crossing person's poses enter each batch's kernels at every frame's blocks (velodyne_fast)
     path = tmp_path / "ahead.yaml"
     shutil.copy(ROOT / "scenarios" / "common" / "branch_line.yaml", tmp_path / "branch_line.yaml")
-    path.write_text(textwrap.dedent(SCENARIO.replace("BRANCH_LINE", "branch_line.yaml")).lstrip("\n"),
-                    encoding="utf-8")
+    path.write_text(textwrap.dedent(SCENARIO.replace("BRANCH_LINE", "branch_line.yaml").replace("MOTION", motion)
+                                    ).lstrip("\n"), encoding="utf-8")
     spec = load_scenario(path)
     case = expand(spec)[0]
     scanned: list[list[float]] = []

@@ -59,7 +59,8 @@ from .base import (EngineBackend, EngineError, MeshInstance, RayEngineBase, _dis
                    face_normals, ray_times, shared_origin)
 
 __all__ = ["MitsubaEngine", "FusedTrace", "find_libllvm", "configure_libllvm", "mitsuba_status", "MITSUBA_VARIANTS",
-           "MITSUBA", "MAX_SHARED_SCENES", "MAX_OWN_FRACTION", "clear_shared_scenes", "trace_groups", "hits_groups"]
+           "MITSUBA", "MAX_SHARED_SCENES", "MAX_OWN_FRACTION", "clear_shared_scenes", "trace_groups", "hits_groups",
+           "trace_blocks"]
 
 #: Variants this engine runs on, in order of preference (GPU first).
 MITSUBA_VARIANTS: tuple[str, ...] = ("cuda_ad_rgb", "llvm_ad_rgb")
@@ -194,6 +195,20 @@ class FusedTrace:
     hits_groups : callable or None
         :func:`hits_groups` where ``groups`` is not empty: ``hits`` without moving instances, pure in its
         arguments (``hits_groups(dr, m, groups, ray, active=None)``), for a kernel frozen with ``dr.freeze``.
+    block_scenes : tuple
+        With moving instances, ``(static groups, movers)``: the engine's static scenes (as ``groups``
+        would hold them) and a :class:`_Mover` per moving instance, for a kernel that poses the moving
+        instances once per block of rays (a scanning LiDAR's simulation blocks); empty without them.
+    trace_blocks : callable or None
+        :func:`trace_blocks` where ``block_scenes`` is not empty: ``trace_blocks(dr, m, block_scenes,
+        tables, ray, pose_index) -> (t, object_id)``, each ray's hit with every moving instance posed by
+        row ``pose_index`` of its table, bit for bit ``trace(ray, times_s)`` with those rows' times
+        (the same kernels: :meth:`MitsubaEngine._nearest_dr`), pure in its arguments (frozen with
+        ``dr.freeze``: the poses change from frame to frame, the recording does not).
+    block_tables : callable or None
+        ``block_tables(times_s (T,)) -> tuple`` where ``block_scenes`` is not empty: per moving instance,
+        its ``m.Float`` table of 15 floats per time (:meth:`MitsubaEngine._mover_table`), the ``tables``
+        of :func:`trace_blocks`.
     hits : callable or None
         ``hits(ray: m.Ray3f, time_s: float, active=None) -> (t, object_id, normal)``: the rays' first hits
         with their normals, exactly :meth:`MitsubaEngine.cast`'s ``t_hit``, ``object_id`` and ``normal``
@@ -212,6 +227,21 @@ class FusedTrace:
     trace_groups: Callable[..., tuple[Any, Any]] | None = None
     hits: Callable[..., tuple[Any, Any, Any]] | None = None
     hits_groups: Callable[..., tuple[Any, Any, Any]] | None = None
+    block_scenes: tuple = ()
+    trace_blocks: Callable[..., tuple[Any, Any]] | None = None
+    block_tables: Callable[[np.ndarray], tuple] | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class _Mover:
+    """One moving instance as a frozen kernel reads it: its own scene (its mesh in its own frame), its object id
+    and its bounding sphere's radius (opaque Dr.Jit scalars: a replay with another engine's movers reads
+    theirs).  ``radius_sq`` is the float32 of the radius squared in float64, as the culling compares it."""
+
+    scene: Any
+    object_id: Any
+    radius: Any
+    radius_sq: Any
 
 
 @dataclass(frozen=True, eq=False)
@@ -295,6 +325,47 @@ def trace_groups(dr: Any, m: Any, groups: tuple, ray: Any) -> tuple[Any, Any]:
         # calls Embree per packet: ~0.3 ms per 133k rays)
         state = dr.if_stmt((traced, *state), active, nearer_hit, lambda traced, *now: now, mode="symbolic")
     return state
+
+
+def _mover_ray(dr: Any, m: Any, mover: _Mover, table: Any, pose: Any, world: Any, t_now: Any,
+               lanes: Any = None) -> tuple[Any, Any, list]:
+    """``world`` rays in moving instance ``mover``'s frame at their rows ``pose`` of ``table``, searching up to
+    ``t_now``; the lanes whose ray meets its bounding sphere before ``t_now`` (and ``lanes``), and the rows
+    of the inverse rotation (lazy Dr.Jit).  ``table``: 15 floats per row, ``[R_inv | t_inv]`` (12) and the
+    sphere's centre in the world (3) (:meth:`MitsubaEngine._mover_table`)."""
+    g = [dr.gather(m.Float, table, pose * 15 + j) for j in range(15)]
+    rows = [m.Vector3f(g[4 * i], g[4 * i + 1], g[4 * i + 2]) for i in range(3)]
+    w = m.Vector3f(g[12], g[13], g[14]) - world.o
+    b = dr.dot(w, world.d)
+    active = (dr.squared_norm(w) - b * b <= mover.radius_sq) & (b >= -mover.radius) & (b - mover.radius < t_now)
+    if lanes is not None:
+        active &= lanes
+    ray = m.Ray3f(
+        m.Point3f(*(dr.dot(rows[i], world.o) + g[4 * i + 3] for i in range(3))),
+        m.Vector3f(*(dr.dot(rows[i], world.d) for i in range(3))),
+    )
+    ray.maxt = t_now
+    return ray, active, rows
+
+
+def trace_blocks(dr: Any, m: Any, block_scenes: tuple, tables: tuple, ray: Any, pose: Any) -> tuple[Any, Any]:
+    """The nearest hit of ``ray`` over the static scenes and the moving instances, each ray's movers posed by
+    row ``pose`` of their ``tables``: lazy ``(t, object id)`` (:attr:`FusedTrace.trace_blocks`).
+
+    The static groups as :func:`trace_groups` traces them, then each mover as
+    :meth:`MitsubaEngine._nearest_dr` merges it (a hit wins where strictly nearer), in one kernel.
+    """
+    groups, movers = block_scenes
+    if groups:
+        t, oid = trace_groups(dr, m, groups, ray)
+    else:
+        t, oid = dr.full(m.Float, np.inf, dr.width(ray.d)), dr.full(m.Int32, -1, dr.width(ray.d))
+    for mover, table in zip(movers, tables):
+        traced, active, _rows = _mover_ray(dr, m, mover, table, pose, ray, t)
+        pi = mover.scene.ray_intersect_preliminary(traced, coherent=True, active=active)
+        valid = active & pi.is_valid() & (pi.t < t)
+        t, oid = dr.select(valid, pi.t, t), dr.select(valid, mover.object_id, oid)
+    return t, oid
 
 
 def _scene_hit(dr: Any, m: Any, scene: Any, ray: Any, coherent: bool, normals: Any, group: _SceneGroup | None = None,
@@ -463,6 +534,11 @@ class MitsubaEngine(RayEngineBase):
             ]
         m = self._m
         self._dr_moving_normals = [m.Float(face_normals(i.vertices, i.faces).ravel()) for i in self._moving]
+        self._movers = tuple(
+            _Mover(scene, dr.opaque(m.Int32, int(object_id)), dr.opaque(m.Float, radius),
+                   dr.opaque(m.Float, radius * radius))
+            for scene, object_id, (_centre, radius) in zip(self._moving_scenes, self._moving_ids,
+                                                           self._moving_spheres))
 
     def _group(self, instances: list[MeshInstance]) -> _SceneGroup:
         """One scene of static ``instances`` and its lookup tables (the variant is active).
@@ -607,32 +683,29 @@ class MitsubaEngine(RayEngineBase):
             pose = dr.arange(m.UInt32, count)
         else:
             pose = m.UInt32(inverse.astype(np.uint32))
-        for k, inst in enumerate(self._moving):
-            state = self._merge_moving_dr(k, inst, world, unique, pose, coherent, state, active)
+        for k in range(len(self._moving)):
+            state = self._merge_moving_dr(k, world, unique, pose, coherent, state, active)
             dr.eval(*state)
         return state
 
-    def _merge_moving_dr(self, k, inst, world, unique, pose, coherent, state, lanes=None):
+    def _mover_table(self, k: int, times: np.ndarray) -> Any:
+        """Moving instance ``k``'s table at ``times`` (T,): 15 floats per time, the rows of ``[R_inv | t_inv]``
+        (12) and its bounding sphere's centre in the world (3), as one ``m.Float`` (float32)."""
+        poses = self._moving[k].poses(times)
+        inv = invert_pose(poses)
+        centre_l, _radius = self._moving_spheres[k]
+        centre = np.einsum("nij,j->ni", poses[:, :3, :3], centre_l) + poses[:, :3, 3]
+        return self._m.Float(np.concatenate([inv[:, :3, :].reshape(-1, 12), centre], axis=1).astype(np.float32).ravel())
+
+    def _block_tables(self, times: np.ndarray) -> tuple:
+        """:attr:`FusedTrace.block_tables`: every moving instance's :meth:`_mover_table` at ``times``."""
+        times = np.ascontiguousarray(times, dtype=np.float64)
+        return tuple(self._mover_table(k, times) for k in range(len(self._moving)))
+
+    def _merge_moving_dr(self, k, world, unique, pose, coherent, state, lanes=None):
         dr, m = self._dr, self._m
         t_now, oid, prim, uv, n = state
-        poses = inst.poses(unique)
-        inv = invert_pose(poses)
-        centre_l, radius = self._moving_spheres[k]
-        centre = np.einsum("nij,j->ni", poses[:, :3, :3], centre_l) + poses[:, :3, 3]
-        # 15 floats per time: rows of [R_inv | t_inv] (12), sphere centre in the world (3).
-        table = m.Float(np.concatenate([inv[:, :3, :].reshape(-1, 12), centre], axis=1).astype(np.float32).ravel())
-        g = [dr.gather(m.Float, table, pose * 15 + j) for j in range(15)]
-        rows = [m.Vector3f(g[4 * i], g[4 * i + 1], g[4 * i + 2]) for i in range(3)]
-        w = m.Vector3f(g[12], g[13], g[14]) - world.o
-        b = dr.dot(w, world.d)
-        active = (dr.squared_norm(w) - b * b <= radius * radius) & (b >= -radius) & (b - radius < t_now)
-        if lanes is not None:
-            active &= lanes
-        ray = m.Ray3f(
-            m.Point3f(*(dr.dot(rows[i], world.o) + g[4 * i + 3] for i in range(3))),
-            m.Vector3f(*(dr.dot(rows[i], world.d) for i in range(3))),
-        )
-        ray.maxt = t_now
+        ray, active, rows = _mover_ray(dr, m, self._movers[k], self._mover_table(k, unique), pose, world, t_now, lanes)
         pi = self._moving_scenes[k].ray_intersect_preliminary(ray, coherent=coherent, active=active)
         valid = active & pi.is_valid() & (pi.t < t_now)
         f3 = pi.prim_index * 3
@@ -642,7 +715,7 @@ class MitsubaEngine(RayEngineBase):
         n_k = dr.select(dr.dot(n_k, world.d) > 0, -n_k, n_k)
         return (
             dr.select(valid, pi.t, t_now),
-            dr.select(valid, m.Int32(int(self._moving_ids[k])), oid),
+            dr.select(valid, self._movers[k].object_id, oid),
             dr.select(valid, m.Int32(pi.prim_index), prim),
             dr.select(valid, pi.prim_uv, uv),
             dr.select(valid, n_k, n),
@@ -654,16 +727,22 @@ class MitsubaEngine(RayEngineBase):
         None with ``fused=False``, on the CUDA variant (not validated against
         the general path), and for a scene without instances.  With moving
         instances the trace takes the rays' times and places each instance
-        at them as :meth:`cast` does (the same distinct times, the same kernels).
+        at them as :meth:`cast` does (the same distinct times, the same kernels),
+        and ``trace_blocks`` takes their poses as tables (``block_tables``), for
+        a kernel frozen once and replayed with each frame's poses.
         A subclass that changes what :meth:`cast` returns must override this
         too (None: its sensors take their general path through its ``cast``).
         """
         if not self.fused or not self.variant.startswith("llvm") or (not self._groups and not self._moving):
             return None
-        return FusedTrace(self._dr, self._m, self._fused_trace, needs_times=bool(self._moving),
-                          groups=() if self._moving else tuple(self._groups),
-                          trace_groups=None if self._moving else trace_groups, hits=self._fused_hits,
-                          hits_groups=None if self._moving else hits_groups)
+        moving = bool(self._moving)
+        return FusedTrace(self._dr, self._m, self._fused_trace, needs_times=moving,
+                          groups=() if moving else tuple(self._groups),
+                          trace_groups=None if moving else trace_groups, hits=self._fused_hits,
+                          hits_groups=None if moving else hits_groups,
+                          block_scenes=(tuple(self._groups), self._movers) if moving else (),
+                          trace_blocks=trace_blocks if moving else None,
+                          block_tables=self._block_tables if moving else None)
 
     def _fused_hits(self, ray, time_s: float, active=None):
         # cast()'s own steps for rays at one time (base.cast -> _cast_scene), without the numpy arrays

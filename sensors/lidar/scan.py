@@ -107,7 +107,9 @@ class ScanStart:
         ``v (interval / 2 + sequence duration)`` from where it is at a pulse's firing time with
         ``pose_sample="midpoint"`` (0.8 mm at 1.5 m/s and the default 1 ms interval; ``"start"``: ``v
         (interval + sequence duration)``), the bound the sensor's own pose has; ``simulation_interval_s =
-        0`` (a block per firing sequence or mirror step) brings it to ``v`` times about one sequence.
+        0`` (a block per firing sequence or mirror step) brings it to ``v`` times about one sequence.  The
+        fused kernels pose them at the same times, as tables at ``pose_times_s`` read by each ray's block
+        (:mod:`railcert.sensors.lidar.velodyne_fast`, ``FusedTrace.block_tables``).
 
         Parameters
         ----------

@@ -73,11 +73,14 @@ values gets its own), the spec's constants once per value
 are new each frame.  The shared part comes from one lookup keyed by all it is made of
 (:func:`_shared_inputs`), not a lookup per table and constant.
 
-Replayed, not traced (issue 15).  Without moving actors and without
-``stage_s`` the kernels run under ``dr.freeze`` (:func:`_replayed`): the
-frame's every Dr.Jit value is an input (:class:`_FrameInputs`: the tables,
-the poses, the opaque scalars and the engine's scenes with their lookups,
-:attr:`~railcert.sensors.engines.mitsuba_engine.FusedTrace.groups`), so
+Replayed, not traced (issue 15).  Without ``stage_s`` the kernels run
+under ``dr.freeze`` (:func:`_replayed`): the frame's every Dr.Jit value is
+an input (:class:`_FrameInputs`: the tables, the poses, the opaque scalars
+and the engine's scenes with their lookups,
+:attr:`~railcert.sensors.engines.mitsuba_engine.FusedTrace.groups`; with
+moving actors also their scenes and each one's pose table at the frame's
+block pose times, ``FusedTrace.block_scenes`` and ``block_tables``, read
+by each ray's block in kernel 1: ``FusedTrace.trace_blocks``), so
 later frames launch the recorded kernels without running this module's
 Python again.  A scene is keyed by its identity: each case's engine
 records twice (its first frame, and once more when Mitsuba swaps a scene
@@ -88,8 +91,10 @@ campaign's simulation time (benchmarks/README.md).  A replay traverses
 every Mitsuba shape of the scenes it takes as inputs, 25-35 us each, so the
 engine makes each of its static scenes one mesh of all its instances
 (``MitsubaEngine._group``; a line of trackside trees was 92 shapes, about 3
-ms per replay).  Moving actors' poses are computed in numpy per frame and so
-are traced each frame, as before.
+ms per replay).  A moving actor's poses are its pose function's at the
+blocks' pose times, in numpy per frame (or once for a batch's frames), the
+kernels replayed as for a static scene (until 2026-12-25 such frames were
+traced each time).
 
 Batches (issue 15).  :func:`simulate_fused_batch` runs the kernels once for
 K whole frames of one sensor instance (an open-loop case's next frames:
@@ -162,7 +167,10 @@ def fusable(spec: VelodyneSpec | IbeoSpec, engine: Any, scene: SceneOptics, scan
     """The engine's fused-trace hook when this frame can be simulated fused (module docstring), else None."""
     if scan.weather is not None or not _hard_returns(spec):
         return None
-    return steps.fused_trace(engine, scene)  # no mirrors, no textures, object ids in the tables
+    hook = steps.fused_trace(engine, scene)  # no mirrors, no textures, object ids in the tables
+    if hook is not None and hook.needs_times and hook.trace_blocks is None:
+        return None  # moving instances the kernels cannot pose per block: the general path places them
+    return hook
 
 
 def _hard_returns(spec: VelodyneSpec | IbeoSpec) -> bool:
@@ -240,15 +248,6 @@ def _lane_order(n_lasers: int, n_sequences: int) -> np.ndarray:
     lanes = np.concatenate([lanes, np.arange(n_packets * _PACKET_LANES, n_rays)])
     lanes.setflags(write=False)  # cached: shared by every caller
     return lanes
-
-
-@functools.lru_cache(maxsize=4)
-def _lane_block_index(geo: ScanTables) -> np.ndarray:
-    """Each ray's block in kernel 1's lane order for a whole frame: whose pose time the engine's kernels place
-    moving actors at (:meth:`~railcert.sensors.lidar.scan.ScanStart.object_times_s`; read-only, once per spec)."""
-    ray_block = geo.block_index[_lane_order(geo.n_lasers, geo.n_sequences)]
-    ray_block.setflags(write=False)
-    return ray_block
 
 
 def _tables(geo: ScanTables, m: Any, n_frames: int = 1, *, sliced: bool = False) -> _Tables:
@@ -333,18 +332,16 @@ def simulate_fused(spec: VelodyneSpec | IbeoSpec, geo: ScanTables, scan: ScanSta
     # eq. 6.2's key (the stream contract of FrameRequest.rng): the rays' normals follow from it in kernel 3
     noise_key = streams.draw_key(rng) if spec.noise else None
     shape = _Shape(dr=dr, m=m, n_rays=n_rays, sliced=n_seq_s != geo.n_sequences, has_offsets=geo.has_offsets,
-                   noise=spec.noise, min_range=_min_range_m(spec) > 0, trace_groups=hook.trace_groups)
+                   noise=spec.noise, min_range=_min_range_m(spec) > 0, trace_groups=hook.trace_groups,
+                   trace_blocks=hook.trace_blocks)
     inputs = _inputs(dr, m, spec, geo, [scan], scene, hook, [noise_key], sliced=shape.sliced)
-    if hook.trace_groups is not None and stage_s is None:
+    if _replayable(hook) and stage_s is None:
         out, block, total = _replayed(dr)(shape, inputs)  # no Python tracing after a case's first frame
     else:
-        def trace(ray: Any) -> tuple[Any, Any]:
-            if not hook.needs_times:
-                return hook.trace(ray)
-            # moving actors at each ray's block pose time, as the general path's cast (numpy per frame: traced)
-            ray_block = geo.block_index.reshape(geo.n_lasers, geo.n_sequences)[:, scan.first:scan.last].reshape(
-                n_rays) if shape.sliced else _lane_block_index(geo)
-            return hook.trace(ray, scan.object_times_s(ray_block))
+        def trace(ray: Any, block: Any) -> tuple[Any, Any]:
+            if hook.trace_blocks is not None:  # moving actors posed per block, from the inputs' tables
+                return hook.trace_blocks(dr, m, inputs.groups, inputs.tables, ray, block)
+            return hook.trace(ray)
 
         out, block, total = _frame_kernels(shape, inputs, trace, clock)
     total = int(total.numpy()[0])  # waits for the kernels
@@ -388,7 +385,7 @@ def simulate_fused_batch(spec: VelodyneSpec | IbeoSpec, geo: ScanTables, scans: 
         return None
     hook = fusable(spec, engine, scene, scans[0])
     n_rays = geo.n_lasers * geo.n_sequences
-    if hook is None or hook.trace_groups is None or n_rays % _PACKET_LANES:
+    if hook is None or not _replayable(hook) or n_rays % _PACKET_LANES:
         return None
     bias = scans[0].bias.tobytes()  # (the block poses' shapes begin_scan checked)
     if any(scan.weather is not None or scan.first != 0 or scan.last != geo.n_sequences
@@ -398,7 +395,8 @@ def simulate_fused_batch(spec: VelodyneSpec | IbeoSpec, geo: ScanTables, scans: 
     k_frames = len(scans)
     keys = [streams.draw_key(rng) for rng in rngs] if spec.noise else None
     shape = _Shape(dr=dr, m=m, n_rays=n_rays, sliced=False, has_offsets=geo.has_offsets, noise=spec.noise,
-                   min_range=_min_range_m(spec) > 0, trace_groups=hook.trace_groups, n_frames=k_frames)
+                   min_range=_min_range_m(spec) > 0, trace_groups=hook.trace_groups, n_frames=k_frames,
+                   trace_blocks=hook.trace_blocks)
     inputs = _inputs(dr, m, spec, geo, scans, scene, hook, keys, sliced=shape.sliced)
     out, block, ends = _replayed(dr)(shape, inputs)
     ends = ends.numpy()  # waits for the kernels: each frame's running totals at its last lane
@@ -463,6 +461,7 @@ class _Shape(NamedTuple):
     min_range: bool
     trace_groups: Any
     n_frames: int = 1  # frames in one launch (simulate_fused_batch); 1: one frame
+    trace_blocks: Any = None  # FusedTrace.trace_blocks with moving actors (then trace_groups is None)
 
 
 @dataclass(frozen=True, eq=False)
@@ -482,7 +481,8 @@ class _FrameInputs:
     n_seq: Any  # UInt32: the spec's sequences
     start_s: Any  # Float64: the frame's start time (a batch: (K,), each frame's)
     noise_key: Any  # UInt64, or None without noise (a batch: (K,), each frame's)
-    groups: tuple  # the engine's static scenes (FusedTrace.groups)
+    groups: tuple  # the engine's static scenes (FusedTrace.groups), or with moving actors its block_scenes
+    tables: tuple = ()  # with moving actors: each one's pose table at the blocks' pose times (block_tables)
 
 
 def _inputs(dr: Any, m: Any, spec: VelodyneSpec | IbeoSpec, geo: ScanTables, scans: Sequence[ScanStart],
@@ -492,7 +492,9 @@ def _inputs(dr: Any, m: Any, spec: VelodyneSpec | IbeoSpec, geo: ScanTables, sca
     ``sliced`` is the kernels' :attr:`_Shape.sliced`: it decides the order of kernel 1's tables (:func:`_tables`).
 
     One scan: its start time and noise key as opaque scalars; a batch: as arrays of one entry per frame,
-    and the block poses frame after frame.
+    and the block poses frame after frame.  With moving actors (``hook.trace_blocks``), their pose tables
+    at every frame's block pose times, frame after frame (one call of each actor's pose function, as
+    :func:`~railcert.sensors.lidar.scan.begin_scans` evaluates the sensor's), rows as kernel 1's blocks.
     """
     scan = scans[0]
     if len(scans) == 1:
@@ -502,8 +504,20 @@ def _inputs(dr: Any, m: Any, spec: VelodyneSpec | IbeoSpec, geo: ScanTables, sca
         poses = pose_rows_dr(dr, m, np.concatenate([s.poses for s in scans]))
         start_s = m.Float64(np.array([s.start_s for s in scans], dtype=np.float64))
         noise_key = m.UInt64(np.array(noise_keys, dtype=np.uint64)) if spec.noise else None
+    if hook.trace_blocks is not None:
+        groups = hook.block_scenes
+        tables = hook.block_tables(np.concatenate([s.pose_times_s for s in scans]))
+    else:
+        groups, tables = hook.groups, ()
     return _FrameInputs(tab=_tables(geo, m, len(scans), sliced=sliced), poses=poses, start_s=start_s,
-                        noise_key=noise_key, groups=hook.groups, **_shared_inputs(dr, m, spec, geo, scan, scene))
+                        noise_key=noise_key, groups=groups, tables=tables,
+                        **_shared_inputs(dr, m, spec, geo, scan, scene))
+
+
+def _replayable(hook: Any) -> bool:
+    """Whether the frame's kernels read every scene through their inputs (static groups, or block-posed
+    moving actors), so that ``dr.freeze`` may replay them (:func:`_replayed`)."""
+    return hook.trace_groups is not None or hook.trace_blocks is not None
 
 
 def _shared_inputs(dr: Any, m: Any, spec: VelodyneSpec | IbeoSpec, geo: ScanTables, scan: ScanStart,
@@ -556,7 +570,9 @@ def _replayed(dr: Any) -> Any:
     engine's scenes (:func:`~railcert.sensors.range.device.frozen_kernel`)."""
 
     def frame(shape: _Shape, inputs: _FrameInputs) -> tuple[Any, Any, Any]:
-        def trace(ray: Any) -> tuple[Any, Any]:
+        def trace(ray: Any, block: Any) -> tuple[Any, Any]:
+            if shape.trace_blocks is not None:
+                return shape.trace_blocks(shape.dr, shape.m, inputs.groups, inputs.tables, ray, block)
             return shape.trace_groups(shape.dr, shape.m, inputs.groups, ray)
 
         return _frame_kernels(shape, inputs, trace, _StageClock(shape.dr, None))
@@ -601,7 +617,7 @@ def _frame_kernels(shape: _Shape, inp: _FrameInputs, trace: Any, clock: "_StageC
                   for r in range(3)]
     else:
         origin = [pose[4 * r + 3] for r in range(3)]
-    t_hit, object_id = trace(m.Ray3f(m.Point3f(*origin), m.Vector3f(*direction)))
+    t_hit, object_id = trace(m.Ray3f(m.Point3f(*origin), m.Vector3f(*direction)), block)
     # eq. 6.1 per ray, in the same kernel
     c = inp.constants
     candidate = t_hit <= c["max_range_m"]

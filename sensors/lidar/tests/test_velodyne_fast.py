@@ -293,26 +293,39 @@ def test_replayed_frames_read_the_current_frame_and_engine(monkeypatch):
     assert recorded[-1] == recorded[-3], "the last round replayed both engines' recordings"
 
 
-def test_frames_staged_or_with_moving_actors_are_traced_not_replayed(engines, monkeypatch):
-    # moving actors' poses come from numpy per frame, and a staged frame waits between its kernels: neither
-    # may replay a recording (nor make one)
+def test_frames_with_moving_actors_are_replayed_and_staged_frames_traced(engines, monkeypatch):
+    # moving actors' poses enter the frozen kernels as tables at the blocks' pose times: their frames replay a
+    # recording (two engines' actors, each frame the general path's); a staged frame waits between its kernels
+    # and may neither replay a recording nor make one
     import drjit as dr  # heavy: only these tests look at the recordings
 
     replayed = velodyne_fast._replayed(dr)
-    before = replayed.n_recordings
     spec = velodyne_spec(noise=True)
     moving = make_engine("mitsuba", MESHES + MOVING)
-    assert moving.fused_trace().groups == () and moving.fused_trace().trace_groups is None
+    hook = moving.fused_trace()
+    assert hook.groups == () and hook.trace_groups is None and hook.trace_blocks is not None
     scene = SceneOptics(reflectivity_by_object=np.concatenate([REFLECTIVITY, [0.4, 0.2]]).astype(np.float32),
                         object_table=[])
     general_moving = _frames([make_engine("mitsuba", MESHES + MOVING, fused=False)], spec, scene=scene)[0]
     general = _frames(engines[1:], spec)[0]
+    faster = [MOVING[0], MeshInstance(6, MOVING[1].vertices, MOVING[1].faces,
+                                      motion=constant_velocity([0, 0, 0], [-3.0, 0.5, 0.0]))]
+    other = make_engine("mitsuba", MESHES + faster)
+    general_other = _frames([make_engine("mitsuba", MESHES + faster, fused=False)], spec, scene=scene)[0]
     _no_general_path(monkeypatch)
-    assert_same_frame(_frames([moving], spec, scene=scene)[0], general_moving)
+    counts = []
+    for _ in range(5):  # each engine records twice (its first and third frame: module docstring), then replays
+        assert_same_frame(_frames([moving], spec, scene=scene)[0], general_moving)
+        assert_same_frame(_frames([other], spec, scene=scene)[0], general_other)
+        counts.append(replayed.n_recordings)
+    assert counts[-1] == counts[-2], "the last round replayed both engines' recordings"
+    assert (general_moving.points["object_id"] == 6).sum() > 20  # the walking person is in the frame
+    before = replayed.n_recordings
     stage_s: dict = {}
     original = velodyne.simulate_fused
     monkeypatch.setattr(velodyne, "simulate_fused", lambda *a, **k: original(*a, **k, stage_s=stage_s))
     assert_same_frame(_frames(engines[:1], spec)[0], general)
+    assert_same_frame(_frames([moving], spec, scene=scene)[0], general_moving)
     assert set(stage_s) == {"rays, trace, eq. 6.1 (kernel 1)", "slots of the returns (prefix sum)",
                             "records (kernel 3)"}
     assert replayed.n_recordings == before
@@ -359,18 +372,20 @@ def test_a_batch_of_frames_is_each_frame_byte_for_byte(engines, options, kept, m
 
 
 def test_frames_a_batch_cannot_share_are_simulated_one_by_one(engines, monkeypatch):
-    # moving actors (traced per frame), a slice and weather in the same request list: simulate's frames, in order
+    # moving actors (batched: their poses at every frame's blocks), a slice and weather in the same request list:
+    # simulate's frames, in order
     spec = velodyne_spec(noise=True)
     moving = [*MESHES, *MOVING]
     scene = SceneOptics(reflectivity_by_object=np.concatenate([REFLECTIVITY, [0.4, 0.2]]).astype(np.float32),
                         object_table=[])
     fused_moving = make_engine("mitsuba", moving)
     requests = lambda: _requests(spec, [0.1, 0.2], [3, 4])  # noqa: E731
-    expected = [simulate(spec, make_engine("mitsuba", moving, fused=False), POSE, scene=scene, request=r)
-                for r in requests()]
+    expected_moving = [simulate(spec, make_engine("mitsuba", moving, fused=False), POSE, scene=scene, request=r)
+                       for r in requests()]
     for frame, general in zip(velodyne.simulate_batch(spec, fused_moving, POSE, scene=scene, requests=requests()),
-                              expected):
+                              expected_moving):
         assert_same_frame(frame, general)
+    assert [(f.points["object_id"] == 6).sum() > 20 for f in expected_moving] == [True, True]
     mixed = _requests(spec, [0.1, 0.2, 0.3, 0.4], [5, 6, 7, 8])
     mixed[1] = FrameRequest(start_time_s=0.2, rng=np.random.default_rng(6), laser_bias_m=mixed[0].laser_bias_m,
                             part=(100, 900))
@@ -393,12 +408,15 @@ def test_frames_a_batch_cannot_share_are_simulated_one_by_one(engines, monkeypat
     for frame, general in zip(velodyne.simulate_batch(spec, engines[0], POSE, scene=SCENE, requests=foggy()),
                               [simulate(spec, engines[1], POSE, scene=SCENE, request=r) for r in foggy()]):
         assert_same_frame(frame, general)
-    # the kernels' own refusals: one frame, moving actors, biases that differ
+    # the kernels' own refusals: one frame, biases that differ; moving actors go in one launch
     scans = [velodyne._begin(spec, velodyne._geometry(spec), r, POSE) for r in _requests(spec, [0.1, 0.2], [1, 2])]
     geo = velodyne._geometry(spec)
     rngs = [np.random.default_rng(1), np.random.default_rng(2)]
     assert velodyne_fast.simulate_fused_batch(spec, geo, scans[:1], engines[0], scene=SCENE, rngs=rngs) is None
-    assert velodyne_fast.simulate_fused_batch(spec, geo, scans, fused_moving, scene=scene, rngs=rngs) is None
+    launched = velodyne_fast.simulate_fused_batch(spec, geo, scans, fused_moving, scene=scene,
+                                                  rngs=[np.random.default_rng(3), np.random.default_rng(4)])
+    for frame, general in zip(launched, expected_moving):
+        assert_same_frame(frame, general)
     other_bias = scans[1].__class__(*[getattr(scans[1], f.name) if f.name != "bias" else scans[1].bias + 0.01
                                       for f in dataclasses.fields(scans[1])])
     assert velodyne_fast.simulate_fused_batch(spec, geo, [scans[0], other_bias], engines[0], scene=SCENE,
