@@ -103,7 +103,7 @@ class ScanStart:
         A block is one snapshot of the world (thesis §6.4.1): the sensor at its pose and every moving
         object at the same instant, as the thesis's simulation steps (Blender's frame updates) move the
         whole scene, so the engine poses an object once per block instead of once per firing time (issue 15:
-        a person crossing ahead had cost 5x a static frame).  An object moving at ``v`` then sits at most
+        a person crossing ahead had cost 3.7x a standing one).  An object moving at ``v`` then sits at most
         ``v (interval / 2 + sequence duration)`` from where it is at a pulse's firing time with
         ``pose_sample="midpoint"`` (0.8 mm at 1.5 m/s and the default 1 ms interval; ``"start"``: ``v
         (interval + sequence duration)``), the bound the sensor's own pose has; ``simulation_interval_s =
