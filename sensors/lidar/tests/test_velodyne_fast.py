@@ -438,6 +438,46 @@ def test_the_campaign_rig_frames_batched_are_its_frames(campaign_world, monkeypa
         assert_same_frame(frame, general)
 
 
+#: The campaign's rig with a person crossing the track 12 m ahead (a track velocity: its pose function places it on
+#: the ballast, rails and sleepers it walks over, ``harness/world/objects._pose_on_track``).
+CROSSING = """
+railcert: 1
+campaign: crossing
+extends: common/branch_line.yaml
+world:
+  train: {speed_kmh: 40, start_s_m: 0}
+  objects:
+    - {name: person, kind: person, height_m: 1.7, posture: standing, facing_deg: 90,
+       at: {s_m: 12.0, lateral_m: -2.0}, motion: {lateral_mps: 4.0}}
+"""
+
+
+def test_a_person_crossing_the_track_batched_is_the_general_path_frame_by_frame(tmp_path, monkeypatch):
+    # the crossing person's poses at 16 frames' blocks in one call of its track pose function: each frame's bytes
+    # are those of the numpy path, frame by frame (the pose function works element by element)
+    from railcert.harness.scan import scan_case_batch
+
+    (tmp_path / "common").mkdir()
+    (tmp_path / "common" / "branch_line.yaml").write_text(
+        (ROOT / "scenarios" / "common" / "branch_line.yaml").read_text(encoding="utf-8"), encoding="utf-8")
+    (tmp_path / "crossing.yaml").write_text(CROSSING, encoding="utf-8")
+    spec = load_scenario(tmp_path / "crossing.yaml")
+    case = expand(spec)[0]
+    world = build_case_world(spec, case)
+    meshes = world.to_mesh_instances()
+    times = [0.1 * k for k in range(16)]
+    general = make_engine("mitsuba", meshes, fused=False)
+    expected = [scan_case(spec, case, "roof_lidar", world=world, engine=general, time_s=t) for t in times]
+    fused = make_engine("mitsuba", meshes)
+    _no_general_path(monkeypatch)
+    monkeypatch.setattr(velodyne, "simulate_fused", None)
+    batch = scan_case_batch(spec, case, "roof_lidar", times_s=times, world=world, engine=fused)
+    for frame, frame_by_frame in zip(batch, expected):
+        assert_same_frame(frame, frame_by_frame)
+    on_person = [int((f.points["object_id"] == world.object_id("person")).sum()) for f in expected]
+    assert min(on_person[:5]) > 50 and on_person[-1] == 0  # it walks through the sector and out of it
+
+
 def test_a_batch_launches_at_most_max_batch_rays(engines, monkeypatch):
     # the kernels' buffers grow with the rays of a launch: seven frames with room for two per launch go as
     # 1 + 2 + 2 + 2 (the one alone frame by frame), with room for three as 2 + 2 + 3 (launches whose sizes
