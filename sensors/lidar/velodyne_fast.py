@@ -378,8 +378,9 @@ def simulate_fused_batch(spec: VelodyneSpec | IbeoSpec, geo: ScanTables, scans: 
     -------
     list of LidarFrame, or None
         None (nothing drawn from ``rngs``) when the frames cannot be batched: any frame :func:`simulate_fused`
-        would not fuse, moving actors (traced per frame), a slice, laser biases that differ, or rays that
-        do not fill whole packets; the caller then simulates them one by one.
+        would not fuse or not replay (:func:`_replayable`), a slice, laser biases that differ, or rays that
+        do not fill whole packets; the caller then simulates them one by one.  Moving actors are batched:
+        their poses at every frame's blocks, one call of each actor's pose function (:func:`_inputs`).
     """
     if len(scans) < 2:
         return None
