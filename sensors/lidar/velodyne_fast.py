@@ -123,7 +123,6 @@ import numpy as np
 from railcert.harness.scene import SceneOptics
 from railcert.sensors.range import steps, streams
 from railcert.sensors.range.device import (
-    aligned_empty,
     device_array,
     device_array_by_content,
     frozen_kernel,
