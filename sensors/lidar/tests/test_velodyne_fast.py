@@ -313,12 +313,18 @@ def test_frames_with_moving_actors_are_replayed_and_staged_frames_traced(engines
     other = make_engine("mitsuba", MESHES + faster)
     general_other = _frames([make_engine("mitsuba", MESHES + faster, fused=False)], spec, scene=scene)[0]
     _no_general_path(monkeypatch)
-    counts = []
-    for _ in range(5):  # each engine records twice (its first and third frame: module docstring), then replays
+    start = replayed.n_recordings
+    for _ in range(3):  # a replay traces the engine it is given: each engine's actors where they are
         assert_same_frame(_frames([moving], spec, scene=scene)[0], general_moving)
         assert_same_frame(_frames([other], spec, scene=scene)[0], general_other)
+    # one engine's frames, as a case's: after its recordings (two or three: Mitsuba swaps a scene variable after
+    # the first frames, at a moment that varies), every frame replays
+    counts = []
+    for _ in range(6):
+        assert_same_frame(_frames([moving], spec, scene=scene)[0], general_moving)
         counts.append(replayed.n_recordings)
-    assert counts[-1] == counts[-2], "the last round replayed both engines' recordings"
+    assert counts[-1] > start, "the frames ran under dr.freeze"
+    assert counts[-3] == counts[-1], f"the last frames replayed (recordings after each frame: {counts})"
     assert (general_moving.points["object_id"] == 6).sum() > 20  # the walking person is in the frame
     before = replayed.n_recordings
     stage_s: dict = {}
