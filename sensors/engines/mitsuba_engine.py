@@ -55,7 +55,7 @@ import numpy as np
 from railcert.harness.frames import invert_pose
 from railcert.harness.memo import BoundedMemo
 
-from .base import (EngineBackend, EngineError, MeshInstance, RayEngineBase, _distinct_times, _StaticResult,
+from .base import (EngineBackend, EngineError, MeshInstance, RayEngineBase, _StaticResult,
                    face_normals, ray_times, shared_origin)
 
 __all__ = ["MitsubaEngine", "FusedTrace", "find_libllvm", "configure_libllvm", "mitsuba_status", "MITSUBA_VARIANTS",
@@ -177,14 +177,11 @@ class FusedTrace:
         ``drjit``.
     m : module
         The engine's Mitsuba variant module (``mitsuba.llvm_ad_rgb``): its array types.
-    trace : callable
-        ``trace(ray: m.Ray3f, times_s=None) -> (t, object_id)``, ``m.Float`` and ``m.Int32`` arrays of
-        the rays' first hits (``inf`` / ``-1`` on a miss), traced coherently (rays in scan-line order)
-        and mapped to object ids as :meth:`MitsubaEngine.cast` does; lazy (evaluated in the caller's
-        kernel) on a static scene.  ``times_s`` (N,) float64, the rays' times, is required when
-        ``needs_times``.
-    needs_times : bool
-        The scene has moving instances.
+    trace : callable or None
+        Without moving instances, ``trace(ray: m.Ray3f) -> (t, object_id)``, ``m.Float`` and ``m.Int32``
+        arrays of the rays' first hits (``inf`` / ``-1`` on a miss), traced coherently (rays in scan-line
+        order) and mapped to object ids as :meth:`MitsubaEngine.cast` does; lazy (evaluated in the
+        caller's kernel).  None with moving instances: ``trace_blocks`` places them.
     groups : tuple of _SceneGroup
         Without moving instances, the engine's static scenes and their tables: ``trace(ray)`` is
         ``trace_groups(dr, m, groups, ray)`` (:func:`trace_groups`), so a sensor kernel frozen with
@@ -202,7 +199,7 @@ class FusedTrace:
     trace_blocks : callable or None
         :func:`trace_blocks` where ``block_scenes`` is not empty: ``trace_blocks(dr, m, block_scenes,
         tables, ray, pose_index) -> (t, object_id)``, each ray's hit with every moving instance posed by
-        row ``pose_index`` of its table, bit for bit ``trace(ray, times_s)`` with those rows' times
+        row ``pose_index`` of its table, bit for bit :meth:`MitsubaEngine.cast`'s hits at those rows' times
         (the same kernels: :meth:`MitsubaEngine._nearest_dr`), pure in its arguments (frozen with
         ``dr.freeze``: the poses change from frame to frame, the recording does not).
     block_tables : callable or None
@@ -221,8 +218,7 @@ class FusedTrace:
 
     dr: Any
     m: Any
-    trace: Callable[..., tuple[Any, Any]]
-    needs_times: bool = False
+    trace: Callable[..., tuple[Any, Any]] | None
     groups: tuple = ()
     trace_groups: Callable[..., tuple[Any, Any]] | None = None
     hits: Callable[..., tuple[Any, Any, Any]] | None = None
@@ -726,17 +722,16 @@ class MitsubaEngine(RayEngineBase):
 
         None with ``fused=False``, on the CUDA variant (not validated against
         the general path), and for a scene without instances.  With moving
-        instances the trace takes the rays' times and places each instance
-        at them as :meth:`cast` does (the same distinct times, the same kernels),
-        and ``trace_blocks`` takes their poses as tables (``block_tables``), for
-        a kernel frozen once and replayed with each frame's poses.
+        instances ``trace_blocks`` takes their poses as tables (``block_tables``),
+        placing each instance as :meth:`cast` does at those rows' times (the same
+        kernels), for a kernel frozen once and replayed with each frame's poses.
         A subclass that changes what :meth:`cast` returns must override this
         too (None: its sensors take their general path through its ``cast``).
         """
         if not self.fused or not self.variant.startswith("llvm") or (not self._groups and not self._moving):
             return None
         moving = bool(self._moving)
-        return FusedTrace(self._dr, self._m, self._fused_trace, needs_times=moving,
+        return FusedTrace(self._dr, self._m, None if moving else self._fused_trace,
                           groups=() if moving else tuple(self._groups),
                           trace_groups=None if moving else trace_groups, hits=self._fused_hits,
                           hits_groups=None if moving else hits_groups,
@@ -750,13 +745,8 @@ class MitsubaEngine(RayEngineBase):
                                                  active)
         return t, oid, n
 
-    def _fused_trace(self, ray, times_s: np.ndarray | None = None):
-        if not self._moving:
-            return trace_groups(self._dr, self._m, tuple(self._groups), ray)
-        times = ray_times(times_s, len(times_s))
-        unique, inverse = _distinct_times(times, len(times))
-        t, oid, _prim, _uv, _n = self._nearest_dr(ray, len(times), unique, inverse, True)
-        return t, oid
+    def _fused_trace(self, ray):
+        return trace_groups(self._dr, self._m, tuple(self._groups), ray)
 
     def _cast_static_t(self, o, d, coherent) -> np.ndarray:
         ray, t = self._ray(o, d), None

@@ -166,10 +166,7 @@ def fusable(spec: VelodyneSpec | IbeoSpec, engine: Any, scene: SceneOptics, scan
     """The engine's fused-trace hook when this frame can be simulated fused (module docstring), else None."""
     if scan.weather is not None or not _hard_returns(spec):
         return None
-    hook = steps.fused_trace(engine, scene)  # no mirrors, no textures, object ids in the tables
-    if hook is not None and hook.needs_times and hook.trace_blocks is None:
-        return None  # moving instances the kernels cannot pose per block: the general path places them
-    return hook
+    return steps.fused_trace(engine, scene)  # no mirrors, no textures, object ids in the tables
 
 
 def _hard_returns(spec: VelodyneSpec | IbeoSpec) -> bool:
@@ -337,11 +334,8 @@ def simulate_fused(spec: VelodyneSpec | IbeoSpec, geo: ScanTables, scan: ScanSta
     if _replayable(hook) and stage_s is None:
         out, block, total = _replayed(dr)(shape, inputs)  # no Python tracing after a case's first frame
     else:
-        def trace(ray: Any, block: Any) -> tuple[Any, Any]:
-            if hook.trace_blocks is not None:  # moving actors posed per block, from the inputs' tables
-                return hook.trace_blocks(dr, m, inputs.groups, inputs.tables, ray, block)
-            return hook.trace(ray)
-
+        trace = functools.partial(_trace, shape, inputs) if _replayable(hook) else (
+            lambda ray, block: hook.trace(ray))
         out, block, total = _frame_kernels(shape, inputs, trace, clock)
     total = int(total.numpy()[0])  # waits for the kernels
     n_hit_any, n_returns = total >> 32, total & 0xFFFFFFFF
@@ -514,6 +508,14 @@ def _inputs(dr: Any, m: Any, spec: VelodyneSpec | IbeoSpec, geo: ScanTables, sca
                         **_shared_inputs(dr, m, spec, geo, scan, scene))
 
 
+def _trace(shape: _Shape, inputs: _FrameInputs, ray: Any, block: Any) -> tuple[Any, Any]:
+    """Kernel 1's trace of ``ray`` from the inputs alone: the static scenes (``trace_groups``), or with moving
+    actors those and each actor posed by row ``block`` (the ray's block) of its table (``trace_blocks``)."""
+    if shape.trace_blocks is not None:
+        return shape.trace_blocks(shape.dr, shape.m, inputs.groups, inputs.tables, ray, block)
+    return shape.trace_groups(shape.dr, shape.m, inputs.groups, ray)
+
+
 def _replayable(hook: Any) -> bool:
     """Whether the frame's kernels read every scene through their inputs (static groups, or block-posed
     moving actors), so that ``dr.freeze`` may replay them (:func:`_replayed`)."""
@@ -570,12 +572,7 @@ def _replayed(dr: Any) -> Any:
     engine's scenes (:func:`~railcert.sensors.range.device.frozen_kernel`)."""
 
     def frame(shape: _Shape, inputs: _FrameInputs) -> tuple[Any, Any, Any]:
-        def trace(ray: Any, block: Any) -> tuple[Any, Any]:
-            if shape.trace_blocks is not None:
-                return shape.trace_blocks(shape.dr, shape.m, inputs.groups, inputs.tables, ray, block)
-            return shape.trace_groups(shape.dr, shape.m, inputs.groups, ray)
-
-        return _frame_kernels(shape, inputs, trace, _StageClock(shape.dr, None))
+        return _frame_kernels(shape, inputs, functools.partial(_trace, shape, inputs), _StageClock(shape.dr, None))
 
     return frozen_kernel(dr, frame)
 

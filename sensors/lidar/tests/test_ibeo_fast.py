@@ -102,7 +102,7 @@ def test_fused_ibeo_slices_are_the_general_slices_and_merge_to_the_scan(engines,
 def test_moving_actors_in_a_fused_ibeo_frame(static, monkeypatch):
     meshes = [*MESHES, *MOVING] if static else MOVING
     fused_engine, general_engine = make_engine("mitsuba", meshes), make_engine("mitsuba", meshes, fused=False)
-    assert fused_engine.fused_trace().needs_times
+    assert fused_engine.fused_trace().trace_blocks is not None
     spec = ibeo_spec(noise=True)
     general = _frames([general_engine], spec, scene=MOVING_SCENE)[0]
     _no_general_path(monkeypatch)

@@ -173,7 +173,7 @@ MOVING = [
 def test_moving_actors_are_fused_and_unchanged(part, static, monkeypatch):
     meshes = [*MESHES, *MOVING] if static else MOVING
     engines = make_engine("mitsuba", meshes), make_engine("mitsuba", meshes, fused=False)
-    assert engines[0].fused_trace().needs_times
+    assert engines[0].fused_trace().trace_blocks is not None
     reflectivity = np.concatenate([REFLECTIVITY, [0.4, 0.2]]).astype(np.float32)
     scene = SceneOptics(reflectivity_by_object=reflectivity, object_table=[])
     spec = velodyne_spec(noise=True)
