@@ -17,6 +17,10 @@ rotation (the campaign's forward sector option switched off).  For each engine:
 * ``ratio = simulate_s / raw_cast_s`` and ``rays_per_s = rays / simulate_s``;
 * ``*_min_s`` and ``min_ratio``: the fastest run of each (less moved by other
   jobs on a shared machine than the medians);
+* ``paired_ratio``: the median over the runs of each run's frame against the
+  raw cast timed right before it (a VM whose speed drifts within minutes moves
+  both alike; ``ratio`` and ``min_ratio`` compare runs minutes apart);
+  ``paired_batched_ratio`` likewise for the batch;
 * Mitsuba, when the world has objects of its own besides the kept static world:
   ``one_scene_s`` and ``one_scene_ratio``, the frame on an engine with every
   triangle in one scene (as the raw cast), timed interleaved: what the second
@@ -178,9 +182,11 @@ def measure(engine_name: str, repeat: int, workdir: pathlib.Path, stages: bool =
               "triangles": int(world.triangle_count), "raw_cast_min_s": float(np.min(raw_times[1:])),
               "simulate_min_s": float(np.min(simulate_times[1:]))}
     result["min_ratio"] = result["simulate_min_s"] / result["raw_cast_min_s"]
+    result["paired_ratio"] = _paired_ratio(simulate_times, raw_times)
     result["batched_s"] = float(np.median(batched_times[1:]))
     result["raw_batched_s"] = float(np.median(raw_batched_times[1:]))
     result["batched_ratio"] = result["batched_s"] / result["raw_batched_s"]
+    result["paired_batched_ratio"] = _paired_ratio(batched_times, raw_batched_times)
     batch = scan_case_batch(spec, case, "roof_lidar", times_s=batch_times_s, world=world, engine=engine)
     result["batched_identical"] = all(
         batched.points.tobytes() == scan_case(spec, case, "roof_lidar", world=world, engine=engine,
@@ -207,6 +213,11 @@ def measure(engine_name: str, repeat: int, workdir: pathlib.Path, stages: bool =
                 lambda: scan_case_batch(spec, case, "roof_lidar", times_s=batch_times_s, world=world, engine=engine),
                 len(batch_origins), FRAME_BATCH, repeat)
     return result
+
+
+def _paired_ratio(frame_times: list[float], raw_times: list[float]) -> float:
+    """Median over the timed runs (the warm-up left out) of each run's frame time over its own raw cast's."""
+    return float(np.median([frame / raw for frame, raw in zip(frame_times[1:], raw_times[1:])]))
 
 
 #: Names of the fused frame's kernels in launch order (railcert.sensors.lidar.velodyne_fast, "The kernels").
@@ -352,10 +363,11 @@ def main(argv=None) -> int:
               f"ratio {result['ratio']:.2f}, {result['rays_per_s'] / 1e6:.1f} Mrays/s, "
               f"{BLENSOR_S / result['simulate_s']:.0f}x BlenSor's {BLENSOR_S} s; fastest runs: raw "
               f"{result['raw_cast_min_s'] * 1e3:.2f} ms, simulate {result['simulate_min_s'] * 1e3:.2f} ms, ratio "
-              f"{result['min_ratio']:.2f}")
+              f"{result['min_ratio']:.2f}; run by run {result['paired_ratio']:.2f}")
         print(f"{name} {FRAME_BATCH} frames in one batch (scan_case_batch, as a campaign's open-loop case): "
               f"{result['batched_s'] * 1e3:.2f} ms per frame against a raw cast of their rays in one call of "
-              f"{result['raw_batched_s'] * 1e3:.2f} ms per frame, ratio {result['batched_ratio']:.2f}; "
+              f"{result['raw_batched_s'] * 1e3:.2f} ms per frame, ratio {result['batched_ratio']:.2f} (run by run "
+              f"{result['paired_batched_ratio']:.2f}); "
               f"points identical to scan_case's: {result['batched_identical']}")
         if "one_scene_s" in result:
             print(f"{name} with every triangle in one scene (no scene kept between cases): "
@@ -376,9 +388,9 @@ def main(argv=None) -> int:
                 for part, seconds in parts.items():
                     print(f"  {part:35s} {seconds * 1e3:7.3f} ms  ({seconds / parts['raw cast']:.2f}x the raw cast)")
     keys = ("engine", "rays", "raw_cast_s", "simulate_s", "ratio", "rays_per_s", "raw_cast_min_s", "simulate_min_s",
-            "min_ratio", "batched_s", "raw_batched_s", "batched_ratio", "batched_identical", "one_scene_s",
-            "one_scene_ratio", "general_s", "general_min_s", "general_ratio", "identical", "stages_fused_s",
-            "stages_general_s", "kernels_s", "kernels_batched_s", "drjit_threads")
+            "min_ratio", "paired_ratio", "batched_s", "raw_batched_s", "batched_ratio", "paired_batched_ratio",
+            "batched_identical", "one_scene_s", "one_scene_ratio", "general_s", "general_min_s", "general_ratio",
+            "identical", "stages_fused_s", "stages_general_s", "kernels_s", "kernels_batched_s", "drjit_threads")
     print(json.dumps([{key: result[key] for key in keys if key in result} for result in results]))
     return 0
 
