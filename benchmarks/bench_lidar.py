@@ -18,13 +18,15 @@ rotation (the campaign's forward sector option switched off).  For each engine:
 * ``*_min_s`` and ``min_ratio``: the fastest run of each (less moved by other
   jobs on a shared machine than the medians);
 * ``paired_ratio``: the median over the runs of each run's frame against the
-  raw cast timed right before it (a VM whose speed drifts within minutes moves
+  raw cast timed in the same run, just before it (a VM whose speed drifts within minutes moves
   both alike; ``ratio`` and ``min_ratio`` compare runs minutes apart);
   ``paired_batched_ratio`` likewise for the batch;
 * Mitsuba, when the world has objects of its own besides the kept static world:
   ``one_scene_s`` and ``one_scene_ratio``, the frame on an engine with every
-  triangle in one scene (as the raw cast), timed interleaved: what the second
-  scene's trace costs per frame (it saves the static world's build per case);
+  triangle in one scene (as the raw cast), timed interleaved, the two frames
+  taking turns to come first (until 2026-12-25 the one-scene frame always
+  came second, right after the frame): what the second scene's trace costs
+  per frame (it saves the static world's build per case);
 * ``batched_s`` and ``batched_ratio``: the time per frame of
   ``railcert.harness.scan.scan_case_batch`` over ``FRAME_BATCH`` (16)
   consecutive frames of the case, 0.1 s apart, as an open-loop case of a
@@ -154,15 +156,18 @@ def measure(engine_name: str, repeat: int, workdir: pathlib.Path, stages: bool =
         batch_rays.append(recorder.rays)
     batch_origins = np.concatenate([o for o, _ in batch_rays])
     batch_directions = np.concatenate([d for _, d in batch_rays])
-    for _ in range(repeat + 1):
+    for k in range(repeat + 1):
         best = np.inf
         for raw_engine in raw_engines:
             start = time.perf_counter()
             raw_engine.cast_raw(origins, directions)
             best = min(best, time.perf_counter() - start)
         raw_times.append(best)
+        # the frame right after another one finds warmer caches: the two engines' frames take turns coming first
+        if split and k % 2:
+            one_scene_times.append(_timed_scan(spec, case, world, one_scene_engine))
         simulate_times.append(_timed_scan(spec, case, world, engine))
-        if split:
+        if split and not k % 2:
             one_scene_times.append(_timed_scan(spec, case, world, one_scene_engine))
         if general is not None:
             general_times.append(_timed_scan(spec, case, world, general))
