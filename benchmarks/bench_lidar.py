@@ -18,9 +18,9 @@ rotation (the campaign's forward sector option switched off).  For each engine:
 * ``*_min_s`` and ``min_ratio``: the fastest run of each (less moved by other
   jobs on a shared machine than the medians);
 * ``paired_ratio``: the median over the runs of each run's frame against the
-  raw cast timed in the same run, just before it (a VM whose speed drifts within minutes moves
-  both alike; ``ratio`` and ``min_ratio`` compare runs minutes apart);
-  ``paired_batched_ratio`` likewise for the batch;
+  raw cast timed in the same run, just before it (a VM whose speed drifts
+  within minutes moves both alike; ``ratio`` and ``min_ratio`` compare runs
+  minutes apart); ``paired_batched_ratio`` likewise for the batch;
 * Mitsuba, when the world has objects of its own besides the kept static world:
   ``one_scene_s`` and ``one_scene_ratio``, the frame on an engine with every
   triangle in one scene (as the raw cast), timed interleaved, the two frames
@@ -163,7 +163,7 @@ def measure(engine_name: str, repeat: int, workdir: pathlib.Path, stages: bool =
             raw_engine.cast_raw(origins, directions)
             best = min(best, time.perf_counter() - start)
         raw_times.append(best)
-        # the frame right after another one finds warmer caches: the two engines' frames take turns coming first
+        # neither engine's frame always runs right after the other's: they take turns coming first
         if split and k % 2:
             one_scene_times.append(_timed_scan(spec, case, world, one_scene_engine))
         simulate_times.append(_timed_scan(spec, case, world, engine))
