@@ -268,8 +268,9 @@ MAX_SHARED_SCENES = 2
 #: The most triangles a case's own static instances may have, as a fraction of the keyed ones, for the keyed
 #: scene to be kept: every ray through the own scene's box is traced twice.  Measured (issue 15,
 #: benchmarks/README.md): a person beside the kept branch-line world (1.3 %) costs 1.03-1.09x per LiDAR
-#: rotation and saves the world's ~170 ms build per case; trees along it (5-11 %) cost 1.08-1.09x per frame
-#: of the Velodyne and the ToF camera, as much as the build saves over a case's ~100 frames.
+#: rotation (0.90-1.10x when the two engines' frames take turns: within the noise) and saves the world's
+#: ~170 ms build per case; trees along it (5-11 %, in a box along the whole track) cost 1.08-1.09x per frame of
+#: the Velodyne and the ToF camera, as much as the build saves over a case's ~100 frames.
 MAX_OWN_FRACTION = 0.05
 _SHARED_GROUPS = BoundedMemo(MAX_SHARED_SCENES)  # (variant, keys and ids) -> _SceneGroup
 
