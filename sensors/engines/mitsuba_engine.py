@@ -177,18 +177,15 @@ class FusedTrace:
         ``drjit``.
     m : module
         The engine's Mitsuba variant module (``mitsuba.llvm_ad_rgb``): its array types.
-    trace : callable or None
-        Without moving instances, ``trace(ray: m.Ray3f) -> (t, object_id)``, ``m.Float`` and ``m.Int32``
-        arrays of the rays' first hits (``inf`` / ``-1`` on a miss), traced coherently (rays in scan-line
-        order) and mapped to object ids as :meth:`MitsubaEngine.cast` does; lazy (evaluated in the
-        caller's kernel).  None with moving instances: ``trace_blocks`` places them.
     groups : tuple of _SceneGroup
-        Without moving instances, the engine's static scenes and their tables: ``trace(ray)`` is
-        ``trace_groups(dr, m, groups, ray)`` (:func:`trace_groups`), so a sensor kernel frozen with
-        ``dr.freeze`` passes them in as inputs and its replays trace this engine's scenes; empty with
-        moving instances (their poses are computed in numpy per frame: not frozen).
+        Without moving instances, the engine's static scenes and their tables, which a sensor kernel frozen
+        with ``dr.freeze`` passes to ``trace_groups`` as inputs, so its replays trace this engine's scenes;
+        empty with moving instances (``block_scenes`` holds them then).
     trace_groups : callable or None
-        :func:`trace_groups` where ``groups`` is not empty.
+        :func:`trace_groups` where ``groups`` is not empty: ``trace_groups(dr, m, groups, ray) -> (t,
+        object_id)``, ``m.Float`` and ``m.Int32`` arrays of the rays' first hits (``inf`` / ``-1`` on a
+        miss), traced coherently (rays in scan-line order) and mapped to object ids as
+        :meth:`MitsubaEngine.cast` does; lazy (evaluated in the caller's kernel).
     hits_groups : callable or None
         :func:`hits_groups` where ``groups`` is not empty: ``hits`` without moving instances, pure in its
         arguments (``hits_groups(dr, m, groups, ray, active=None)``), for a kernel frozen with ``dr.freeze``.
@@ -218,7 +215,6 @@ class FusedTrace:
 
     dr: Any
     m: Any
-    trace: Callable[..., tuple[Any, Any]] | None
     groups: tuple = ()
     trace_groups: Callable[..., tuple[Any, Any]] | None = None
     hits: Callable[..., tuple[Any, Any, Any]] | None = None
@@ -298,7 +294,7 @@ def _beyond(m: Any, ray: Any, t_now: Any, group: _SceneGroup) -> tuple[Any, Any]
 def trace_groups(dr: Any, m: Any, groups: tuple, ray: Any) -> tuple[Any, Any]:
     """The nearest hit of ``ray`` over static scene ``groups``: lazy ``(t, object id)`` (``inf`` / ``-1``: a miss).
 
-    The fused sensor kernels' trace (:attr:`FusedTrace.trace` without moving instances), pure in its
+    The fused sensor kernels' trace (:attr:`FusedTrace.trace_groups`, without moving instances), pure in its
     arguments: everything it reads is in ``groups`` or ``ray``, so under ``dr.freeze`` a replay with
     another engine's groups traces that engine's scenes.  Only t and the object id: the sensor kernel
     needs no normal, primitive or uv (not even traced).  The second group (the case's own instances,
@@ -732,8 +728,7 @@ class MitsubaEngine(RayEngineBase):
         if not self.fused or not self.variant.startswith("llvm") or (not self._groups and not self._moving):
             return None
         moving = bool(self._moving)
-        return FusedTrace(self._dr, self._m, None if moving else self._fused_trace,
-                          groups=() if moving else tuple(self._groups),
+        return FusedTrace(self._dr, self._m, groups=() if moving else tuple(self._groups),
                           trace_groups=None if moving else trace_groups, hits=self._fused_hits,
                           hits_groups=None if moving else hits_groups,
                           block_scenes=(tuple(self._groups), self._movers) if moving else (),
@@ -745,9 +740,6 @@ class MitsubaEngine(RayEngineBase):
         t, oid, _prim, _uv, n = self._nearest_dr(ray, self._dr.width(ray.d), ray_times(time_s, 1), None, True,
                                                  active)
         return t, oid, n
-
-    def _fused_trace(self, ray):
-        return trace_groups(self._dr, self._m, tuple(self._groups), ray)
 
     def _cast_static_t(self, o, d, coherent) -> np.ndarray:
         ray, t = self._ray(o, d), None

@@ -163,10 +163,17 @@ _RETURN_MODES = ("strongest", "last")
 
 
 def fusable(spec: VelodyneSpec | IbeoSpec, engine: Any, scene: SceneOptics, scan: ScanStart) -> Any:
-    """The engine's fused-trace hook when this frame can be simulated fused (module docstring), else None."""
+    """The engine's fused-trace hook when this frame can be simulated fused (module docstring), else None.
+
+    The hook must lend its scenes as kernel inputs (``trace_groups``, or ``trace_blocks`` with moving actors),
+    so that ``dr.freeze`` may replay the kernels (:func:`_replayed`).
+    """
     if scan.weather is not None or not _hard_returns(spec):
         return None
-    return steps.fused_trace(engine, scene)  # no mirrors, no textures, object ids in the tables
+    hook = steps.fused_trace(engine, scene)  # no mirrors, no textures, object ids in the tables
+    if hook is None or (hook.trace_groups is None and hook.trace_blocks is None):
+        return None
+    return hook
 
 
 def _hard_returns(spec: VelodyneSpec | IbeoSpec) -> bool:
@@ -331,12 +338,10 @@ def simulate_fused(spec: VelodyneSpec | IbeoSpec, geo: ScanTables, scan: ScanSta
                    noise=spec.noise, min_range=_min_range_m(spec) > 0, trace_groups=hook.trace_groups,
                    trace_blocks=hook.trace_blocks)
     inputs = _inputs(dr, m, spec, geo, [scan], scene, hook, [noise_key], sliced=shape.sliced)
-    if _replayable(hook) and stage_s is None:
+    if stage_s is None:
         out, block, total = _replayed(dr)(shape, inputs)  # no Python tracing after a case's first frame
     else:
-        trace = functools.partial(_trace, shape, inputs) if _replayable(hook) else (
-            lambda ray, block: hook.trace(ray))
-        out, block, total = _frame_kernels(shape, inputs, trace, clock)
+        out, block, total = _frame_kernels(shape, inputs, functools.partial(_trace, shape, inputs), clock)
     total = int(total.numpy()[0])  # waits for the kernels
     n_hit_any, n_returns = total >> 32, total & 0xFFFFFFFF
     points = out.numpy()[:16 * n_returns].view(POINT_DTYPE)
@@ -371,15 +376,15 @@ def simulate_fused_batch(spec: VelodyneSpec | IbeoSpec, geo: ScanTables, scans: 
     -------
     list of LidarFrame, or None
         None (nothing drawn from ``rngs``) when the frames cannot be batched: any frame :func:`simulate_fused`
-        would not fuse or not replay (:func:`_replayable`), a slice, laser biases that differ, or rays that
-        do not fill whole packets; the caller then simulates them one by one.  Moving actors are batched:
+        would not fuse, a slice, laser biases that differ, or rays that do not fill whole packets; the caller
+        then simulates them one by one.  Moving actors are batched:
         their poses at every frame's blocks, one call of each actor's pose function (:func:`_inputs`).
     """
     if len(scans) < 2:
         return None
     hook = fusable(spec, engine, scene, scans[0])
     n_rays = geo.n_lasers * geo.n_sequences
-    if hook is None or not _replayable(hook) or n_rays % _PACKET_LANES:
+    if hook is None or n_rays % _PACKET_LANES:
         return None
     bias = scans[0].bias.tobytes()  # (the block poses' shapes begin_scan checked)
     if any(scan.weather is not None or scan.first != 0 or scan.last != geo.n_sequences
@@ -514,12 +519,6 @@ def _trace(shape: _Shape, inputs: _FrameInputs, ray: Any, block: Any) -> tuple[A
     if shape.trace_blocks is not None:
         return shape.trace_blocks(shape.dr, shape.m, inputs.groups, inputs.tables, ray, block)
     return shape.trace_groups(shape.dr, shape.m, inputs.groups, ray)
-
-
-def _replayable(hook: Any) -> bool:
-    """Whether the frame's kernels read every scene through their inputs (static groups, or block-posed
-    moving actors), so that ``dr.freeze`` may replay them (:func:`_replayed`)."""
-    return hook.trace_groups is not None or hook.trace_blocks is not None
 
 
 def _shared_inputs(dr: Any, m: Any, spec: VelodyneSpec | IbeoSpec, geo: ScanTables, scan: ScanStart,
